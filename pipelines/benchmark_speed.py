@@ -1,0 +1,146 @@
+"""Speed, peak memory, parameters and FLOPs of the PMatch presets on this machine.
+
+Each preset runs in its own subprocess (so peak memory is its own), on one symmetric pair
+(both directions in one batch) of random images at the given size, through ``PMatch.forward``
+at that working size. Reported per preset: median seconds per pair over ``--repeats`` runs after
+one warm-up, peak resident memory of the process and its increase over the state after building
+the model, parameter count, FLOPs of one pair (matmuls and convolutions, counted by
+``torch.utils.flop_counter``), and the share of time in each stage. The table ends with the
+ratio of every preset's time to the fastest one.
+
+    python -m pipelines.benchmark_speed                      # small and official at 480x640
+    python -m pipelines.benchmark_speed --presets small --repeats 10 --output speed.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+STAGES = ("encoder", "pmim_transformer", "matching_transformer", "global_matcher",
+          "refiners.8", "refiners.4", "refiners.2", "refiners.1")
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _timed_stages(model: torch.nn.Module) -> dict[str, float]:
+    """Accumulate wall time per stage through forward hooks; returns the live dict."""
+    totals = dict.fromkeys(STAGES + ("global_matcher.embeddings",), 0.0)
+    for name in STAGES:
+        module = model.get_submodule(name)
+        module.register_forward_pre_hook(lambda m, a, n=name: totals.__setitem__(f"_{n}", time.perf_counter()))
+        module.register_forward_hook(
+            lambda m, a, o, n=name: totals.__setitem__(n, totals[n] + time.perf_counter() - totals[f"_{n}"]))
+    matcher = model.global_matcher
+    embeddings = matcher.embeddings
+
+    def timed_embeddings(*args, **kwargs):
+        start = time.perf_counter()
+        out = embeddings(*args, **kwargs)
+        totals["global_matcher.embeddings"] += time.perf_counter() - start
+        return out
+
+    matcher.embeddings = timed_embeddings
+    return totals
+
+
+def run_worker(preset: str, height: int, width: int, repeats: int) -> dict:
+    """Measure one preset in this process."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from pmatch_sfm import PMatch
+
+    torch.manual_seed(0)
+    model = PMatch.from_preset(preset).eval()
+    image0, image1 = torch.rand(2, 1, 3, height, width)
+    rss_model = _peak_rss_mib()
+    with torch.inference_mode():
+        model(image0, image1, symmetric=True)  # warm-up
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            model(image0, image1, symmetric=True)
+            times.append(time.perf_counter() - start)
+        peak = _peak_rss_mib()
+        stages = _timed_stages(model)
+        start = time.perf_counter()
+        model(image0, image1, symmetric=True)
+        total = time.perf_counter() - start
+        shares = {k: v / total for k, v in stages.items() if not k.startswith("_")}
+        counter = FlopCounterMode(display=False)
+        with counter:
+            model(image0, image1, symmetric=True)
+    shares["other"] = 1.0 - sum(shares.values())
+    return {
+        "preset": preset,
+        "seconds_per_pair": statistics.median(times),
+        "seconds_all": times,
+        "peak_rss_mib": peak,
+        "peak_rss_increase_mib": peak - rss_model,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "gflops_per_pair": counter.get_total_flops() / 1e9,
+        "stage_share": shares,
+    }
+
+
+def to_markdown(results: list[dict], height: int, width: int) -> str:
+    fastest = min(r["seconds_per_pair"] for r in results)
+    lines = [f"Symmetric pair at {height}x{width}, {torch.get_num_threads()} threads, "
+             f"{platform.processor() or platform.machine()}",
+             "",
+             "| preset | s / pair | x fastest | peak RSS MiB (+ over model) | parameters | GFLOPs / pair |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['preset']} | {r['seconds_per_pair']:.3f} | {r['seconds_per_pair'] / fastest:.1f} "
+                     f"| {r['peak_rss_mib']:.0f} (+{r['peak_rss_increase_mib']:.0f}) | {r['parameters']:,} "
+                     f"| {r['gflops_per_pair']:.1f} |")
+    lines += ["", "Share of time per stage:", "",
+              "| preset | " + " | ".join(results[0]["stage_share"]) + " |",
+              "|---|" + "---|" * len(results[0]["stage_share"])]
+    for r in results:
+        lines.append(f"| {r['preset']} | " + " | ".join(f"{v:.0%}" for v in r["stage_share"].values()) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", nargs="+", default=["small", "official"])
+    parser.add_argument("--size", nargs=2, type=int, default=[480, 640], metavar=("H", "W"))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--output", type=Path, help="write the results as JSON (and .md beside it)")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    height, width = args.size
+    if args.worker:
+        print(json.dumps(run_worker(args.worker, height, width, args.repeats)))
+        return []
+    results = []
+    for preset in args.presets:
+        cmd = [sys.executable, "-m", "pipelines.benchmark_speed", "--worker", preset,
+               "--size", str(height), str(width), "--repeats", str(args.repeats)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        results.append(json.loads(out.strip().splitlines()[-1]))
+        print(f"{preset}: {results[-1]['seconds_per_pair']:.3f} s per pair", file=sys.stderr)
+    table = to_markdown(results, height, width)
+    print(table)
+    if args.output:
+        record = {"torch": torch.__version__, "machine": platform.platform(),
+                  "threads": torch.get_num_threads(), "size": [height, width], "results": results}
+        args.output.write_text(json.dumps(record, indent=2))
+        args.output.with_suffix(".md").write_text(table + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,154 @@
+"""Cross-frame global matching (CFGM): coarse warp and certainty at stride 8.
+
+``C = <f0, f1> / sqrt(d) / gamma`` over all stride-8 positions; ``softmax(C)`` over support
+positions weights a learnable Fourier embedding ``M(X)`` of the support grid; the decoder D turns
+that embedding (with the source feature) into absolute support coordinates and a certainty logit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..coordinates import normalized_grid
+from .config import GlobalMatcherConfig
+
+
+def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Correlation volume ``(B, N0, N1)`` of tokens ``(B, N0, D)`` and ``(B, N1, D)``."""
+    scale = 1.0 / (math.sqrt(tokens0.shape[-1]) * temperature)
+    return torch.einsum("bnd,bmd->bnm", tokens0, tokens1) * scale
+
+
+def log_dual_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """Log of the dual-softmax matrix ``softmax_rows(C) * softmax_cols(C)``, shape ``(B, N0, N1)``.
+
+    Computed in log space for a stable binary cross-entropy in the global matching loss.
+    """
+    return F.log_softmax(logits, dim=2) + F.log_softmax(logits, dim=1)
+
+
+class FourierEmbedding(nn.Module):
+    """M(X) = cos(f * pi * conv1x1(X)) of a normalised pixel grid X, ``(B, E, H, W)``."""
+
+    def __init__(self, dim: int, frequency: float) -> None:
+        super().__init__()
+        self.frequency = frequency
+        self.proj = nn.Conv2d(2, dim, 1)
+
+    def forward(self, batch: int, height: int, width: int) -> torch.Tensor:
+        grid = normalized_grid(height, width, device=self.proj.weight.device,
+                               dtype=self.proj.weight.dtype)
+        grid = grid.permute(2, 0, 1).unsqueeze(0).expand(batch, -1, -1, -1)
+        return torch.cos(self.frequency * math.pi * self.proj(grid))
+
+
+class RRB(nn.Module):
+    """Residual refinement block: 1x1 conv, then a 3x3-BN-ReLU-3x3 residual, then ReLU."""
+
+    def __init__(self, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_dim, out_dim, 1)
+        self.conv2 = nn.Conv2d(out_dim, out_dim, 3, padding=1)
+        self.bn = nn.BatchNorm2d(out_dim)
+        self.conv3 = nn.Conv2d(out_dim, out_dim, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.conv1(x)
+        return F.relu(x + self.conv3(F.relu(self.bn(self.conv2(x)))))
+
+
+class CAB(nn.Module):
+    """Channel attention block: a global-pooled gate on ``new`` added to ``context``."""
+
+    def __init__(self, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_dim, out_dim, 1)
+        self.conv2 = nn.Conv2d(out_dim, out_dim, 1)
+
+    def forward(self, context: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
+        pooled = torch.cat([context, new], dim=1).mean(dim=(2, 3), keepdim=True)
+        gate = torch.sigmoid(self.conv2(F.relu(self.conv1(pooled))))
+        return context + gate * new
+
+
+class CoarseDecoder(nn.Module):
+    """Decoder D: ``(source feature (B,C,H,W), embedding (B,E,H,W)) -> certainty, warp``.
+
+    Returns the certainty logit ``(B,1,H,W)`` and absolute support coordinates ``(B,2,H,W)``
+    (normalised, not clamped). The channel-attention context starts at zero.
+    """
+
+    def __init__(self, feature_dim: int, embedding_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.hidden_dim = hidden_dim
+        self.feat_input_module = nn.Conv2d(feature_dim, embedding_dim, 1)
+        self.rrb_d = RRB(2 * embedding_dim, hidden_dim)
+        self.cab = CAB(2 * hidden_dim, hidden_dim)
+        self.rrb_u = RRB(hidden_dim, hidden_dim)
+        self.terminal_module = nn.Conv2d(hidden_dim, 3, 1)
+
+    def forward(self, feature: torch.Tensor, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.rrb_d(torch.cat([self.feat_input_module(feature), embedding], dim=1))
+        x = self.rrb_u(self.cab(torch.zeros_like(x), x))
+        out = self.terminal_module(x)
+        return out[:, :1], out[:, 1:]
+
+
+def _softmax_weighted_sum(logits: torch.Tensor, values: torch.Tensor, dim: int) -> torch.Tensor:
+    """``softmax(logits, dim)`` applied to ``values`` along ``dim`` of ``(B, N0, N1)`` logits.
+
+    ``dim=2``: ``values (B, E, N1)`` -> ``(B, E, N0)``; ``dim=1``: ``values (B, E, N0)`` ->
+    ``(B, E, N1)``. The normaliser rides along as an extra row of ones, so the big matrix is
+    exponentiated once and never divided. Exponents are floored at -60: with gamma = 0.1 most
+    terms of a plain softmax underflow into denormal floats, which make the matrix product 100x
+    slower on CPUs; the floor changes each weight by less than 1e-26.
+    """
+    weights = logits.sub(logits.amax(dim=dim, keepdim=True)).clamp_(min=-60.0).exp_()
+    values = torch.cat([values, values.new_ones(values.shape[0], 1, values.shape[2])], dim=1)
+    if dim == 2:
+        summed = torch.bmm(weights, values.transpose(1, 2)).transpose(1, 2)
+    else:
+        summed = torch.bmm(values, weights)
+    return summed[:, :-1] / summed[:, -1:]
+
+
+class GlobalMatcher(nn.Module):
+    """CFGM head shared by both matching directions."""
+
+    def __init__(self, config: GlobalMatcherConfig, feature_dim: int) -> None:
+        super().__init__()
+        self.temperature = config.temperature
+        self.support_embedding = FourierEmbedding(config.embedding_dim, config.embedding_frequency)
+        self.decoder = CoarseDecoder(feature_dim, config.embedding_dim, config.decoder_dim)
+
+    def embeddings(self, similarity: torch.Tensor, hw0: tuple[int, int], hw1: tuple[int, int],
+                   symmetric: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``softmax(C) @ M(X)`` for 0 -> 1 and, if ``symmetric``, for 1 -> 0.
+
+        Args:
+            similarity: ``(B, N0, N1)`` logits of :func:`similarity_logits`.
+            hw0, hw1: stride-8 grid sizes of images 0 and 1.
+        Returns:
+            ``(B, E, h0, w0)`` and ``(B, E, h1, w1)`` (or ``None``) coarse embeddings.
+        """
+        b = similarity.shape[0]
+        grid1 = self.support_embedding(b, *hw1).flatten(2)  # (B, E, N1)
+        emb01 = _softmax_weighted_sum(similarity, grid1, dim=2).reshape(b, -1, *hw0)
+        if not symmetric:
+            return emb01, None
+        grid0 = self.support_embedding(b, *hw0).flatten(2)  # (B, E, N0)
+        emb10 = _softmax_weighted_sum(similarity, grid0, dim=1).reshape(b, -1, *hw1)
+        return emb01, emb10
+
+    def forward(self, feature: torch.Tensor, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Decoder D: coarse certainty logit ``(B,1,h,w)`` and warp ``(B,2,h,w)`` of each source position.
+
+        Args:
+            feature: source coarse feature ``(B, C, h, w)``.
+            embedding: its coarse embedding ``(B, E, h, w)`` from :meth:`embeddings`.
+        """
+        return self.decoder(feature, embedding)

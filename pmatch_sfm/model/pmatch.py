@@ -1,0 +1,335 @@
+"""The PMatch dense matcher: network, inference API and checkpoint entry points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .. import images as image_io
+from ..coordinates import inside_image
+from .attention import FeatureTransformer, sine_positional_encoding
+from .checkpoint import (
+    check_state_dict,
+    from_official_names,
+    is_official_state_dict,
+    read_checkpoint,
+    to_official_names,
+    validate_own_checkpoint,
+    write_checkpoint,
+)
+from .config import PMatchConfig, config_from_dict, config_to_dict, get_preset
+from .encoder import ResNetFPN
+from .global_matcher import GlobalMatcher, similarity_logits
+from .refiner import ConvRefiner
+from .result import MatchResult, SparseMatches
+from .sampling import sample_matches
+
+SCALES = (8, 4, 2, 1)
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass
+class DenseDirection:
+    """Per-scale predictions of one matching direction (source -> support).
+
+    Attributes:
+        warps: ``{s: (B, 2, H/s, W/s)}`` normalised support coordinates of each source pixel.
+        certainty_logits: ``{s: (B, 1, H/s, W/s)}`` accumulated certainty logits.
+    """
+
+    warps: dict[int, torch.Tensor]
+    certainty_logits: dict[int, torch.Tensor]
+
+
+@dataclass
+class PMatchOutput:
+    """Output of :meth:`PMatch.forward`.
+
+    Attributes:
+        forward: image 0 -> image 1 predictions.
+        backward: image 1 -> image 0 predictions, or ``None`` when not symmetric.
+        similarity: ``(B, N0, N1)`` correlation logits at stride 8 (N = (H/8)*(W/8), row-major);
+            ``global_matcher.log_dual_softmax`` of it is the matrix of the global matching loss.
+    """
+
+    forward: DenseDirection
+    backward: DenseDirection | None
+    similarity: torch.Tensor
+
+
+def _cat_pyramids(a: dict[int, torch.Tensor], b: dict[int, torch.Tensor]) -> dict[int, torch.Tensor]:
+    return {s: torch.cat([a[s], b[s]]) for s in a}
+
+
+def _halves(m: dict[int, torch.Tensor]) -> tuple[dict[int, torch.Tensor], dict[int, torch.Tensor]]:
+    """Split every tensor of a per-scale dict in two along the batch dimension."""
+    pairs = {s: t.chunk(2) for s, t in m.items()}
+    return {s: p[0] for s, p in pairs.items()}, {s: p[1] for s, p in pairs.items()}
+
+
+def _split_direction(d: DenseDirection) -> tuple[DenseDirection, DenseDirection]:
+    (w0, w1), (c0, c1) = _halves(d.warps), _halves(d.certainty_logits)
+    return DenseDirection(w0, c0), DenseDirection(w1, c1)
+
+
+class PMatch(nn.Module):
+    """PMatch (Zhu & Liu, CVPR 2023) built from a :class:`PMatchConfig`.
+
+    ``forward`` is the differentiable network on working-resolution tensors (used by training);
+    ``match`` and ``sample`` are the user-facing inference API.
+    """
+
+    def __init__(self, config: PMatchConfig) -> None:
+        super().__init__()
+        self.config = config
+        dim = config.model_dim
+        t = config.transformer
+        self.encoder = ResNetFPN(config.encoder)
+        self.pmim_transformer = FeatureTransformer(dim, t.num_heads, t.pmim_layers, t.pmim_attention)
+        self.matching_transformer = FeatureTransformer(dim, t.num_heads, t.matching_layers, "linear")
+        self.global_matcher = GlobalMatcher(config.global_matcher, config.feature_dim(8))
+        self.refiners = nn.ModuleDict({
+            str(r.scale): ConvRefiner(
+                in_dim=config.refiner_input_dim(r),
+                hidden_dim=config.refiner_input_dim(r) * r.hidden_multiplier,
+                displacement_dim=r.displacement_dim, corr_radius=r.corr_radius,
+                hidden_blocks=r.hidden_blocks, kernel_size=r.kernel_size)
+            for r in config.refiners
+        })
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        # Channels-last convolutions are ~1.5x faster on CPU (depth-wise ones 3x) and no slower
+        # on GPU; loading a state_dict keeps this layout.
+        self.to(memory_format=torch.channels_last)
+
+    # ------------------------------------------------------------------ construction and io
+    @classmethod
+    def from_preset(cls, name: str = "small") -> PMatch:
+        """A randomly initialised network of a named preset (``"small"`` or ``"official"``)."""
+        return cls(get_preset(name))
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path) -> PMatch:
+        """Load one of our checkpoints (config + weights), strictly."""
+        ckpt = validate_own_checkpoint(read_checkpoint(path), str(path))
+        model = cls(config_from_dict(ckpt["config"]))
+        model.load_state_dict_strict(ckpt["state_dict"], str(path))
+        model.metadata = dict(ckpt.get("metadata", {}))
+        return model
+
+    @classmethod
+    def load_official(cls, path: str | Path) -> PMatch:
+        """Load an official release file (``pmatch_mega.pth`` / ``pmatch_scannet.pth``) strictly."""
+        state = read_checkpoint(path)
+        if isinstance(state, dict) and "state_dict" in state and not is_official_state_dict(state):
+            state = state["state_dict"]
+        if not is_official_state_dict(state):
+            raise ValueError(f"{path} is not an official PMatch state_dict "
+                             "(no 'loftr.backbone.conv1.weight' tensor)")
+        model = cls.from_preset("official")
+        model.load_official_state_dict(state, str(path))
+        return model
+
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | Path | None = None) -> PMatch:
+        """Shipped weights by name (``None`` = the default), or a local checkpoint file.
+
+        A local file may be one of our checkpoints or an official release state_dict.
+        """
+        from ..weights import resolve_weights  # local import: keeps model/ free of package data
+
+        path = resolve_weights(name_or_path)
+        obj = read_checkpoint(path)
+        if is_official_state_dict(obj):
+            return cls.load_official(path)
+        return cls.from_checkpoint(path)
+
+    def save_checkpoint(self, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
+        """Write this model (config, weights, metadata) in pmatch-sfm's checkpoint format."""
+        return write_checkpoint(path, config_to_dict(self.config), self.state_dict(), metadata)
+
+    def load_state_dict_strict(self, state: dict[str, torch.Tensor], source: str) -> None:
+        """``load_state_dict(strict=True)`` with an error that lists every differing key."""
+        check_state_dict(self.state_dict(), state, source)
+        self.load_state_dict(state, strict=True)
+
+    def official_state_dict(self) -> dict[str, torch.Tensor]:
+        """The state_dict under the official release's tensor names."""
+        return to_official_names(self.state_dict())
+
+    def load_official_state_dict(self, state: dict[str, torch.Tensor], source: str = "state_dict") -> None:
+        """Load a state_dict given under the official tensor names, strictly."""
+        try:
+            renamed = from_official_names(state)
+        except KeyError as error:
+            raise ValueError(f"{source}: {error.args[0]}") from None
+        self.load_state_dict_strict(renamed, source)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # ------------------------------------------------------------------ network
+    def encode(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Feature pyramid ``{1, 2, 4, 8}`` of RGB images ``(B, 3, H, W)`` in ``[0, 1]``.
+
+        Stride 1 holds the ImageNet-normalised image itself; stride 8 holds the FPN feature
+        before positional encoding and attention.
+        """
+        normalised = ((image - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
+        pyramid = self.encoder(normalised)
+        pyramid[1] = normalised
+        return pyramid
+
+    def attend(self, coarse0: torch.Tensor, coarse1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """T then L on stride-8 features ``(B, D, h, w)``; returns tokens ``(B, h*w, D)``."""
+        def tokens(x: torch.Tensor) -> torch.Tensor:
+            pos = sine_positional_encoding(x.shape[1], *x.shape[-2:], device=x.device, dtype=x.dtype)
+            return (x + pos).flatten(2).transpose(1, 2)
+        t0, t1 = self.pmim_transformer(tokens(coarse0), tokens(coarse1))
+        return self.matching_transformer(t0, t1)
+
+    def refine_step(self, scale: int, source: torch.Tensor, support: torch.Tensor, warp: torch.Tensor,
+                    certainty: torch.Tensor, support_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """One refiner update at ``scale``: ``warp += s * d / (4 * (W, H))``, certainty logits add.
+
+        ``support_hw`` is the support image's size in pixels at the working resolution.
+        """
+        delta, displacement = self.refiners[str(scale)](source, support, warp)
+        unit = displacement.new_tensor([support_hw[1], support_hw[0]]).view(1, 2, 1, 1)
+        return warp + displacement * scale / (4 * unit), certainty + delta
+
+    def decode(self, source: dict[int, torch.Tensor], support: dict[int, torch.Tensor],
+               embedding: torch.Tensor) -> DenseDirection:
+        """Decoder D then the refiners at strides 8, 4, 2, 1 for one direction.
+
+        Args:
+            source, support: feature pyramids (``encode`` output, stride 8 replaced by the
+                coarse feature concat[attention output, FPN feature]).
+            embedding: ``(B, E, h, w)`` coarse embedding of the source stride-8 grid.
+        """
+        support_hw = tuple(support[1].shape[-2:])
+        certainty, warp = self.global_matcher(source[8], embedding)
+        warps, certainties = {}, {}
+        for scale in SCALES:
+            if scale != 8:
+                size = source[scale].shape[-2:]
+                warp = F.interpolate(warp, size=size, mode="bilinear", align_corners=False).detach()
+                certainty = F.interpolate(certainty, size=size, mode="bilinear",
+                                          align_corners=False).detach()
+            warp, certainty = self.refine_step(scale, source[scale], support[scale], warp,
+                                               certainty, support_hw)
+            warps[scale], certainties[scale] = warp, certainty
+        return DenseDirection(warps, certainties)
+
+    def forward(self, image0: torch.Tensor, image1: torch.Tensor, symmetric: bool = False) -> PMatchOutput:
+        """Dense matching of RGB batches in ``[0, 1]``.
+
+        Args:
+            image0: ``(B, 3, H0, W0)``, image1: ``(B, 3, H1, W1)``; sides multiples of 8.
+            symmetric: also predict image 1 -> image 0 (batched with the forward direction when
+                both images have one size).
+        """
+        for name, image in (("image0", image0), ("image1", image1)):
+            if image.ndim != 4 or image.shape[1] != 3 or image.shape[2] % 8 or image.shape[3] % 8:
+                raise ValueError(f"{name} must be (B, 3, H, W) with H, W multiples of 8, "
+                                 f"got {tuple(image.shape)}")
+        if image0.shape[0] != image1.shape[0]:
+            raise ValueError(f"batch sizes differ: {image0.shape[0]} vs {image1.shape[0]}")
+        same_size = image0.shape == image1.shape
+        if same_size:
+            pyramid0, pyramid1 = _halves(self.encode(torch.cat([image0, image1])))
+        else:
+            pyramid0, pyramid1 = self.encode(image0), self.encode(image1)
+        t0, t1 = self.attend(pyramid0[8], pyramid1[8])
+        for pyramid, t in ((pyramid0, t0), (pyramid1, t1)):
+            h, w = pyramid[8].shape[-2:]
+            pyramid[8] = torch.cat([t.transpose(1, 2).reshape(t.shape[0], -1, h, w), pyramid[8]], dim=1)
+        similarity = similarity_logits(t0, t1, self.config.global_matcher.temperature)
+        emb01, emb10 = self.global_matcher.embeddings(
+            similarity, tuple(pyramid0[8].shape[-2:]), tuple(pyramid1[8].shape[-2:]), symmetric)
+        if not symmetric:
+            return PMatchOutput(self.decode(pyramid0, pyramid1, emb01), None, similarity)
+        if same_size:
+            both = self.decode(_cat_pyramids(pyramid0, pyramid1), _cat_pyramids(pyramid1, pyramid0),
+                               torch.cat([emb01, emb10]))
+            forward, backward = _split_direction(both)
+        else:
+            forward = self.decode(pyramid0, pyramid1, emb01)
+            backward = self.decode(pyramid1, pyramid0, emb10)
+        return PMatchOutput(forward, backward, similarity)
+
+    # ------------------------------------------------------------------ inference API
+    @torch.inference_mode()
+    def match(self, image0: image_io.ImageBatchLike, image1: image_io.ImageBatchLike, *,
+              symmetric: bool = True, working_size: int | None = None,
+              upsample_size: int | None = None) -> MatchResult:
+        """Dense matches of one pair or a batch of pairs.
+
+        Args:
+            image0, image1: images or batches (see :mod:`pmatch_sfm.images`); the two batches
+                must have one length, and images within a batch one size.
+            symmetric: also compute image 1 -> image 0.
+            working_size: long side (pixels) the images are resized to, keeping the aspect ratio
+                and rounding sides to multiples of 8; default ``config.working_size``.
+            upsample_size: if given, a second pass re-runs the stride-1 refiner with the images
+                resized to this long side.
+        Returns:
+            A :class:`MatchResult`; its pixel conversions refer to the ORIGINAL images.
+        """
+        batch0 = image_io.images_to_batch(image0).to(self.device)
+        batch1 = image_io.images_to_batch(image1).to(self.device)
+        if batch0.shape[0] != batch1.shape[0]:
+            raise ValueError(f"got {batch0.shape[0]} image0 but {batch1.shape[0]} image1: "
+                             "pass one image1 per image0")
+        long_side = working_size or self.config.working_size
+        size0, size1 = tuple(batch0.shape[-2:]), tuple(batch1.shape[-2:])
+        was_training = self.training
+        self.eval()
+        try:
+            work0 = image_io.resize(batch0, image_io.working_size(size0, long_side))
+            work1 = image_io.resize(batch1, image_io.working_size(size1, long_side))
+            out = self(work0, work1, symmetric=symmetric)
+            directions = [(out.forward.warps[1], out.forward.certainty_logits[1])]
+            if symmetric:
+                directions.append((out.backward.warps[1], out.backward.certainty_logits[1]))
+            if upsample_size:
+                directions = self._upsample_pass(batch0, batch1, directions, upsample_size)
+        finally:
+            self.train(was_training)
+        dense = [self._to_result_layout(w, c) for w, c in directions]
+        backward = dense[1] if symmetric else (None, None)
+        return MatchResult(dense[0][0], dense[0][1], backward[0], backward[1], size0, size1)
+
+    def _upsample_pass(self, batch0: torch.Tensor, batch1: torch.Tensor,
+                       directions: list[tuple[torch.Tensor, torch.Tensor]],
+                       long_side: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Re-run the stride-1 refiner at a larger working size."""
+        hi0 = image_io.resize(batch0, image_io.working_size(tuple(batch0.shape[-2:]), long_side))
+        hi1 = image_io.resize(batch1, image_io.working_size(tuple(batch1.shape[-2:]), long_side))
+        norm0, norm1 = (hi0 - self.mean) / self.std, (hi1 - self.mean) / self.std
+        refined = []
+        for (warp, certainty), (source, support) in zip(directions, ((norm0, norm1), (norm1, norm0))):
+            size = source.shape[-2:]
+            warp = F.interpolate(warp, size=size, mode="bilinear", align_corners=False)
+            certainty = F.interpolate(certainty, size=size, mode="bilinear", align_corners=False)
+            refined.append(self.refine_step(1, source, support, warp, certainty,
+                                            tuple(support.shape[-2:])))
+        return refined
+
+    @staticmethod
+    def _to_result_layout(warp: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B,2,h,w)`` warp and ``(B,1,h,w)`` logits -> ``(B,h,w,2)`` warp, ``(B,h,w)`` certainty."""
+        warp = warp.permute(0, 2, 3, 1).float()
+        certainty = torch.sigmoid(logits[:, 0].float()) * inside_image(warp)
+        return warp, certainty
+
+    def sample(self, result: MatchResult, num: int = 5000, **kwargs: Any) -> SparseMatches:
+        """Spatially balanced sample of confident matches; see :func:`sampling.sample_matches`."""
+        return sample_matches(result, num, **kwargs)
