@@ -8,16 +8,16 @@ sequence of those, a numpy array ``(B, H, W, 3)`` or a tensor ``(B, 1|3, H, W)``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence, Union
 
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-ImageLike = Union[str, Path, np.ndarray, torch.Tensor]
-ImageBatchLike = Union[ImageLike, Sequence[ImageLike]]
+ImageLike = str | Path | np.ndarray | torch.Tensor
+ImageBatchLike = ImageLike | Sequence[ImageLike]
 
 MIN_SIDE = 16
 """Smallest accepted image side in pixels (the network works on stride-8 grids)."""

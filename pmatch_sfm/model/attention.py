@@ -91,7 +91,7 @@ class FeatureTransformer(nn.Module):
 
     def forward(self, tokens0: torch.Tensor, tokens1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``tokens0: (B, N0, D)``, ``tokens1: (B, N1, D)`` -> the same shapes."""
-        for layer, kind in zip(self.layers, self.layer_types):
+        for layer, kind in zip(self.layers, self.layer_types, strict=True):
             if kind == "self" and tokens0.shape == tokens1.shape:
                 both = torch.cat([tokens0, tokens1])
                 tokens0, tokens1 = layer(both, both).chunk(2)

@@ -12,8 +12,9 @@ a mismatch raises :class:`CheckpointMismatchError` listing the differing keys.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 

@@ -8,8 +8,9 @@ rejecting unknown or missing keys so that a typo can never be silently ignored.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 ATTENTION_TYPES = ("linear", "full")
 LAYER_TYPES = ("self", "cross")

@@ -314,8 +314,9 @@ class PMatch(nn.Module):
         hi0 = image_io.resize(batch0, image_io.working_size(tuple(batch0.shape[-2:]), long_side))
         hi1 = image_io.resize(batch1, image_io.working_size(tuple(batch1.shape[-2:]), long_side))
         norm0, norm1 = (hi0 - self.mean) / self.std, (hi1 - self.mean) / self.std
+        pairs = ((norm0, norm1), (norm1, norm0))[:len(directions)]
         refined = []
-        for (warp, certainty), (source, support) in zip(directions, ((norm0, norm1), (norm1, norm0))):
+        for (warp, certainty), (source, support) in zip(directions, pairs, strict=True):
             size = source.shape[-2:]
             warp = F.interpolate(warp, size=size, mode="bilinear", align_corners=False)
             certainty = F.interpolate(certainty, size=size, mode="bilinear", align_corners=False)

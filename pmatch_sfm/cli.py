@@ -1,0 +1,71 @@
+"""The ``pmatch-sfm`` command line; each subcommand parses arguments and calls one function."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from . import __version__
+
+
+def _add_match(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("match", help="dense matching of one image pair, with pictures",
+                              description="Match IMAGE0 with IMAGE1: writes matches.h5, "
+                              "matches.png, certainty.png, warped.png and summary.json.")
+    p.add_argument("image0", type=Path)
+    p.add_argument("image1", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--num", type=int, default=5000, help="number of sampled matches (default 5000)")
+    p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty (default 0.05)")
+    p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
+    p.add_argument("--upsample-size", type=int, help="long side of an extra stride-1 refinement pass")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--homography", type=Path,
+                   help="ground-truth 3x3 homography (text) from IMAGE0 to IMAGE1 pixels, to report accuracy")
+    p.set_defaults(run=_run_match)
+
+
+def _run_match(args: argparse.Namespace) -> int:
+    from .matching.pair import load_model, match_pair
+
+    model = load_model(args.weights, args.device)
+    summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
+                         threshold=args.threshold, working_size=args.working_size,
+                         upsample_size=args.upsample_size, seed=args.seed, homography=args.homography)
+    print(f"{summary.num_matches} matches (mean certainty {summary.mean_certainty:.2f}) "
+          f"in {summary.seconds:.2f} s -> {summary.matches}")
+    if summary.homography_precision is not None:
+        within = ", ".join(f"{v:.1f}% {k}" for k, v in summary.homography_precision.items())
+        print(f"  against the ground-truth homography: median error "
+              f"{summary.homography_median_error:.2f} px; {within}")
+    for picture in summary.pictures:
+        print(f"  picture: {picture}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pmatch-sfm", description="PMatch dense matching for COLMAP SfM")
+    parser.add_argument("--version", action="version", version=f"pmatch-sfm {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    _add_match(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.run(args)
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        print(f"pmatch-sfm {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The dense-to-sparse adapter: running PMatch over images and pairs into sparse matches."""

@@ -1,0 +1,95 @@
+"""Match one image pair end to end: dense matching, sampling, HDF5 matches and pictures."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import visualize
+from ..images import load_image
+from ..metrics import homography_errors, precision_at
+from ..model.pmatch import PMatch
+from .h5 import write_pair_matches
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PairSummary:
+    """What :func:`match_pair` produced."""
+
+    image0: str
+    image1: str
+    num_matches: int
+    mean_certainty: float
+    seconds: float
+    matches: str
+    pictures: list[str]
+    homography_precision: dict[str, float] | None = None
+    homography_median_error: float | None = None
+
+
+def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: int = 5000,
+               threshold: float = 0.05, working_size: int | None = None,
+               upsample_size: int | None = None, seed: int = 0,
+               homography: Path | None = None) -> PairSummary:
+    """Match ``image0`` with ``image1`` and write the results into ``output``.
+
+    Writes ``matches.h5`` (layout in :mod:`pmatch_sfm.matching.h5`, replaced if present),
+    ``matches.png`` (side by side, coloured by certainty), ``certainty.png`` (both directions),
+    ``warped.png`` (image 1 warped into image 0's frame) and ``summary.json``. With a
+    ground-truth ``homography`` (a text file, 3 x 3, image-0 to image-1 pixels in COLMAP's
+    convention) the summary also reports the matches' end-point errors.
+    """
+    gt_homography = _read_homography(homography) if homography else None
+    rgb0, rgb1 = load_image(image0), load_image(image1)
+    start = time.perf_counter()
+    result = model.match(rgb0, rgb1, symmetric=True, working_size=working_size,
+                         upsample_size=upsample_size)
+    matches = model.sample(result, num, threshold=threshold, seed=seed)
+    seconds = time.perf_counter() - start
+    output.mkdir(parents=True, exist_ok=True)
+    h5_path = output / "matches.h5"
+    write_pair_matches(h5_path, image0.name, image1.name, matches, tuple(rgb0.shape[:2]),
+                       tuple(rgb1.shape[:2]), overwrite=True)
+    pictures = [
+        visualize.save_rgb(output / "matches.png", visualize.draw_matches(rgb0, rgb1, matches)),
+        visualize.save_rgb(output / "certainty.png", visualize.certainty_picture(result)),
+        visualize.save_rgb(output / "warped.png", visualize.warped_support(rgb1, result)),
+    ]
+    accuracy = {}
+    if gt_homography is not None:
+        errors = homography_errors(gt_homography, matches.keypoints0.numpy().astype(np.float64),
+                                   matches.keypoints1.numpy().astype(np.float64))
+        accuracy = {"homography_precision": precision_at(errors),
+                    "homography_median_error": float(np.median(errors)) if errors.size else None}
+    summary = PairSummary(
+        image0=str(image0), image1=str(image1), num_matches=len(matches),
+        mean_certainty=float(matches.scores.mean()) if len(matches) else 0.0, seconds=seconds,
+        matches=str(h5_path), pictures=[str(p) for p in pictures], **accuracy,
+    )
+    (output / "summary.json").write_text(json.dumps(asdict(summary), indent=2))
+    return summary
+
+
+def _read_homography(path: Path) -> np.ndarray:
+    try:
+        homography = np.loadtxt(path, dtype=np.float64)
+    except (OSError, ValueError) as error:
+        raise ValueError(f"could not read a homography from {path}: {error}") from error
+    if homography.shape != (3, 3):
+        raise ValueError(f"{path} must hold a 3 x 3 matrix, got shape {homography.shape}")
+    return homography
+
+
+def load_model(weights: str | None, device: str | None) -> PMatch:
+    """The matcher for the command line: shipped weights by name, or a checkpoint path."""
+    model = PMatch.from_pretrained(weights)
+    target = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    return model.to(target).eval()

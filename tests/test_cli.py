@@ -1,0 +1,57 @@
+import json
+
+import cv2
+import h5py
+import pytest
+
+from pmatch_sfm.cli import main
+from tests.conftest import textured_image
+
+
+@pytest.fixture
+def pair_files(tmp_path):
+    paths = []
+    for seed, shape in ((1, (120, 160)), (2, (100, 150))):
+        path = tmp_path / f"img{seed}.jpg"
+        cv2.imwrite(str(path), textured_image(*shape, seed=seed))
+        paths.append(path)
+    return paths
+
+
+def test_match_command_writes_matches_and_pictures(small_model, pair_files, tmp_path, capsys):
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    out = tmp_path / "out"
+    code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(out), "--weights",
+                 str(weights), "--num", "200", "--threshold", "0", "--working-size", "96"])
+    assert code == 0
+    assert "200 matches" in capsys.readouterr().out
+    with h5py.File(out / "matches.h5") as f:
+        group = f["img1.jpg|img2.jpg"]
+        assert group["keypoints0"].shape == (200, 2) and group["scores"].shape == (200,)
+        assert tuple(group.attrs["size1"]) == (100, 150)
+    for name in ("matches.png", "certainty.png", "warped.png"):
+        assert cv2.imread(str(out / name)) is not None
+    assert json.loads((out / "summary.json").read_text())["num_matches"] == 200
+
+
+def test_match_command_reports_bad_input(tmp_path, pair_files, small_model, capsys):
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    code = main(["match", str(tmp_path / "nope.jpg"), str(pair_files[1]), "-o", str(tmp_path / "o"),
+                 "--weights", str(weights)])
+    assert code == 2
+    assert "image file not found" in capsys.readouterr().err
+
+
+def test_match_command_scores_against_a_homography(small_model, pair_files, tmp_path, capsys):
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    homography = tmp_path / "H.txt"
+    homography.write_text("1 0 0\n0 1 0\n0 0 1\n")
+    code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
+                 "--weights", str(weights), "--num", "50", "--threshold", "0", "--working-size", "64",
+                 "--homography", str(homography)])
+    assert code == 0
+    assert "against the ground-truth homography" in capsys.readouterr().out
+    homography.write_text("1 0\n0 1\n")
+    code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
+                 "--weights", str(weights), "--homography", str(homography)])
+    assert code == 2 and "3 x 3" in capsys.readouterr().err
