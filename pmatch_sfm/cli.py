@@ -47,12 +47,49 @@ def _run_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_train(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train PMatch (finetuning with the paper's losses)")
+    stages = p.add_subparsers(dest="stage", required=True)
+    f = stages.add_parser("finetune", help="finetune on synthetic pairs; resumes a run folder",
+                          description="Finetune PMatch with the paper's losses on synthetic homography pairs. "
+                          "Re-running with the same folder resumes from its last.pth.")
+    f.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl)")
+    f.add_argument("--preset", default="small", help="architecture of a fresh model (default small)")
+    f.add_argument("--init", type=Path, help="pmatch-sfm checkpoint to start from")
+    f.add_argument("--steps", type=int, default=100_000)
+    f.add_argument("--batch-size", type=int, default=4)
+    f.add_argument("--lr", type=float, default=2e-4)
+    f.add_argument("--image-size", type=int, nargs=2, default=(256, 320), metavar=("H", "W"))
+    f.add_argument("--validate-every", type=int, default=1000)
+    f.add_argument("--checkpoint-every", type=int, default=200)
+    f.add_argument("--workers", type=int, default=0, help="data-loading processes")
+    f.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    f.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
+    f.set_defaults(run=_run_finetune)
+
+
+def _run_finetune(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from .training.finetune import FinetuneConfig, finetune
+    from .training.homography_pairs import HomographyConfig
+
+    config = FinetuneConfig(
+        preset=args.preset, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+        homography=dataclasses.replace(HomographyConfig(), image_size=tuple(args.image_size)),
+        validate_every=args.validate_every, checkpoint_every=args.checkpoint_every, workers=args.workers)
+    best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
+    print(f"best checkpoint: {best}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pmatch-sfm", description="PMatch dense matching for COLMAP SfM")
     parser.add_argument("--version", action="version", version=f"pmatch-sfm {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     subparsers = parser.add_subparsers(dest="command", required=True)
     _add_match(subparsers)
+    _add_train(subparsers)
     return parser
 
 

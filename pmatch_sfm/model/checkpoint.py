@@ -91,14 +91,11 @@ def read_checkpoint(path: str | Path) -> Any:
         raise ValueError(f"could not read checkpoint {path}: {error}") from error
 
 
-def write_checkpoint(path: str | Path, config: dict[str, Any], state_dict: Mapping[str, torch.Tensor],
-                     metadata: Mapping[str, Any] | None = None) -> Path:
-    """Save a checkpoint in our format; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "config": config,
-                "state_dict": dict(state_dict), "metadata": dict(metadata or {})}, path)
-    return path
+def make_checkpoint(config: dict[str, Any], state_dict: Mapping[str, torch.Tensor],
+                    metadata: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The checkpoint dictionary of our format (``torch.save`` it to write a file)."""
+    return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "config": config,
+            "state_dict": dict(state_dict), "metadata": dict(metadata or {})}
 
 
 def validate_own_checkpoint(obj: Any, source: str) -> dict[str, Any]:

@@ -20,15 +20,49 @@ from .config import GlobalMatcherConfig
 def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature: float) -> torch.Tensor:
     """Correlation volume ``(B, N0, N1)`` of tokens ``(B, N0, D)`` and ``(B, N1, D)``."""
     scale = 1.0 / (math.sqrt(tokens0.shape[-1]) * temperature)
-    return torch.einsum("bnd,bmd->bnm", tokens0, tokens1) * scale
+    return flush_tiny_gradients(torch.einsum("bnd,bmd->bnm", tokens0, tokens1) * scale)
+
+
+def _floored(logits: torch.Tensor, dim: int, depth: float) -> torch.Tensor:
+    """Logits floored at ``max - depth`` along ``dim``.
+
+    With gamma = 0.1 most terms of a softmax over correlation logits underflow into denormal
+    floats, which make every later pass over the matrix (exp, matmul, backward) 10-100x slower
+    on CPUs. A floor at depth <= 80 keeps ``exp(logit - max)`` a normal float; it changes each
+    probability by less than ``exp(-depth)``.
+    """
+    return torch.maximum(logits, logits.amax(dim=dim, keepdim=True).detach() - depth)
 
 
 def log_dual_softmax(logits: torch.Tensor) -> torch.Tensor:
     """Log of the dual-softmax matrix ``softmax_rows(C) * softmax_cols(C)``, shape ``(B, N0, N1)``.
 
-    Computed in log space for a stable binary cross-entropy in the global matching loss.
+    Computed in log space for a stable binary cross-entropy in the global matching loss; each
+    softmax has its logits floored 80 below the maximum (see :func:`_floored`).
     """
-    return F.log_softmax(logits, dim=2) + F.log_softmax(logits, dim=1)
+    return F.log_softmax(_floored(logits, 2, 80.0), dim=2) + F.log_softmax(_floored(logits, 1, 80.0), dim=1)
+
+
+class _FlushTinyGradients(torch.autograd.Function):
+    """Identity whose backward zeroes gradient entries below 1e-30 in magnitude.
+
+    The gradient of softmax-weighted sums over the correlation volume is full of denormal
+    floats; zeroing them (they are 1e8 times below anything that moves a weight) keeps the
+    backward matrix products at normal speed.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        return grad.masked_fill(grad.abs() < 1e-30, 0.0)
+
+
+def flush_tiny_gradients(x: torch.Tensor) -> torch.Tensor:
+    """``x`` unchanged; in backward, gradient entries below 1e-30 become exactly 0."""
+    return _FlushTinyGradients.apply(x) if x.requires_grad else x
 
 
 class FourierEmbedding(nn.Module):

@@ -17,10 +17,10 @@ from .checkpoint import (
     check_state_dict,
     from_official_names,
     is_official_state_dict,
+    make_checkpoint,
     read_checkpoint,
     to_official_names,
     validate_own_checkpoint,
-    write_checkpoint,
 )
 from .config import PMatchConfig, config_from_dict, config_to_dict, get_preset
 from .encoder import ResNetFPN
@@ -88,6 +88,7 @@ class PMatch(nn.Module):
     def __init__(self, config: PMatchConfig) -> None:
         super().__init__()
         self.config = config
+        self.metadata: dict[str, Any] = {}
         dim = config.model_dim
         t = config.transformer
         self.encoder = ResNetFPN(config.encoder)
@@ -116,10 +117,15 @@ class PMatch(nn.Module):
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> PMatch:
-        """Load one of our checkpoints (config + weights), strictly."""
-        ckpt = validate_own_checkpoint(read_checkpoint(path), str(path))
+        """Load one of our checkpoint files (config + weights), strictly."""
+        return cls.from_checkpoint_dict(read_checkpoint(path), str(path))
+
+    @classmethod
+    def from_checkpoint_dict(cls, checkpoint: dict[str, Any], source: str = "checkpoint") -> PMatch:
+        """Build a model from a checkpoint dictionary of our format, strictly."""
+        ckpt = validate_own_checkpoint(checkpoint, source)
         model = cls(config_from_dict(ckpt["config"]))
-        model.load_state_dict_strict(ckpt["state_dict"], str(path))
+        model.load_state_dict_strict(ckpt["state_dict"], source)
         model.metadata = dict(ckpt.get("metadata", {}))
         return model
 
@@ -150,9 +156,16 @@ class PMatch(nn.Module):
             return cls.load_official(path)
         return cls.from_checkpoint(path)
 
+    def checkpoint_dict(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+        """This model (config, weights, metadata) as a checkpoint dictionary of our format."""
+        return make_checkpoint(config_to_dict(self.config), self.state_dict(), metadata)
+
     def save_checkpoint(self, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
         """Write this model (config, weights, metadata) in pmatch-sfm's checkpoint format."""
-        return write_checkpoint(path, config_to_dict(self.config), self.state_dict(), metadata)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(self.checkpoint_dict(metadata), path)
+        return path
 
     def load_state_dict_strict(self, state: dict[str, torch.Tensor], source: str) -> None:
         """``load_state_dict(strict=True)`` with an error that lists every differing key."""

@@ -76,7 +76,7 @@ def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.T
     table = torch.cat([support.flatten(2).transpose(1, 2), support.new_zeros(b, 1, c)], dim=1)
     table = table.reshape(b * rows_per_item, c)
     first_row = (torch.arange(b, device=warp.device) * rows_per_item)[:, None]
-    queries = (source.flatten(2).transpose(1, 2) * c ** -0.5).reshape(b * h * w, c, 1)
+    queries = (source.flatten(2).transpose(1, 2) * c ** -0.5).reshape(b * h * w, c)
     side = 2 * radius + 2
     lattice = []
     for dy in range(-radius, radius + 2):
@@ -84,14 +84,21 @@ def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.T
             x, y = u0 + dx, v0 + dy
             valid = (x >= 0) & (x < ws) & (y >= 0) & (y < hs)
             index = first_row + torch.where(valid, y * ws + x, hs * ws)
-            rows = F.embedding(index.flatten(), table).unsqueeze(1)  # (B*HW, 1, C)
-            lattice.append(torch.bmm(rows, queries).view(b, h * w))
+            lattice.append(_rowwise_dot(F.embedding(index.flatten(), table), queries).view(b, h * w))
     dots = torch.stack(lattice, dim=1).view(b, side, side, h * w)
     fu, fv = fu[:, None, None], fv[:, None, None]
     top = dots[:, :-1, :-1] * (1 - fu) + dots[:, :-1, 1:] * fu
     bottom = dots[:, 1:, :-1] * (1 - fu) + dots[:, 1:, 1:] * fu
     corr = top * (1 - fv) + bottom * fv
     return corr.reshape(b, (side - 1) ** 2, h, w)
+
+
+def _rowwise_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``(P, C), (P, C) -> (P,)``. A batched matmul is fastest without autograd; with autograd,
+    multiply-and-sum has a much cheaper backward (both measured on CPU)."""
+    if torch.is_grad_enabled() and (a.requires_grad or b.requires_grad):
+        return (a * b).sum(-1)
+    return torch.bmm(a.unsqueeze(1), b.unsqueeze(2)).view(-1)
 
 
 class ConvRefiner(nn.Module):

@@ -1,0 +1,1 @@
+"""Training PMatch inside the package: data engine, losses, finetuning (pMIM to follow)."""

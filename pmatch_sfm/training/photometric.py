@@ -1,0 +1,50 @@
+"""Photometric changes between the views of a training pair (numpy, uint8 RGB in and out)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PhotometricConfig:
+    """Ranges of the random photometric change applied to each view independently.
+
+    Attributes:
+        brightness: additive offset, uniform in +-this (fraction of 255).
+        contrast: multiplicative gain, log-uniform in [1/c, c].
+        gamma: exponent, log-uniform in [1/g, g].
+        colour: per-channel gain, log-uniform in [1/k, k].
+        noise: standard deviation of Gaussian noise, uniform in [0, this] (fraction of 255).
+        blur_probability: chance of a Gaussian blur with sigma uniform in [0.3, 1.5].
+        grayscale_probability: chance of turning the view grey.
+    """
+
+    brightness: float = 0.15
+    contrast: float = 1.4
+    gamma: float = 1.4
+    colour: float = 1.15
+    noise: float = 0.03
+    blur_probability: float = 0.2
+    grayscale_probability: float = 0.1
+
+
+def _log_uniform(rng: np.random.Generator, bound: float, size: int | None = None) -> np.ndarray | float:
+    return np.exp(rng.uniform(-np.log(bound), np.log(bound), size))
+
+
+def augment(image: np.ndarray, rng: np.random.Generator, config: PhotometricConfig) -> np.ndarray:
+    """Apply one random photometric change to an ``(H, W, 3)`` uint8 RGB image."""
+    x = image.astype(np.float32) / 255.0
+    if rng.random() < config.blur_probability:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.5))
+    x = x * _log_uniform(rng, config.colour, 3).astype(np.float32)
+    mean = x.mean()
+    x = (x - mean) * _log_uniform(rng, config.contrast) + mean + rng.uniform(-config.brightness, config.brightness)
+    x = np.clip(x, 0.0, 1.0) ** _log_uniform(rng, config.gamma)
+    if rng.random() < config.grayscale_probability:
+        x = np.repeat(x.mean(axis=2, keepdims=True), 3, axis=2)
+    x = x + rng.normal(0.0, rng.uniform(0.0, config.noise), x.shape).astype(np.float32)
+    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
