@@ -62,7 +62,9 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     f.add_argument("--image-size", type=int, nargs=2, default=(256, 320), metavar=("H", "W"))
     f.add_argument("--validate-every", type=int, default=1000)
     f.add_argument("--checkpoint-every", type=int, default=200)
-    f.add_argument("--workers", type=int, default=0, help="data-loading processes")
+    f.add_argument("--scene-fraction", type=float, default=0.5,
+                   help="share of rendered 3-D scene pairs; the rest are homography pairs (default 0.5)")
+    f.add_argument("--workers", type=int, default=1, help="data-loading processes (default 1)")
     f.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     f.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
     f.set_defaults(run=_run_finetune)
@@ -77,7 +79,8 @@ def _run_finetune(args: argparse.Namespace) -> int:
     config = FinetuneConfig(
         preset=args.preset, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
         homography=dataclasses.replace(HomographyConfig(), image_size=tuple(args.image_size)),
-        validate_every=args.validate_every, checkpoint_every=args.checkpoint_every, workers=args.workers)
+        validate_every=args.validate_every, checkpoint_every=args.checkpoint_every, workers=args.workers,
+        scene_fraction=args.scene_fraction)
     best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
     print(f"best checkpoint: {best}")
     return 0

@@ -37,8 +37,9 @@ from .losses import (
     refinement_masks,
     total_loss,
 )
-from .photometric import PhotometricConfig
+from .photometric import PhotometricConfig, augment
 from .photos import load_photos, photo_files
+from .planar_scenes import sample_scene_pair
 from .supervision import DenseTruth, at_resolution, coarse_match_targets
 
 logger = logging.getLogger(__name__)
@@ -70,6 +71,7 @@ class FinetuneConfig:
     decay_fraction: float = 0.2
     grad_clip: float = 1.0
     seed: int = 0
+    scene_fraction: float = 0.5
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     losses: LossWeights = field(default_factory=LossWeights)
@@ -81,11 +83,15 @@ class FinetuneConfig:
     workers: int = 0
 
 
-class HomographyPairs(Dataset):
-    """Pair ``i`` is drawn from seed ``(seed, i)``: any index, any order, same pair."""
+class SyntheticPairs(Dataset):
+    """Homography pairs and rendered-scene pairs mixed by ``scene_fraction``.
+
+    Pair ``i`` is drawn from seed ``(seed, i)``: any index, any order, same pair.
+    """
 
     def __init__(self, split: str, config: FinetuneConfig, photometric: bool = True) -> None:
         self.photos = load_photos(photo_files(split))
+        self.textures = load_photos(photo_files(split), max_side=640)
         self.config = config
         self.photometric = config.photometric if photometric else None
 
@@ -94,6 +100,13 @@ class HomographyPairs(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.config.seed, index])
+        if rng.random() < self.config.scene_fraction:
+            pair = sample_scene_pair(self.textures, rng, self.config.homography.image_size)
+            if self.photometric is not None:
+                for key in ("image0", "image1"):
+                    view = (pair[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                    pair[key] = torch.from_numpy(augment(view, rng, self.photometric)).permute(2, 0, 1).float() / 255
+            return pair
         photo = self.photos[int(rng.integers(len(self.photos)))]
         return sample_pair(photo, rng, self.config.homography, self.photometric)
 
@@ -179,10 +192,11 @@ def _config_dict(config: FinetuneConfig) -> dict[str, Any]:
 
 def _check_resume(stored: dict[str, Any], config: FinetuneConfig) -> None:
     current = _config_dict(config)
-    differing = sorted(k for k in set(stored) | set(current) if k != "steps" and stored.get(k) != current.get(k))
+    free = {"steps", "workers", "checkpoint_every", "log_every", "validate_every"}
+    differing = sorted(k for k in set(stored) | set(current) if k not in free and stored.get(k) != current.get(k))
     if differing:
-        raise ValueError(f"the run folder holds a run with different settings {differing}; "
-                         "use a new folder or the same settings (only --steps may change)")
+        raise ValueError(f"the run folder holds a run with different settings {differing}; use a new folder "
+                         f"or the same settings (only {sorted(free)} may change)")
 
 
 def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,
@@ -209,9 +223,9 @@ def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     if state is not None:
         optimizer.load_state_dict(state["optimizer"])
-    val_set = HomographyPairs("val", dataclasses.replace(config, seed=config.seed + 1), photometric=False)
+    val_set = SyntheticPairs("val", dataclasses.replace(config, seed=config.seed + 1), photometric=False)
     val_pairs = [val_set[i] for i in range(config.val_pairs)]
-    loader = DataLoader(HomographyPairs("train", config), batch_size=config.batch_size,
+    loader = DataLoader(SyntheticPairs("train", config), batch_size=config.batch_size,
                         sampler=range(start * config.batch_size, config.steps * config.batch_size),
                         num_workers=config.workers, persistent_workers=config.workers > 0)
     generator = torch.Generator(device=device)

@@ -1,0 +1,53 @@
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from pmatch_sfm import PMatch
+from pmatch_sfm.training import finetune as ft
+from pmatch_sfm.training.homography_pairs import HomographyConfig
+from tests.conftest import textured_image
+
+
+@pytest.fixture
+def synthetic_photos(monkeypatch):
+    monkeypatch.setattr(ft, "photo_files", lambda split: [split])
+    monkeypatch.setattr(ft, "load_photos", lambda files, max_side=1280: [textured_image(200, 260, seed=s)
+                                                                         for s in range(3)])
+
+
+def tiny_config(**changes) -> ft.FinetuneConfig:
+    config = ft.FinetuneConfig(steps=3, batch_size=2, warmup_steps=1, homography=HomographyConfig(image_size=(32, 48)),
+                               checkpoint_every=1, log_every=1, validate_every=2, val_pairs=2)
+    return dataclasses.replace(config, **changes)
+
+
+def test_finetune_trains_validates_checkpoints_and_resumes(tmp_path, synthetic_photos):
+    best = ft.finetune(tmp_path, tiny_config(), device="cpu")
+    model = PMatch.from_pretrained(best)
+    assert model.metadata["step"] in (2, 3) and "pck@3" in model.metadata["validation"]
+    records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "total" in r] == [1, 2, 3]
+    assert all(torch.isfinite(torch.tensor(r["total"])) for r in records if "total" in r)
+    before = torch.load(tmp_path / "last.pth", weights_only=True)["step"]
+    ft.finetune(tmp_path, tiny_config(steps=4), device="cpu")
+    assert before == 3 and torch.load(tmp_path / "last.pth", weights_only=True)["step"] == 4
+    records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "total" in r] == [1, 2, 3, 4]
+    with pytest.raises(ValueError, match="lr"):
+        ft.finetune(tmp_path, tiny_config(steps=5, lr=1.0), device="cpu")
+
+
+def test_batches_are_a_function_of_the_step(synthetic_photos):
+    data = ft.SyntheticPairs("train", tiny_config(scene_fraction=0.5))
+    first, again = data[7], data[7]
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    assert not torch.equal(data[8]["image0"], first["image0"])
+
+
+def test_learning_rate_schedule():
+    config = ft.FinetuneConfig(steps=1000, lr=1.0, warmup_steps=100, decay_fraction=0.2)
+    assert ft.learning_rate(0, config) == pytest.approx(0.01)
+    assert ft.learning_rate(500, config) == 1.0
+    assert ft.learning_rate(999, config) == pytest.approx(0.1, abs=0.01)
