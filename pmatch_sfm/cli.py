@@ -47,42 +47,84 @@ def _run_match(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_train(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("train", help="train PMatch (finetuning with the paper's losses)")
-    stages = p.add_subparsers(dest="stage", required=True)
-    f = stages.add_parser("finetune", help="finetune on synthetic pairs; resumes a run folder",
-                          description="Finetune PMatch with the paper's losses on synthetic homography pairs. "
-                          "Re-running with the same folder resumes from its last.pth.")
-    f.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl)")
-    f.add_argument("--preset", default="small", help="architecture of a fresh model (default small)")
-    f.add_argument("--init", type=Path, help="pmatch-sfm checkpoint to start from")
-    f.add_argument("--steps", type=int, default=100_000)
-    f.add_argument("--batch-size", type=int, default=4)
-    f.add_argument("--lr", type=float, default=2e-4)
-    f.add_argument("--image-size", type=int, nargs=2, default=(256, 320), metavar=("H", "W"))
-    f.add_argument("--validate-every", type=int, default=1000)
-    f.add_argument("--checkpoint-every", type=int, default=200)
-    f.add_argument("--scene-fraction", type=float, default=0.5,
+def _add_schedule_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
+    p.add_argument("--preset", default="small", help="architecture of a fresh model (default small)")
+    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="training resolution")
+    p.add_argument("--scene-fraction", type=float, default=0.5,
                    help="share of rendered 3-D scene pairs; the rest are homography pairs (default 0.5)")
-    f.add_argument("--workers", type=int, default=1, help="data-loading processes (default 1)")
-    f.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
-    f.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
+    p.add_argument("--validate-every", type=int, default=1000)
+    p.add_argument("--checkpoint-every", type=int, default=200)
+    p.add_argument("--workers", type=int, default=1, help="data-loading processes (default 1)")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
+
+
+def _schedule_settings(args: argparse.Namespace, default_size: tuple[int, int]) -> dict:
+    import dataclasses
+
+    from .training.homography_pairs import HomographyConfig
+
+    size = tuple(args.image_size) if args.image_size else default_size
+    return {"preset": args.preset, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
+            "homography": dataclasses.replace(HomographyConfig(), image_size=size),
+            "scene_fraction": args.scene_fraction, "validate_every": args.validate_every,
+            "checkpoint_every": args.checkpoint_every, "workers": args.workers}
+
+
+def _add_train(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train PMatch: pMIM pretraining, transfer, finetuning")
+    stages = p.add_subparsers(dest="stage", required=True)
+    f = stages.add_parser("finetune", help="finetune with the paper's losses on synthetic pairs",
+                          description="Finetune PMatch with the paper's losses on synthetic homography and "
+                          "rendered-scene pairs. Re-running with the same folder resumes from its last.pth.")
+    _add_schedule_arguments(f)
+    f.add_argument("--init", type=Path, help="pmatch-sfm checkpoint to start from (e.g. from `train transfer`)")
     f.set_defaults(run=_run_finetune)
+    pre = stages.add_parser("pretrain", help="paired masked image modelling (pMIM)",
+                            description="pMIM pretraining on synthetic pairs (their ground truth is unused). "
+                            "Re-running with the same folder resumes.")
+    _add_schedule_arguments(pre)
+    pre.set_defaults(run=_run_pretrain)
+    t = stages.add_parser("transfer", help="initialise a matcher from a pMIM checkpoint",
+                          description="Write a matcher checkpoint initialised from a pMIM best.pth/last.pth.")
+    t.add_argument("pmim", type=Path, help="pMIM checkpoint")
+    t.add_argument("-o", "--output", type=Path, required=True, help="matcher checkpoint to write")
+    t.add_argument("--encoder-only", action="store_true",
+                   help="transfer encoder and transformers only (not the stride-8/4 refiners)")
+    t.set_defaults(run=_run_transfer)
 
 
 def _run_finetune(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from .training.finetune import FinetuneConfig, finetune
-    from .training.homography_pairs import HomographyConfig
 
-    config = FinetuneConfig(
-        preset=args.preset, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-        homography=dataclasses.replace(HomographyConfig(), image_size=tuple(args.image_size)),
-        validate_every=args.validate_every, checkpoint_every=args.checkpoint_every, workers=args.workers,
-        scene_fraction=args.scene_fraction)
+    config = FinetuneConfig(**_schedule_settings(args, (256, 320)))
     best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
     print(f"best checkpoint: {best}")
+    return 0
+
+
+def _run_pretrain(args: argparse.Namespace) -> int:
+    from .training.pmim import PretrainConfig, pretrain
+
+    config = PretrainConfig(**_schedule_settings(args, (192, 256)))
+    best = pretrain(args.run_dir, config, device=args.device, max_minutes=args.max_minutes)
+    print(f"best checkpoint: {best}")
+    return 0
+
+
+def _run_transfer(args: argparse.Namespace) -> int:
+    from .model.checkpoint import read_checkpoint
+    from .training.pmim import load_pmim, transfer_to_matcher
+
+    state = read_checkpoint(args.pmim)
+    matcher = transfer_to_matcher(load_pmim(state.get("model", state)), include_refiners=not args.encoder_only)
+    matcher.save_checkpoint(args.output, metadata={"transferred_from": str(args.pmim),
+                                                   "include_refiners": not args.encoder_only})
+    print(f"matcher initialised from {args.pmim} -> {args.output}")
     return 0
 
 

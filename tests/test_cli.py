@@ -55,3 +55,21 @@ def test_match_command_scores_against_a_homography(small_model, pair_files, tmp_
     code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
                  "--weights", str(weights), "--homography", str(homography)])
     assert code == 2 and "3 x 3" in capsys.readouterr().err
+
+
+def test_train_transfer_writes_a_loadable_matcher(tmp_path, capsys):
+    import torch
+
+    from pmatch_sfm import PMatch
+    from pmatch_sfm.model.config import config_to_dict, get_preset
+    from pmatch_sfm.training.pmim import PMIMNet
+
+    model = PMIMNet(get_preset("small"))
+    state = {"config": config_to_dict(model.config), "state_dict": model.state_dict()}
+    torch.save(state, tmp_path / "pmim.pth")
+    assert main(["train", "transfer", str(tmp_path / "pmim.pth"), "-o", str(tmp_path / "m.pth")]) == 0
+    matcher = PMatch.from_pretrained(tmp_path / "m.pth")
+    assert matcher.metadata["include_refiners"] is True
+    torch.save({"weights": 1}, tmp_path / "bad.pth")
+    assert main(["train", "transfer", str(tmp_path / "bad.pth"), "-o", str(tmp_path / "m2.pth")]) == 2
+    assert "not a pMIM checkpoint" in capsys.readouterr().err

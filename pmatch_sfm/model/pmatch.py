@@ -78,6 +78,26 @@ def _split_direction(d: DenseDirection) -> tuple[DenseDirection, DenseDirection]
     return DenseDirection(w0, c0), DenseDirection(w1, c1)
 
 
+def attend_and_stack(pmim_transformer: FeatureTransformer, matching_transformer: FeatureTransformer,
+                     pyramid0: dict[int, torch.Tensor], pyramid1: dict[int, torch.Tensor]
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """T then L on the stride-8 features of two pyramids, with sine positional encoding.
+
+    Replaces each ``pyramid[8]`` ``(B, D, h, w)`` (in place) by the coarse feature
+    concat[attention output, FPN feature] ``(B, 2D, h, w)`` and returns the attention tokens
+    ``(B, h*w, D)`` of both images.
+    """
+    def tokens(x: torch.Tensor) -> torch.Tensor:
+        pos = sine_positional_encoding(x.shape[1], *x.shape[-2:], device=x.device, dtype=x.dtype)
+        return (x + pos).flatten(2).transpose(1, 2)
+
+    t0, t1 = matching_transformer(*pmim_transformer(tokens(pyramid0[8]), tokens(pyramid1[8])))
+    for pyramid, t in ((pyramid0, t0), (pyramid1, t1)):
+        h, w = pyramid[8].shape[-2:]
+        pyramid[8] = torch.cat([t.transpose(1, 2).reshape(t.shape[0], -1, h, w), pyramid[8]], dim=1)
+    return t0, t1
+
+
 class PMatch(nn.Module):
     """PMatch (Zhu & Liu, CVPR 2023) built from a :class:`PMatchConfig`.
 
@@ -200,14 +220,6 @@ class PMatch(nn.Module):
         pyramid[1] = normalised
         return pyramid
 
-    def attend(self, coarse0: torch.Tensor, coarse1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """T then L on stride-8 features ``(B, D, h, w)``; returns tokens ``(B, h*w, D)``."""
-        def tokens(x: torch.Tensor) -> torch.Tensor:
-            pos = sine_positional_encoding(x.shape[1], *x.shape[-2:], device=x.device, dtype=x.dtype)
-            return (x + pos).flatten(2).transpose(1, 2)
-        t0, t1 = self.pmim_transformer(tokens(coarse0), tokens(coarse1))
-        return self.matching_transformer(t0, t1)
-
     def refine_step(self, scale: int, source: torch.Tensor, support: torch.Tensor, warp: torch.Tensor,
                     certainty: torch.Tensor, support_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
         """One refiner update at ``scale``: ``warp += s * d / (4 * (W, H))``, certainty logits add.
@@ -260,10 +272,7 @@ class PMatch(nn.Module):
             pyramid0, pyramid1 = _halves(self.encode(torch.cat([image0, image1])))
         else:
             pyramid0, pyramid1 = self.encode(image0), self.encode(image1)
-        t0, t1 = self.attend(pyramid0[8], pyramid1[8])
-        for pyramid, t in ((pyramid0, t0), (pyramid1, t1)):
-            h, w = pyramid[8].shape[-2:]
-            pyramid[8] = torch.cat([t.transpose(1, 2).reshape(t.shape[0], -1, h, w), pyramid[8]], dim=1)
+        t0, t1 = attend_and_stack(self.pmim_transformer, self.matching_transformer, pyramid0, pyramid1)
         similarity = similarity_logits(t0, t1, self.config.global_matcher.temperature)
         emb01, emb10 = self.global_matcher.embeddings(
             similarity, tuple(pyramid0[8].shape[-2:]), tuple(pyramid1[8].shape[-2:]), symmetric)

@@ -33,9 +33,9 @@ class DepthwiseBlock(nn.Sequential):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.training:
-            return super().forward(x)
         conv, norm, _, pointwise = self
+        if self.training or not isinstance(norm, nn.BatchNorm2d):  # pMIM swaps in per-view norms
+            return super().forward(x)
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         weight = conv.weight * scale.view(-1, 1, 1, 1)
         bias = (conv.bias - norm.running_mean) * scale + norm.bias
@@ -140,3 +140,24 @@ class ConvRefiner(nn.Module):
             parts.append(local_correlation(source, support, warp, self.corr_radius))
         out = self.out_conv(self.hidden_blocks(self.block1(torch.cat(parts, dim=1))))
         return out[:, :1], out[:, 1:]
+
+
+class PretextRefiner(nn.Module):
+    """R' of pMIM: the depth-wise stack of a :class:`ConvRefiner` on one view's feature alone.
+
+    ``feature (B, C, H, W) -> (B, 3, H, W)`` residual RGB. Its blocks are the sub-graph of
+    ``ConvRefiner`` that reads the source-feature channels, which is what makes the paper's
+    weight transfer (duplicating the kernels for the warped support feature) possible.
+    """
+
+    def __init__(self, in_dim: int, hidden_multiplier: int, hidden_blocks: int, kernel_size: int) -> None:
+        super().__init__()
+        hidden_dim = in_dim * hidden_multiplier
+        self.block1 = DepthwiseBlock(in_dim, hidden_dim, kernel_size)
+        self.hidden_blocks = nn.Sequential(
+            *(DepthwiseBlock(hidden_dim, hidden_dim, kernel_size) for _ in range(hidden_blocks))
+        )
+        self.out_conv = nn.Conv2d(hidden_dim, 3, 1)
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        return self.out_conv(self.hidden_blocks(self.block1(feature)))

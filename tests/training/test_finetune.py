@@ -7,6 +7,7 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.training import finetune as ft
 from pmatch_sfm.training.homography_pairs import HomographyConfig
+from pmatch_sfm.training.loop import Schedule, learning_rate
 from tests.conftest import textured_image
 
 
@@ -40,14 +41,14 @@ def test_finetune_trains_validates_checkpoints_and_resumes(tmp_path, synthetic_p
 
 
 def test_batches_are_a_function_of_the_step(synthetic_photos):
-    data = ft.SyntheticPairs("train", tiny_config(scene_fraction=0.5))
+    data = ft.SyntheticPairs.for_training(tiny_config(scene_fraction=0.5))
     first, again = data[7], data[7]
     assert all(torch.equal(first[k], again[k]) for k in first)
     assert not torch.equal(data[8]["image0"], first["image0"])
 
 
 def test_learning_rate_schedule():
-    config = ft.FinetuneConfig(steps=1000, lr=1.0, warmup_steps=100, decay_fraction=0.2)
-    assert ft.learning_rate(0, config) == pytest.approx(0.01)
-    assert ft.learning_rate(500, config) == 1.0
-    assert ft.learning_rate(999, config) == pytest.approx(0.1, abs=0.01)
+    config = Schedule(steps=1000, lr=1.0, warmup_steps=100, decay_fraction=0.2)
+    assert learning_rate(0, config) == pytest.approx(0.01)
+    assert learning_rate(500, config) == 1.0
+    assert learning_rate(999, config) == pytest.approx(0.1, abs=0.01)

@@ -1,0 +1,181 @@
+"""The optimisation loop shared by pMIM pretraining and finetuning: resumable, logged, validated.
+
+A run lives in one folder::
+
+    last.pth     task state (model), optimizer and step: resumed automatically
+    best.pth     the best model so far by the task's validation score
+    log.jsonl    one JSON object per logged step (losses, learning rate, speed) or validation
+
+The batch of step ``k`` holds dataset items ``k * B ... (k + 1) * B - 1``; datasets draw item
+``i`` from seed ``(seed, i)``, so a resumed run sees exactly the data an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
+from ..model.checkpoint import read_checkpoint
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Optimisation settings common to every training stage.
+
+    Attributes:
+        steps: total optimisation steps of the run.
+        batch_size: pairs per step.
+        lr, warmup_steps: Adam learning rate, linearly warmed up; it decays linearly to 10% over
+            the last ``decay_fraction`` of the run.
+        grad_clip: maximum gradient norm.
+        seed: seed of the data and of the loss sampling.
+        checkpoint_every, log_every, validate_every: in steps.
+        val_pairs: number of fixed validation pairs.
+        workers: data-loading processes (0: in the training process).
+    """
+
+    steps: int = 100_000
+    batch_size: int = 4
+    lr: float = 2e-4
+    warmup_steps: int = 500
+    decay_fraction: float = 0.2
+    grad_clip: float = 1.0
+    seed: int = 0
+    checkpoint_every: int = 200
+    log_every: int = 20
+    validate_every: int = 1000
+    val_pairs: int = 24
+    workers: int = 0
+
+
+# Settings that may change when a run is resumed: they do not change what is learned.
+RESUMABLE_CHANGES = frozenset({"steps", "workers", "checkpoint_every", "log_every", "validate_every"})
+
+
+class Task(Protocol):
+    """What a training stage supplies to :func:`train`."""
+
+    dataset: Dataset
+
+    def build(self, state: dict[str, Any] | None) -> nn.Module:
+        """A fresh model (``state`` is ``None``) or the model saved by :meth:`state`."""
+
+    def state(self, model: nn.Module) -> dict[str, Any]:
+        """Everything needed to rebuild the model with :meth:`build`."""
+
+    def loss(self, model: nn.Module, batch: dict[str, torch.Tensor], step: int,
+             generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training loss of a batch and the numbers to log."""
+
+    def validate(self, model: nn.Module) -> dict[str, float]:
+        """Validation metrics."""
+
+    def score(self, metrics: dict[str, float]) -> float:
+        """Higher is better: selects ``best.pth``."""
+
+    def save_best(self, model: nn.Module, path: Path, metadata: dict[str, Any]) -> None:
+        """Write the best model (in the format users load)."""
+
+
+def learning_rate(step: int, schedule: Schedule) -> float:
+    """Linear warm-up, constant, then linear decay to 10% over the last ``decay_fraction``."""
+    if step < schedule.warmup_steps:
+        return schedule.lr * (step + 1) / schedule.warmup_steps
+    decay_start = schedule.steps * (1 - schedule.decay_fraction)
+    if step < decay_start:
+        return schedule.lr
+    progress = (step - decay_start) / max(schedule.steps - decay_start, 1)
+    return schedule.lr * (1 - 0.9 * min(progress, 1.0))
+
+
+def config_dict(config: Any) -> dict[str, Any]:
+    """A dataclass config as plain JSON data."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def _check_resume(stored: dict[str, Any], config: Any) -> None:
+    current = config_dict(config)
+    differing = sorted(k for k in set(stored) | set(current)
+                       if k not in RESUMABLE_CHANGES and stored.get(k) != current.get(k))
+    if differing:
+        raise ValueError(f"the run folder holds a run with different settings {differing}; use a new folder "
+                         f"or the same settings (only {sorted(RESUMABLE_CHANGES)} may change)")
+
+
+def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: float | None = None) -> Path:
+    """Run (or resume) the optimisation of ``task`` in ``run_dir``; returns ``best.pth``.
+
+    ``config`` is the stage's full config (a :class:`Schedule` subclass), stored with the run so
+    that resuming with different settings is refused.
+    """
+    schedule: Schedule = config
+    run_dir.mkdir(parents=True, exist_ok=True)
+    last, best = run_dir / "last.pth", run_dir / "best.pth"
+    saved = read_checkpoint(last) if last.is_file() else None
+    if saved is not None:
+        _check_resume(saved["train_config"], config)
+    model = task.build(saved["model"] if saved else None).to(device).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=schedule.lr)
+    start, best_score = 0, -math.inf
+    if saved is not None:
+        optimizer.load_state_dict(saved["optimizer"])
+        start, best_score = saved["step"], saved["best_score"]
+    loader = DataLoader(task.dataset, batch_size=schedule.batch_size,
+                        sampler=range(start * schedule.batch_size, schedule.steps * schedule.batch_size),
+                        num_workers=schedule.workers, persistent_workers=schedule.workers > 0)
+    generator = torch.Generator(device=device)
+    began = window = time.perf_counter()
+
+    def save(step: int) -> None:
+        torch.save({"model": task.state(model), "optimizer": optimizer.state_dict(), "step": step,
+                    "best_score": best_score, "train_config": config_dict(config)}, last)
+
+    with (run_dir / "log.jsonl").open("a") as log:
+        def record(entry: dict[str, Any]) -> None:
+            log.write(json.dumps(entry) + "\n")
+            log.flush()
+
+        for step, batch in enumerate(loader, start=start):
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(step, schedule)
+            generator.manual_seed(schedule.seed * 1_000_003 + step)
+            loss, logs = task.loss(model, batch, step, generator)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
+            optimizer.step()
+            done = step + 1
+            if done % schedule.log_every == 0:
+                seconds = (time.perf_counter() - window) / schedule.log_every
+                window = time.perf_counter()
+                record({"step": done, "lr": learning_rate(step, schedule), "grad_norm": float(grad_norm),
+                        "seconds_per_step": seconds, **logs})
+                logger.info("step %d loss %.4f (%.2f s/step)", done, logs["total"], seconds)
+            if done % schedule.validate_every == 0 or done == schedule.steps:
+                metrics = task.validate(model)
+                record({"step": done, "validation": metrics})
+                logger.info("step %d validation %s", done, metrics)
+                if task.score(metrics) > best_score:
+                    best_score = task.score(metrics)
+                    task.save_best(model, best, {"step": done, "validation": metrics,
+                                                 "train_config": config_dict(config)})
+            out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
+            if done % schedule.checkpoint_every == 0 or done == schedule.steps or out_of_time:
+                save(done)
+            if out_of_time:
+                logger.info("stopping at step %d after %.0f minutes", done, max_minutes)
+                break
+    return best
