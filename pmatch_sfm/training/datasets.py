@@ -1,0 +1,321 @@
+"""Readers for real datasets: MegaDepth and ScanNet (LoFTR/DKM layouts) and a user's COLMAP model.
+
+Every reader returns training pairs in the layout of the synthetic data engine (``image0``,
+``image1``, ``warp0to1``, ``warp1to0``, ``valid0``, ``valid1``, ``plane0``, ``plane1``) at one
+fixed ``size``: images are scaled to cover it and centre-cropped (never stretched) and the
+intrinsics follow. Dense ground truth comes from depth maps (a pixel is valid when its depth,
+moved into the other view, agrees with the depth there within 5%); real data carries no plane
+labels, so every pixel gets its own plane id and the homography loss sees no co-planar pairs.
+
+Conventions: ``T_0to1`` maps view-0 camera coordinates to view-1's (4x4); pixel coordinates have
+the top-left pixel centre at (0.5, 0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..coordinates import pixels_to_normalized
+from ..images import load_image
+
+
+def warp_from_depth(depth0: np.ndarray, depth1: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray,
+                    tolerance: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """View-1 pixels ``(H0, W0, 2)`` of view 0's pixel centres and their validity ``(H0, W0)``.
+
+    Depth 0 (or non-finite) marks missing depth. Valid: depth in both views, in front of view 1,
+    inside it, and ``|depth1(x1) - z1| < tolerance * z1`` (nearest sample).
+    """
+    h0, w0 = depth0.shape
+    h1, w1 = depth1.shape
+    xs, ys = np.meshgrid(np.arange(w0) + 0.5, np.arange(h0) + 0.5)
+    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(K0).T
+    points = rays * depth0[..., None]
+    cam1 = points @ T_0to1[:3, :3].T + T_0to1[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pixels = (cam1 @ K1.T)[..., :2] / cam1[..., 2:3]
+    z1 = cam1[..., 2]
+    ok = np.isfinite(depth0) & (depth0 > 0) & np.isfinite(pixels).all(-1) & (z1 > 0)
+    ok &= (pixels[..., 0] >= 0) & (pixels[..., 0] < w1) & (pixels[..., 1] >= 0) & (pixels[..., 1] < h1)
+    col = np.clip(np.nan_to_num(pixels[..., 0]).astype(np.int64), 0, w1 - 1)
+    row = np.clip(np.nan_to_num(pixels[..., 1]).astype(np.int64), 0, h1 - 1)
+    sampled = depth1[row, col]
+    with np.errstate(invalid="ignore"):
+        ok &= (sampled > 0) & (np.abs(sampled - z1) < tolerance * z1)
+    return np.nan_to_num(pixels), ok
+
+
+@dataclass(frozen=True)
+class View:
+    """One image with depth and camera, already at the training size.
+
+    ``to_view`` (3x3) maps homogeneous pixels of the original image to this view's pixels.
+    """
+
+    image: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float, 0 = missing
+    K: np.ndarray  # 3x3
+    to_view: np.ndarray
+
+
+def cover_and_crop(image: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> View:
+    """Scale ``image`` (and ``depth``, nearest) to cover ``size``, centre-crop, adjust ``K``."""
+    h, w = size
+    old_h, old_w = image.shape[:2]
+    scale = max(w / old_w, h / old_h)
+    new_w, new_h = max(w, round(old_w * scale)), max(h, round(old_h * scale))
+    image = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    depth = cv2.resize(depth.astype(np.float32), (new_w, new_h), interpolation=cv2.INTER_NEAREST)
+    x0, y0 = (new_w - w) // 2, (new_h - h) // 2
+    # Pixel coordinates (edge-based, COLMAP convention) scale exactly by new/old size per axis.
+    to_view = np.array([[new_w / old_w, 0, -x0], [0, new_h / old_h, -y0], [0, 0, 1.0]])
+    return View(image[y0:y0 + h, x0:x0 + w], depth[y0:y0 + h, x0:x0 + w], to_view @ K, to_view)
+
+
+def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch.Tensor]:
+    """The training dict of two views with known relative pose."""
+    size = view0.image.shape[:2]
+    pix01, valid0 = warp_from_depth(view0.depth, view1.depth, view0.K, view1.K, T_0to1)
+    pix10, valid1 = warp_from_depth(view1.depth, view0.depth, view1.K, view0.K, np.linalg.inv(T_0to1))
+
+    def image(v: View) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(v.image)).permute(2, 0, 1).float() / 255.0
+
+    unique_planes = torch.arange(size[0] * size[1]).view(size)
+    return {"image0": image(view0), "image1": image(view1),
+            "warp0to1": pixels_to_normalized(torch.from_numpy(pix01), size).float(),
+            "warp1to0": pixels_to_normalized(torch.from_numpy(pix10), size).float(),
+            "valid0": torch.from_numpy(valid0), "valid1": torch.from_numpy(valid1),
+            "plane0": unique_planes, "plane1": unique_planes.clone()}
+
+
+# ---------------------------------------------------------------------------------- MegaDepth
+class MegaDepthPairs(Dataset):
+    """MegaDepth pairs from LoFTR (``.npz`` with ``pair_infos``) or DKM (``.npy`` dict with
+    ``pairs``/``overlaps``) scene-info files.
+
+    Args:
+        root: dataset root the scene info's ``image_paths`` and ``depth_paths`` are relative to.
+        scene_infos: one or more scene-info files.
+        size: training ``(H, W)``.
+        overlap: keep pairs whose overlap score lies in this open interval.
+    Poses are world-to-camera 4x4 matrices; depth files are HDF5 with a ``depth`` dataset.
+    """
+
+    def __init__(self, root: Path, scene_infos: list[Path], size: tuple[int, int],
+                 overlap: tuple[float, float] = (0.1, 0.7)) -> None:
+        self.root, self.size = Path(root), size
+        self.scenes, self.pairs = [], []
+        for path in scene_infos:
+            info = _read_scene_info(Path(path))
+            scene = len(self.scenes)
+            self.scenes.append(info)
+            for (i, j), score in info["pairs"]:
+                if overlap[0] < score < overlap[1]:
+                    self.pairs.append((scene, int(i), int(j)))
+        if not self.pairs:
+            raise ValueError(f"no MegaDepth pairs with overlap in {overlap} in {len(scene_infos)} scene info file(s)")
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def _view(self, info: dict, index: int) -> View:
+        image = load_image(self.root / str(info["image_paths"][index]))
+        with h5py.File(self.root / str(info["depth_paths"][index]), "r") as f:
+            depth = np.asarray(f["depth"], dtype=np.float32)
+        if depth.shape != image.shape[:2]:
+            depth = cv2.resize(depth, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+        return cover_and_crop(image, depth, np.asarray(info["intrinsics"][index], float), self.size)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        scene, i, j = self.pairs[k]
+        info = self.scenes[scene]
+        poses = info["poses"]
+        T_0to1 = np.asarray(poses[j], float) @ np.linalg.inv(np.asarray(poses[i], float))
+        return pair_sample(self._view(info, i), self._view(info, j), T_0to1)
+
+
+def _read_scene_info(path: Path) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"scene info not found: {path}")
+    if path.suffix == ".npz":
+        data = np.load(path, allow_pickle=True)
+        pairs = [((int(p[0][0]), int(p[0][1])), float(p[1])) for p in data["pair_infos"]]
+    elif path.suffix == ".npy":
+        data = np.load(path, allow_pickle=True).item()
+        pairs = [((int(a), int(b)), float(o)) for (a, b), o in zip(data["pairs"], data["overlaps"], strict=True)]
+    else:
+        raise ValueError(f"{path}: expected a LoFTR .npz or DKM .npy scene info file")
+    missing = [k for k in ("image_paths", "depth_paths", "intrinsics", "poses") if k not in data]
+    if missing:
+        raise ValueError(f"{path} lacks {missing}")
+    return {"image_paths": data["image_paths"], "depth_paths": data["depth_paths"],
+            "intrinsics": data["intrinsics"], "poses": data["poses"], "pairs": pairs}
+
+
+# ----------------------------------------------------------------------------------- ScanNet
+class ScanNetPairs(Dataset):
+    """ScanNet pairs in the LoFTR layout.
+
+    Args:
+        root: folder with ``scene{XXXX}_{YY}/color/{frame}.jpg``, ``depth/{frame}.png`` (uint16,
+            millimetres) and ``pose/{frame}.txt`` (camera-to-world 4x4).
+        index: LoFTR scene-data ``.npz`` whose ``name`` rows are ``(scene, sub, frame0, frame1)``.
+        intrinsics: ``.npz`` mapping ``scene{XXXX}_{YY}`` to the 3x3 colour intrinsics of the
+            stored colour images.
+        size: training ``(H, W)``.
+    """
+
+    def __init__(self, root: Path, index: Path, intrinsics: Path, size: tuple[int, int]) -> None:
+        self.root, self.size = Path(root), size
+        for path in (index, intrinsics):
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"ScanNet index file not found: {path}")
+        self.names = np.load(index)["name"]
+        self.intrinsics = dict(np.load(intrinsics))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def _view(self, scene: str, frame: int) -> tuple[View, np.ndarray]:
+        folder = self.root / scene
+        image = load_image(folder / "color" / f"{frame}.jpg")
+        depth_raw = cv2.imread(str(folder / "depth" / f"{frame}.png"), cv2.IMREAD_UNCHANGED)
+        if depth_raw is None:
+            raise FileNotFoundError(f"depth not found or unreadable: {folder / 'depth' / f'{frame}.png'}")
+        depth = depth_raw.astype(np.float32) / 1000.0
+        K = np.asarray(self.intrinsics[scene], float).copy()
+        if depth.shape != image.shape[:2]:  # intrinsics refer to the colour image: scale it to the depth map
+            sy, sx = depth.shape[0] / image.shape[0], depth.shape[1] / image.shape[1]
+            image = cv2.resize(image, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_AREA)
+            K = np.diag([sx, sy, 1.0]) @ K
+        cam_to_world = np.loadtxt(folder / "pose" / f"{frame}.txt")
+        return cover_and_crop(image, depth, K, self.size), cam_to_world
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        scene_id, sub, f0, f1 = (int(v) for v in self.names[k])
+        scene = f"scene{scene_id:04d}_{sub:02d}"
+        (view0, pose0), (view1, pose1) = self._view(scene, f0), self._view(scene, f1)
+        return pair_sample(view0, view1, np.linalg.inv(pose1) @ pose0)
+
+
+# ------------------------------------------------------------------------------- COLMAP model
+def read_colmap_array(path: Path) -> np.ndarray:
+    """A COLMAP dense array file (``stereo/depth_maps/*.bin``): ``(H, W)`` or ``(H, W, C)`` float32."""
+    with open(path, "rb") as f:
+        header = b""
+        while header.count(b"&") < 3:
+            char = f.read(1)
+            if not char:
+                raise ValueError(f"{path} is not a COLMAP array file (no 'W&H&C&' header)")
+            header += char
+        width, height, channels = (int(v) for v in header.split(b"&")[:3])
+        data = np.fromfile(f, dtype=np.float32)
+    if data.size != width * height * channels:
+        raise ValueError(f"{path}: header says {width}x{height}x{channels}, file holds {data.size} values")
+    return np.transpose(data.reshape((width, height, channels), order="F"), (1, 0, 2)).squeeze()
+
+
+def write_colmap_array(path: Path, array: np.ndarray) -> None:
+    """Write an ``(H, W)`` or ``(H, W, C)`` array in COLMAP's dense array format."""
+    array = np.asarray(array, np.float32)
+    array3 = array[..., None] if array.ndim == 2 else array
+    height, width, channels = array3.shape
+    with open(path, "wb") as f:
+        f.write(f"{width}&{height}&{channels}&".encode())
+        np.transpose(array3, (1, 0, 2)).reshape(-1, order="F").tofile(f)
+
+
+class ColmapPairs(Dataset):
+    """Pairs from a COLMAP model: a user's own scene for finetuning.
+
+    Pairs are the registered images sharing at least ``min_shared`` 3-D points, at most
+    ``max_pairs_per_image`` best partners per image. Supervision is dense where ``depth_dir``
+    holds COLMAP depth maps (``{name}.geometric.bin``), otherwise at the model's track
+    observations only (a valid pixel per shared 3-D point). The model should be undistorted
+    (PINHOLE-like cameras): lens distortion is ignored.
+    """
+
+    def __init__(self, model_dir: Path, image_dir: Path, size: tuple[int, int], depth_dir: Path | None = None,
+                 min_shared: int = 30, max_pairs_per_image: int = 5) -> None:
+        import pycolmap  # after cv2 (imported above): the other order breaks cv2's PNG writer
+
+        if not Path(model_dir).is_dir():
+            raise FileNotFoundError(f"COLMAP model folder not found: {model_dir}")
+        self.model = pycolmap.Reconstruction(str(model_dir))
+        self.image_dir, self.size, self.depth_dir = Path(image_dir), size, depth_dir
+        shared: dict[tuple[int, int], int] = {}
+        for point in self.model.points3D.values():
+            ids = sorted({e.image_id for e in point.track.elements})
+            for a in range(len(ids)):
+                for b in range(a + 1, len(ids)):
+                    shared[(ids[a], ids[b])] = shared.get((ids[a], ids[b]), 0) + 1
+        chosen: set[tuple[int, int]] = set()
+        for image_id in self.model.images:
+            partners = sorted(((n, pair) for pair, n in shared.items() if image_id in pair and n >= min_shared),
+                              reverse=True)
+            chosen.update(pair for _, pair in partners[:max_pairs_per_image])
+        self.pairs = sorted(chosen)
+        if not self.pairs:
+            raise ValueError(f"no image pairs of {model_dir} share {min_shared} or more 3-D points")
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def _view(self, image_id: int) -> View:
+        image = self.model.images[image_id]
+        camera = self.model.cameras[image.camera_id]
+        rgb = load_image(self.image_dir / image.name)
+        K = np.asarray(camera.calibration_matrix(), float)
+        if (rgb.shape[1], rgb.shape[0]) != (camera.width, camera.height):
+            K = np.diag([rgb.shape[1] / camera.width, rgb.shape[0] / camera.height, 1.0]) @ K
+        depth = np.zeros(rgb.shape[:2], np.float32)
+        if self.depth_dir is not None:
+            depth = read_colmap_array(Path(self.depth_dir) / f"{image.name}.geometric.bin")
+            if depth.shape != rgb.shape[:2]:
+                depth = cv2.resize(depth, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
+        return cover_and_crop(rgb, depth, K, self.size)
+
+    def _pose(self, image_id: int) -> np.ndarray:
+        pose = np.eye(4)
+        pose[:3] = self.model.images[image_id].cam_from_world().matrix()
+        return pose
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        id0, id1 = self.pairs[k]
+        view0, view1 = self._view(id0), self._view(id1)
+        T_0to1 = self._pose(id1) @ np.linalg.inv(self._pose(id0))
+        sample = pair_sample(view0, view1, T_0to1)
+        if self.depth_dir is None:
+            self._sparse_truth(sample, id0, id1, view0, view1)
+        return sample
+
+    def _sparse_truth(self, sample: dict[str, torch.Tensor], id0: int, id1: int, view0: View, view1: View) -> None:
+        """Supervision at the shared track observations: the pixel holding each observation maps to
+        the other observation (shifted by the observation's offset from the pixel centre)."""
+        def observations(image_id: int) -> dict[int, np.ndarray]:
+            return {p.point3D_id: np.asarray(p.xy, float) for p in self.model.images[image_id].points2D
+                    if p.has_point3D()}
+        obs0, obs1 = observations(id0), observations(id1)
+        common = sorted(set(obs0) & set(obs1))
+        h, w = self.size
+        for side, (src, dst, view_s, view_d) in enumerate(((obs0, obs1, view0, view1), (obs1, obs0, view1, view0))):
+            warp = np.zeros((h, w, 2))
+            valid = np.zeros((h, w), bool)
+            for pid in common:
+                p = (view_s.to_view @ np.append(src[pid], 1.0))[:2]
+                q = (view_d.to_view @ np.append(dst[pid], 1.0))[:2]
+                col, row = int(np.floor(p[0])), int(np.floor(p[1]))
+                if 0 <= col < w and 0 <= row < h and 0 <= q[0] < w and 0 <= q[1] < h:
+                    warp[row, col] = q + (np.array([col + 0.5, row + 0.5]) - p)
+                    valid[row, col] = True
+            key = "0to1" if side == 0 else "1to0"
+            sample[f"warp{key}"] = pixels_to_normalized(torch.from_numpy(warp), self.size).float()
+            sample[f"valid{side}"] = torch.from_numpy(valid)

@@ -1,0 +1,165 @@
+"""Dataset readers on tiny fixtures written in each dataset's layout from a rendered scene."""
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pmatch_sfm.coordinates import pixels_to_normalized
+from pmatch_sfm.training.datasets import (
+    ColmapPairs,
+    MegaDepthPairs,
+    ScanNetPairs,
+    read_colmap_array,
+    warp_from_depth,
+    write_colmap_array,
+)
+from pmatch_sfm.training.planar_scenes import Camera, correspondence, render, sample_cameras, sample_scene
+from tests.conftest import textured_image
+
+SIZE = (48, 64)
+
+
+def scene_and_cameras():
+    photos = [cv2.GaussianBlur(textured_image(128, 128, seed=s), (0, 0), 2) for s in range(3)]
+    rng = np.random.default_rng(2)
+    scene = sample_scene(photos, rng, "boxes")
+    return scene.rectangles, sample_cameras(rng, scene, SIZE, max_angle_deg=15)
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    rectangles, cameras = scene_and_cameras()
+    views = [render(rectangles, c) for c in cameras]
+    depth = [np.where(np.isfinite(v.depth), v.depth, 0.0).astype(np.float32) for v in views]
+    poses = []
+    for c in cameras:
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = c.R, c.t
+        poses.append(pose)
+    return views, depth, poses
+
+
+def quaternion(R):
+    """(w, x, y, z) of a rotation matrix (w > 0 branch suffices for the small test rotations)."""
+    w = np.sqrt(max(1e-12, 1 + np.trace(R))) / 2
+    return w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
+
+
+def expected_warp(views):
+    pixels, valid = correspondence(views[0], views[1])
+    return pixels_to_normalized(torch.from_numpy(pixels), SIZE).float(), torch.from_numpy(valid)
+
+
+def check(sample, views):
+    warp, valid = expected_warp(views)
+    assert valid.float().mean() > 0.2
+    both = valid & sample["valid0"]
+    assert both.sum() > 0.8 * valid.sum() and (sample["valid0"] & ~valid).sum() < 0.05 * valid.sum()
+    assert (sample["warp0to1"][both] - warp[both]).abs().max() < 1e-3
+    assert sample["image0"].shape == (3, *SIZE)
+
+
+def test_warp_from_depth_matches_the_renderer(rendered):
+    views, depth, poses = rendered
+    pixels, valid = warp_from_depth(depth[0], depth[1], views[0].camera.K, views[1].camera.K,
+                                    poses[1] @ np.linalg.inv(poses[0]))
+    truth, truth_valid = correspondence(views[0], views[1])
+    assert np.mean(valid == truth_valid) > 0.97
+    np.testing.assert_allclose(pixels[valid & truth_valid], truth[valid & truth_valid], atol=1e-3)
+
+
+def test_megadepth_reader_loftr_and_dkm_layouts(rendered, tmp_path):
+    views, depth, poses = rendered
+    paths, depth_paths = [], []
+    for i, view in enumerate(views):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), view.image[..., ::-1])
+        with h5py.File(tmp_path / f"{i}.h5", "w") as f:
+            f["depth"] = depth[i]
+        paths.append(f"{i}.png")
+        depth_paths.append(f"{i}.h5")
+    intrinsics = np.stack([v.camera.K for v in views])
+    pair_infos = np.empty(1, dtype=object)
+    pair_infos[0] = ((0, 1), 0.4, None)
+    np.savez(tmp_path / "scene.npz", image_paths=np.array(paths), depth_paths=np.array(depth_paths),
+             intrinsics=intrinsics, poses=np.stack(poses), pair_infos=pair_infos)
+    check(MegaDepthPairs(tmp_path, [tmp_path / "scene.npz"], SIZE)[0], views)
+    np.save(tmp_path / "scene.npy", {"image_paths": paths, "depth_paths": depth_paths, "intrinsics": intrinsics,
+                                     "poses": np.stack(poses), "pairs": [(0, 1)], "overlaps": [0.4]})
+    check(MegaDepthPairs(tmp_path, [tmp_path / "scene.npy"], SIZE)[0], views)
+    with pytest.raises(ValueError, match="no MegaDepth pairs"):
+        MegaDepthPairs(tmp_path, [tmp_path / "scene.npy"], SIZE, overlap=(0.5, 0.7))
+
+
+def test_megadepth_reader_scales_and_crops_consistently(rendered, tmp_path):
+    views, depth, poses = rendered
+    for i, view in enumerate(views):  # stored at twice the size: the reader must rescale K
+        cv2.imwrite(str(tmp_path / f"{i}.png"), cv2.resize(view.image[..., ::-1], (128, 96)))
+        with h5py.File(tmp_path / f"{i}.h5", "w") as f:
+            f["depth"] = cv2.resize(depth[i], (128, 96), interpolation=cv2.INTER_NEAREST)
+    intrinsics = np.stack([np.diag([2.0, 2.0, 1.0]) @ v.camera.K for v in views])
+    np.save(tmp_path / "s.npy", {"image_paths": ["0.png", "1.png"], "depth_paths": ["0.h5", "1.h5"],
+                                 "intrinsics": intrinsics, "poses": np.stack(poses), "pairs": [(0, 1)],
+                                 "overlaps": [0.4]})
+    check(MegaDepthPairs(tmp_path, [tmp_path / "s.npy"], SIZE)[0], views)
+
+
+def test_scannet_reader(rendered, tmp_path):
+    """ScanNet has one intrinsics matrix per scene: view 1 is re-rendered with view 0's."""
+    views, depth, poses = rendered
+    camera = views[1].camera
+    views = [views[0], render(scene_and_cameras()[0], Camera(views[0].camera.K, camera.R, camera.t, SIZE))]
+    depth = [depth[0], np.where(np.isfinite(views[1].depth), views[1].depth, 0.0).astype(np.float32)]
+    folder = tmp_path / "scene0007_01"
+    for sub in ("color", "depth", "pose"):
+        (folder / sub).mkdir(parents=True)
+    for i, (frame, view) in enumerate(zip((10, 20), views, strict=True)):
+        cv2.imwrite(str(folder / "color" / f"{frame}.jpg"), view.image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 98])
+        cv2.imwrite(str(folder / "depth" / f"{frame}.png"), np.round(depth[i] * 1000).astype(np.uint16))
+        np.savetxt(folder / "pose" / f"{frame}.txt", np.linalg.inv(poses[i]))
+    np.savez(tmp_path / "index.npz", name=np.array([[7, 1, 10, 20]]))
+    np.savez(tmp_path / "intrinsics.npz", scene0007_01=views[0].camera.K)
+    check(ScanNetPairs(tmp_path, tmp_path / "index.npz", tmp_path / "intrinsics.npz", SIZE)[0], views)
+
+
+def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
+    views, depth, poses = rendered
+    model, images, depths = tmp_path / "sparse", tmp_path / "images", tmp_path / "depth"
+    for d in (model, images, depths):
+        d.mkdir()
+    cams, imgs = [], []
+    points = []
+    rng = np.random.default_rng(0)
+    _, valid = correspondence(views[0], views[1])
+    rows, cols = np.nonzero(valid)
+    pick = rng.choice(len(rows), 40, replace=False)
+    for i, view in enumerate(views):
+        name = f"{i}.png"
+        cv2.imwrite(str(images / name), view.image[..., ::-1])
+        write_colmap_array(depths / f"{name}.geometric.bin", depth[i])
+        K = view.camera.K
+        cams.append(f"{i + 1} PINHOLE {SIZE[1]} {SIZE[0]} {K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]}")
+        qw, qx, qy, qz = quaternion(view.camera.R)
+        obs = []
+        for k in pick:
+            world = views[0].points[rows[k], cols[k]]
+            cam = view.camera.R @ world + view.camera.t
+            px = (view.camera.K @ cam)[:2] / cam[2]
+            obs.append(f"{px[0]} {px[1]} {k + 1}")
+        imgs.append(f"{i + 1} {qw} {qx} {qy} {qz} {' '.join(map(str, view.camera.t))} {i + 1} {name}\n"
+                    + " ".join(obs))
+    for j, k in enumerate(pick):
+        x = views[0].points[rows[k], cols[k]]
+        points.append(f"{k + 1} {x[0]} {x[1]} {x[2]} 0 0 0 0.1 1 {j} 2 {j}")
+    (model / "cameras.txt").write_text("\n".join(cams) + "\n")
+    (model / "images.txt").write_text("\n".join(imgs) + "\n")
+    (model / "points3D.txt").write_text("\n".join(points) + "\n")
+    np.testing.assert_array_equal(read_colmap_array(depths / "0.png.geometric.bin"), depth[0])
+    check(ColmapPairs(model, images, SIZE, depth_dir=depths, min_shared=10)[0], views)
+    sparse = ColmapPairs(model, images, SIZE, min_shared=10)[0]
+    warp, _ = expected_warp(views)
+    assert 30 <= int(sparse["valid0"].sum()) <= 40
+    assert (sparse["warp0to1"][sparse["valid0"]] - warp[sparse["valid0"]]).abs().max() < 0.02
+    with pytest.raises(ValueError, match="share 100"):
+        ColmapPairs(model, images, SIZE, min_shared=100)
