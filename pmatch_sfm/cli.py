@@ -56,6 +56,10 @@ def _add_schedule_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="training resolution")
     p.add_argument("--scene-fraction", type=float, default=0.5,
                    help="share of rendered 3-D scene pairs; the rest are homography pairs (default 0.5)")
+    p.add_argument("--real-data", default="",
+                   help="real pairs to mix in: megadepth:ROOT:INFO[,INFO], scannet:ROOT:INDEX:INTRINSICS, "
+                        "colmap:MODEL:IMAGES[:DEPTHS] or (pretrain) pairs:PAIRS_TXT:IMAGES")
+    p.add_argument("--real-fraction", type=float, default=0.5, help="share of real pairs (default 0.5)")
     p.add_argument("--validate-every", type=int, default=1000)
     p.add_argument("--checkpoint-every", type=int, default=200)
     p.add_argument("--workers", type=int, default=1, help="data-loading processes (default 1)")
@@ -71,7 +75,8 @@ def _schedule_settings(args: argparse.Namespace, default_size: tuple[int, int]) 
     size = tuple(args.image_size) if args.image_size else default_size
     return {"preset": args.preset, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
             "homography": dataclasses.replace(HomographyConfig(), image_size=size),
-            "scene_fraction": args.scene_fraction, "validate_every": args.validate_every,
+            "scene_fraction": args.scene_fraction, "real_data": args.real_data, "real_fraction": args.real_fraction,
+            "validate_every": args.validate_every,
             "checkpoint_every": args.checkpoint_every, "workers": args.workers}
 
 

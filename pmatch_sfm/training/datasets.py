@@ -319,3 +319,65 @@ class ColmapPairs(Dataset):
             key = "0to1" if side == 0 else "1to0"
             sample[f"warp{key}"] = pixels_to_normalized(torch.from_numpy(warp), self.size).float()
             sample[f"valid{side}"] = torch.from_numpy(valid)
+
+
+# ------------------------------------------------------------------------- image pairs only
+class ImagePairList(Dataset):
+    """Pairs from a ``pairs.txt`` (``name0 name1`` per line, names relative to ``image_root``).
+
+    No ground truth: for pMIM, which needs none. The ground-truth fields are present (all
+    invalid) so that these pairs batch with supervised ones.
+    """
+
+    def __init__(self, pairs_txt: Path, image_root: Path, size: tuple[int, int]) -> None:
+        if not Path(pairs_txt).is_file():
+            raise FileNotFoundError(f"pairs file not found: {pairs_txt}")
+        self.root, self.size = Path(image_root), size
+        self.pairs = []
+        for number, line in enumerate(Path(pairs_txt).read_text().splitlines(), start=1):
+            fields = line.split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            if len(fields) < 2:
+                raise ValueError(f"{pairs_txt}:{number}: expected 'name0 name1', got {line!r}")
+            self.pairs.append((fields[0], fields[1]))
+        if not self.pairs:
+            raise ValueError(f"{pairs_txt} lists no pairs")
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        views = [cover_and_crop(load_image(self.root / name), np.zeros((1, 1), np.float32), np.eye(3), self.size)
+                 for name in self.pairs[k]]
+        h, w = self.size
+        sample = {f"image{i}": torch.from_numpy(np.ascontiguousarray(v.image)).permute(2, 0, 1).float() / 255.0
+                  for i, v in enumerate(views)}
+        for key in ("warp0to1", "warp1to0"):
+            sample[key] = torch.zeros(h, w, 2)
+        for i in (0, 1):
+            sample[f"valid{i}"] = torch.zeros(h, w, dtype=torch.bool)
+            sample[f"plane{i}"] = torch.zeros(h, w, dtype=torch.int64)
+        return sample
+
+
+DATASET_SPECS = ("megadepth:ROOT:INFO[,INFO...]", "scannet:ROOT:INDEX:INTRINSICS", "colmap:MODEL:IMAGES[:DEPTHS]",
+                 "pairs:PAIRS_TXT:IMAGES")
+
+
+def open_dataset(spec: str, size: tuple[int, int]) -> Dataset:
+    """A real dataset from a spec string, one of :data:`DATASET_SPECS`."""
+    kind, _, rest = spec.partition(":")
+    parts = rest.split(":") if rest else []
+    try:
+        if kind == "megadepth" and len(parts) == 2:
+            return MegaDepthPairs(Path(parts[0]), [Path(p) for p in parts[1].split(",")], size)
+        if kind == "scannet" and len(parts) == 3:
+            return ScanNetPairs(Path(parts[0]), Path(parts[1]), Path(parts[2]), size)
+        if kind == "colmap" and len(parts) in (2, 3):
+            return ColmapPairs(Path(parts[0]), Path(parts[1]), size, Path(parts[2]) if len(parts) == 3 else None)
+        if kind == "pairs" and len(parts) == 2:
+            return ImagePairList(Path(parts[0]), Path(parts[1]), size)
+    except IndexError as error:  # pragma: no cover - defensive
+        raise ValueError(f"bad dataset spec {spec!r}") from error
+    raise ValueError(f"bad dataset spec {spec!r}; use one of {list(DATASET_SPECS)}")

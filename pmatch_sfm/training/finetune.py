@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..model.pmatch import SCALES, DenseDirection, PMatch
+from .datasets import open_dataset
 from .homography_pairs import HomographyConfig, sample_pair
 from .loop import Schedule, train
 from .losses import (
@@ -37,14 +38,18 @@ class FinetuneConfig(Schedule):
 
     Attributes:
         preset: architecture of a fresh model (ignored when resuming or initialising).
-        scene_fraction: share of rendered 3-D scene pairs (the rest are homography pairs); the
-            image size of both is ``homography.image_size``.
+        scene_fraction: share of rendered 3-D scene pairs among the synthetic ones (the rest are
+            homography pairs); the image size of all pairs is ``homography.image_size``.
+        real_data: optional real dataset, a spec of :func:`datasets.open_dataset`
+            (e.g. ``colmap:sparse/0:images``), mixed in with share ``real_fraction``.
         refine_radius: DKM's rule: at scale s only pixels whose previous-scale error is below this
             (normalised units) are supervised by the refinement loss.
     """
 
     preset: str = "small"
     scene_fraction: float = 0.5
+    real_data: str = ""
+    real_fraction: float = 0.5
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     losses: LossWeights = field(default_factory=LossWeights)
@@ -158,12 +163,37 @@ def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, f
     return metrics
 
 
+class MixedPairs(Dataset):
+    """Item ``i`` is a pair of ``real`` with probability ``real_fraction`` (seeded by ``i``), else ``synthetic[i]``."""
+
+    def __init__(self, synthetic: Dataset, real: Dataset, real_fraction: float, seed: int) -> None:
+        self.synthetic, self.real, self.real_fraction, self.seed = synthetic, real, real_fraction, seed
+
+    def __len__(self) -> int:
+        return 2**62
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, index, 1])
+        if rng.random() < self.real_fraction:
+            return self.real[int(rng.integers(len(self.real)))]
+        return self.synthetic[index]
+
+
+def training_pairs(config: Any) -> Dataset:
+    """The training pairs of a finetuning or pMIM config: synthetic, mixed with ``real_data`` if set."""
+    synthetic = SyntheticPairs.for_training(config)
+    if not config.real_data:
+        return synthetic
+    return MixedPairs(synthetic, open_dataset(config.real_data, config.homography.image_size), config.real_fraction,
+                      config.seed)
+
+
 class FinetuneTask:
     """Finetuning as a :class:`pmatch_sfm.training.loop.Task`."""
 
     def __init__(self, config: FinetuneConfig, init: Path | None = None) -> None:
         self.config, self.init = config, init
-        self.dataset = SyntheticPairs.for_training(config)
+        self.dataset = training_pairs(config)
         val_set = SyntheticPairs.for_training(config, "val")
         self.val_pairs = [val_set[i] for i in range(config.val_pairs)]
 

@@ -24,7 +24,7 @@ from torch import nn
 from ..model.config import PMatchConfig, config_from_dict, config_to_dict, get_preset
 from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack
 from ..model.refiner import ConvRefiner, DepthwiseBlock, PretextRefiner
-from .finetune import SyntheticPairs
+from .finetune import SyntheticPairs, training_pairs
 from .homography_pairs import HomographyConfig
 from .loop import Schedule, train
 from .photometric import PhotometricConfig
@@ -167,6 +167,8 @@ class PretrainConfig(Schedule):
         support_ratio: initial r2, annealed linearly to 0 over ``anneal_fraction`` of the steps.
         loss_region: ``"masked"`` (SimMIM) or ``"all"`` pixels.
         homography: the pair generator (image size and views); its ground truth is unused.
+        real_data, real_fraction: as in finetuning; any spec works, ``pairs:PAIRS_TXT:IMAGES``
+            (a user's own pair list) included, since pMIM needs no ground truth.
     """
 
     preset: str = "small"
@@ -176,6 +178,8 @@ class PretrainConfig(Schedule):
     anneal_fraction: float = 1.0
     loss_region: str = "masked"
     scene_fraction: float = 0.5
+    real_data: str = ""
+    real_fraction: float = 0.5
     homography: HomographyConfig = field(default_factory=lambda: HomographyConfig(image_size=(192, 256)))
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
 
@@ -200,7 +204,7 @@ class PretrainTask:
 
     def __init__(self, config: PretrainConfig) -> None:
         self.config = config
-        self.dataset = SyntheticPairs.for_training(config)
+        self.dataset = training_pairs(config)
         val_set = SyntheticPairs.for_training(config, "val")
         self.val_pairs = [val_set[i] for i in range(config.val_pairs)]
 

@@ -163,3 +163,21 @@ def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
     assert (sparse["warp0to1"][sparse["valid0"]] - warp[sparse["valid0"]]).abs().max() < 0.02
     with pytest.raises(ValueError, match="share 100"):
         ColmapPairs(model, images, SIZE, min_shared=100)
+
+
+def test_pair_list_and_dataset_specs(tmp_path):
+    from pmatch_sfm.training.datasets import open_dataset
+
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(tmp_path / name), textured_image(60, 90, seed=len(name)))
+    (tmp_path / "pairs.txt").write_text("# comment\na.png b.png\n")
+    pairs = open_dataset(f"pairs:{tmp_path / 'pairs.txt'}:{tmp_path}", SIZE)
+    sample = pairs[0]
+    assert sample["image0"].shape == (3, *SIZE) and not sample["valid0"].any()
+    (tmp_path / "bad.txt").write_text("a.png\n")
+    with pytest.raises(ValueError, match="bad.txt:1"):
+        open_dataset(f"pairs:{tmp_path / 'bad.txt'}:{tmp_path}", SIZE)
+    with pytest.raises(ValueError, match="bad dataset spec"):
+        open_dataset("imagenet:/data", SIZE)
+    with pytest.raises(FileNotFoundError):
+        open_dataset(f"scannet:{tmp_path}:{tmp_path / 'no.npz'}:{tmp_path / 'no2.npz'}", SIZE)

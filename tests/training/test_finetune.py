@@ -52,3 +52,12 @@ def test_learning_rate_schedule():
     assert learning_rate(0, config) == pytest.approx(0.01)
     assert learning_rate(500, config) == 1.0
     assert learning_rate(999, config) == pytest.approx(0.1, abs=0.01)
+
+
+def test_mixed_pairs_draw_from_both_sources_deterministically():
+    synthetic = [{"source": torch.tensor(0), "i": torch.tensor(i)} for i in range(100)]
+    real = [{"source": torch.tensor(1), "i": torch.tensor(i)} for i in range(3)]
+    mixed = ft.MixedPairs(synthetic, real, 0.3, seed=0)
+    sources = [int(mixed[i]["source"]) for i in range(100)]
+    assert 15 < sum(sources) < 45
+    assert [int(mixed[i]["i"]) for i in range(20)] == [int(mixed[i]["i"]) for i in range(20)]
