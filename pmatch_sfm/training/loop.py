@@ -8,6 +8,10 @@ A run lives in one folder::
 
 The batch of step ``k`` holds dataset items ``k * B ... (k + 1) * B - 1``; datasets draw item
 ``i`` from seed ``(seed, i)``, so a resumed run sees exactly the data an uninterrupted one would.
+
+Several GPUs or machines: launch with ``torchrun`` (``WORLD_SIZE`` > 1 in the environment). Each
+rank then takes its ``B`` items of a global batch of ``B * WORLD_SIZE``, gradients are averaged
+by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoints.
 """
 
 from __future__ import annotations
@@ -16,14 +20,18 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
+import torch.distributed as dist
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from ..model.checkpoint import read_checkpoint
 
@@ -114,6 +122,35 @@ def _check_resume(stored: dict[str, Any], config: Any) -> None:
                          f"or the same settings (only {sorted(RESUMABLE_CHANGES)} may change)")
 
 
+class StepShards(Sampler[int]):
+    """Dataset indices of steps ``start .. steps - 1`` for one rank: ``batch`` items of each step's
+    global batch of ``batch * world`` (rank ``r`` takes items ``r * batch .. (r + 1) * batch - 1``)."""
+
+    def __init__(self, start: int, steps: int, batch: int, rank: int = 0, world: int = 1) -> None:
+        self.start, self.steps, self.batch, self.rank, self.world = start, steps, batch, rank, world
+
+    def __iter__(self) -> Iterator[int]:
+        for step in range(self.start, self.steps):
+            first = (step * self.world + self.rank) * self.batch
+            yield from range(first, first + self.batch)
+
+    def __len__(self) -> int:
+        return max(self.steps - self.start, 0) * self.batch
+
+
+def _distributed(device: str) -> tuple[int, int, str]:
+    """``(rank, world size, device)``, initialising the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, device
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    if device.startswith("cuda"):
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        torch.cuda.set_device(device)
+    return dist.get_rank(), world, device
+
+
 def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: float | None = None) -> Path:
     """Run (or resume) the optimisation of ``task`` in ``run_dir``; returns ``best.pth``.
 
@@ -121,28 +158,34 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     that resuming with different settings is refused.
     """
     schedule: Schedule = config
+    rank, world, device = _distributed(device)
+    lead = rank == 0
     run_dir.mkdir(parents=True, exist_ok=True)
     last, best = run_dir / "last.pth", run_dir / "best.pth"
     saved = read_checkpoint(last) if last.is_file() else None
     if saved is not None:
         _check_resume(saved["train_config"], config)
     model = task.build(saved["model"] if saved else None).to(device).train()
+    core = model  # the bare model: validated and saved; `model` may be its DDP wrapper
+    if world > 1:
+        model = DistributedDataParallel(model, device_ids=[torch.device(device).index] if device.startswith("cuda")
+                                        else None)
     optimizer = torch.optim.Adam(model.parameters(), lr=schedule.lr)
     start, best_score = 0, -math.inf
     if saved is not None:
         optimizer.load_state_dict(saved["optimizer"])
         start, best_score = saved["step"], saved["best_score"]
     loader = DataLoader(task.dataset, batch_size=schedule.batch_size,
-                        sampler=range(start * schedule.batch_size, schedule.steps * schedule.batch_size),
+                        sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
                         num_workers=schedule.workers, persistent_workers=schedule.workers > 0)
     generator = torch.Generator(device=device)
     began = window = time.perf_counter()
 
     def save(step: int) -> None:
-        torch.save({"model": task.state(model), "optimizer": optimizer.state_dict(), "step": step,
+        torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
                     "best_score": best_score, "train_config": config_dict(config)}, last)
 
-    with (run_dir / "log.jsonl").open("a") as log:
+    with (run_dir / "log.jsonl").open("a") if lead else open(os.devnull, "w") as log:
         def record(entry: dict[str, Any]) -> None:
             log.write(json.dumps(entry) + "\n")
             log.flush()
@@ -151,29 +194,33 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, schedule)
-            generator.manual_seed(schedule.seed * 1_000_003 + step)
+            generator.manual_seed((schedule.seed * 1_000_003 + step) * world + rank)
             loss, logs = task.loss(model, batch, step, generator)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
             optimizer.step()
             done = step + 1
-            if done % schedule.log_every == 0:
+            if done % schedule.log_every == 0 and lead:
                 seconds = (time.perf_counter() - window) / schedule.log_every
                 window = time.perf_counter()
                 record({"step": done, "lr": learning_rate(step, schedule), "grad_norm": float(grad_norm),
                         "seconds_per_step": seconds, **logs})
                 logger.info("step %d loss %.4f (%.2f s/step)", done, logs["total"], seconds)
-            if done % schedule.validate_every == 0 or done == schedule.steps:
-                metrics = task.validate(model)
+            if lead and (done % schedule.validate_every == 0 or done == schedule.steps):
+                metrics = task.validate(core)
                 record({"step": done, "validation": metrics})
                 logger.info("step %d validation %s", done, metrics)
                 if task.score(metrics) > best_score:
                     best_score = task.score(metrics)
-                    task.save_best(model, best, {"step": done, "validation": metrics,
-                                                 "train_config": config_dict(config)})
+                    task.save_best(core, best, {"step": done, "validation": metrics,
+                                                "train_config": config_dict(config)})
             out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
-            if done % schedule.checkpoint_every == 0 or done == schedule.steps or out_of_time:
+            if world > 1:  # every rank stops at the same step
+                flag = torch.tensor(float(out_of_time), device=device)
+                dist.all_reduce(flag)
+                out_of_time = bool(flag.item() > 0)
+            if lead and (done % schedule.checkpoint_every == 0 or done == schedule.steps or out_of_time):
                 save(done)
             if out_of_time:
                 logger.info("stopping at step %d after %.0f minutes", done, max_minutes)
