@@ -47,37 +47,40 @@ def _run_match(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_schedule_arguments(p: argparse.ArgumentParser) -> None:
+def _add_schedule_arguments(p: argparse.ArgumentParser, stage: str) -> None:
     p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
-    p.add_argument("--preset", default="small", help="architecture of a fresh model (default small)")
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--config", help=f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON "
+                   "file; the options below override it")
+    p.add_argument("--preset", help="architecture of a fresh model (small or official)")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
     p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="training resolution")
-    p.add_argument("--scene-fraction", type=float, default=0.5,
-                   help="share of rendered 3-D scene pairs; the rest are homography pairs (default 0.5)")
-    p.add_argument("--real-data", default="",
+    p.add_argument("--scene-fraction", type=float, help="share of rendered 3-D scene pairs among synthetic ones")
+    p.add_argument("--real-data",
                    help="real pairs to mix in: megadepth:ROOT:INFO[,INFO], scannet:ROOT:INDEX:INTRINSICS, "
                         "colmap:MODEL:IMAGES[:DEPTHS] or (pretrain) pairs:PAIRS_TXT:IMAGES")
-    p.add_argument("--real-fraction", type=float, default=0.5, help="share of real pairs (default 0.5)")
-    p.add_argument("--validate-every", type=int, default=1000)
-    p.add_argument("--checkpoint-every", type=int, default=200)
-    p.add_argument("--workers", type=int, default=1, help="data-loading processes (default 1)")
+    p.add_argument("--real-fraction", type=float, help="share of real pairs")
+    p.add_argument("--validate-every", type=int)
+    p.add_argument("--checkpoint-every", type=int)
+    p.add_argument("--workers", type=int, help="data-loading processes")
     p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
 
 
-def _schedule_settings(args: argparse.Namespace, default_size: tuple[int, int]) -> dict:
+def _stage_config(cls: type, stage: str, args: argparse.Namespace):
+    """The preset or file config of ``--config`` with the explicitly given options applied."""
     import dataclasses
 
-    from .training.homography_pairs import HomographyConfig
+    from .training.loop import load_stage_config
 
-    size = tuple(args.image_size) if args.image_size else default_size
-    return {"preset": args.preset, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
-            "homography": dataclasses.replace(HomographyConfig(), image_size=size),
-            "scene_fraction": args.scene_fraction, "real_data": args.real_data, "real_fraction": args.real_fraction,
-            "validate_every": args.validate_every,
-            "checkpoint_every": args.checkpoint_every, "workers": args.workers}
+    config = load_stage_config(cls, stage, args.config)
+    changes = {name: getattr(args, name) for name in
+               ("preset", "steps", "batch_size", "lr", "scene_fraction", "real_data", "real_fraction",
+                "validate_every", "checkpoint_every", "workers") if getattr(args, name) is not None}
+    if args.image_size:
+        changes["homography"] = dataclasses.replace(config.homography, image_size=tuple(args.image_size))
+    return dataclasses.replace(config, **changes)
 
 
 def _add_train(subparsers: argparse._SubParsersAction) -> None:
@@ -86,13 +89,13 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     f = stages.add_parser("finetune", help="finetune with the paper's losses on synthetic pairs",
                           description="Finetune PMatch with the paper's losses on synthetic homography and "
                           "rendered-scene pairs. Re-running with the same folder resumes from its last.pth.")
-    _add_schedule_arguments(f)
+    _add_schedule_arguments(f, "finetune")
     f.add_argument("--init", type=Path, help="pmatch-sfm checkpoint to start from (e.g. from `train transfer`)")
     f.set_defaults(run=_run_finetune)
     pre = stages.add_parser("pretrain", help="paired masked image modelling (pMIM)",
                             description="pMIM pretraining on synthetic pairs (their ground truth is unused). "
                             "Re-running with the same folder resumes.")
-    _add_schedule_arguments(pre)
+    _add_schedule_arguments(pre, "pretrain")
     pre.set_defaults(run=_run_pretrain)
     t = stages.add_parser("transfer", help="initialise a matcher from a pMIM checkpoint",
                           description="Write a matcher checkpoint initialised from a pMIM best.pth/last.pth.")
@@ -106,7 +109,7 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
 def _run_finetune(args: argparse.Namespace) -> int:
     from .training.finetune import FinetuneConfig, finetune
 
-    config = FinetuneConfig(**_schedule_settings(args, (256, 320)))
+    config = _stage_config(FinetuneConfig, "finetune", args)
     best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
     print(f"best checkpoint: {best}")
     return 0
@@ -115,7 +118,7 @@ def _run_finetune(args: argparse.Namespace) -> int:
 def _run_pretrain(args: argparse.Namespace) -> int:
     from .training.pmim import PretrainConfig, pretrain
 
-    config = PretrainConfig(**_schedule_settings(args, (192, 256)))
+    config = _stage_config(PretrainConfig, "pretrain", args)
     best = pretrain(args.run_dir, config, device=args.device, max_minutes=args.max_minutes)
     print(f"best checkpoint: {best}")
     return 0

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..configuration import from_dict
+
 ATTENTION_TYPES = ("linear", "full")
 LAYER_TYPES = ("self", "cross")
 
@@ -186,30 +188,9 @@ def config_to_dict(config: PMatchConfig) -> dict[str, Any]:
     return dataclasses.asdict(config)
 
 
-def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        raise ValueError(f"unknown key(s) {unknown} in {where}; expected a subset of {sorted(names)}")
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key in ("encoder", "transformer", "global_matcher"):
-            sub = {"encoder": EncoderConfig, "transformer": TransformerConfig,
-                   "global_matcher": GlobalMatcherConfig}[key]
-            kwargs[key] = _build(sub, value, f"{where}.{key}")
-        elif key == "refiners":
-            kwargs[key] = tuple(_build(RefinerConfig, r, f"{where}.refiners[{i}]")
-                                for i, r in enumerate(value))
-        elif isinstance(value, list):
-            kwargs[key] = tuple(value)
-        else:
-            kwargs[key] = value
-    return cls(**kwargs)
-
-
 def config_from_dict(data: Mapping[str, Any]) -> PMatchConfig:
     """Rebuild a :class:`PMatchConfig` from :func:`config_to_dict` output.
 
     Missing keys take their defaults; unknown keys raise ``ValueError``.
     """
-    return _build(PMatchConfig, data, "config")
+    return from_dict(PMatchConfig, data)

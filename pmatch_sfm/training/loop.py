@@ -16,7 +16,6 @@ by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoi
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -32,7 +31,9 @@ import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
+from tqdm import tqdm
 
+from ..configuration import from_dict, load_json_config, to_dict
 from ..model.checkpoint import read_checkpoint
 
 logger = logging.getLogger(__name__)
@@ -48,6 +49,8 @@ class Schedule:
         lr, warmup_steps: Adam learning rate, linearly warmed up; it decays linearly to 10% over
             the last ``decay_fraction`` of the run.
         grad_clip: maximum gradient norm.
+        optimizer: ``"adam"`` or ``"adamw"`` (with ``weight_decay``).
+        mixed_precision: bfloat16 autocast of the forward pass on CUDA (ignored on CPU).
         seed: seed of the data and of the loss sampling.
         checkpoint_every, log_every, validate_every: in steps.
         val_pairs: number of fixed validation pairs.
@@ -60,6 +63,9 @@ class Schedule:
     warmup_steps: int = 500
     decay_fraction: float = 0.2
     grad_clip: float = 1.0
+    optimizer: str = "adam"
+    weight_decay: float = 0.0
+    mixed_precision: bool = False
     seed: int = 0
     checkpoint_every: int = 200
     log_every: int = 20
@@ -97,6 +103,26 @@ class Task(Protocol):
         """Write the best model (in the format users load)."""
 
 
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+
+
+def load_stage_config(cls: type, stage: str, name_or_path: str | Path | None) -> Any:
+    """The config of a training stage from a shipped preset name or a JSON file.
+
+    ``name_or_path`` ``None`` gives ``cls()``; a name like ``"cpu-small"`` reads
+    ``presets/{stage}-{name}.json``; anything else is read as a JSON file.
+    """
+    if name_or_path is None:
+        return cls()
+    preset = PRESET_DIR / f"{stage}-{name_or_path}.json"
+    if preset.is_file():
+        return load_json_config(cls, preset)
+    if not Path(name_or_path).is_file():
+        names = sorted(p.stem.removeprefix(f"{stage}-") for p in PRESET_DIR.glob(f"{stage}-*.json"))
+        raise FileNotFoundError(f"{name_or_path} is neither a {stage} preset ({names}) nor a config file")
+    return load_json_config(cls, name_or_path)
+
+
 def learning_rate(step: int, schedule: Schedule) -> float:
     """Linear warm-up, constant, then linear decay to 10% over the last ``decay_fraction``."""
     if step < schedule.warmup_steps:
@@ -108,13 +134,9 @@ def learning_rate(step: int, schedule: Schedule) -> float:
     return schedule.lr * (1 - 0.9 * min(progress, 1.0))
 
 
-def config_dict(config: Any) -> dict[str, Any]:
-    """A dataclass config as plain JSON data."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
-
-
 def _check_resume(stored: dict[str, Any], config: Any) -> None:
-    current = config_dict(config)
+    stored = to_dict(from_dict(type(config), stored, "the run's stored config"))  # fields added since: defaults
+    current = to_dict(config)
     differing = sorted(k for k in set(stored) | set(current)
                        if k not in RESUMABLE_CHANGES and stored.get(k) != current.get(k))
     if differing:
@@ -136,6 +158,14 @@ class StepShards(Sampler[int]):
 
     def __len__(self) -> int:
         return max(self.steps - self.start, 0) * self.batch
+
+
+def _optimizer(model: nn.Module, schedule: Schedule) -> torch.optim.Optimizer:
+    if schedule.optimizer == "adam":
+        return torch.optim.Adam(model.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
+    if schedule.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
+    raise ValueError(f"optimizer must be 'adam' or 'adamw', got {schedule.optimizer!r}")
 
 
 def _distributed(device: str) -> tuple[int, int, str]:
@@ -170,7 +200,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     if world > 1:
         model = DistributedDataParallel(model, device_ids=[torch.device(device).index] if device.startswith("cuda")
                                         else None)
-    optimizer = torch.optim.Adam(model.parameters(), lr=schedule.lr)
+    optimizer = _optimizer(model, schedule)
     start, best_score = 0, -math.inf
     if saved is not None:
         optimizer.load_state_dict(saved["optimizer"])
@@ -179,11 +209,13 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
                         sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
                         num_workers=schedule.workers, persistent_workers=schedule.workers > 0)
     generator = torch.Generator(device=device)
+    autocast = schedule.mixed_precision and device.startswith("cuda")
+    progress = tqdm(total=schedule.steps, initial=start, disable=not lead, unit="step", dynamic_ncols=True)
     began = window = time.perf_counter()
 
     def save(step: int) -> None:
         torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
-                    "best_score": best_score, "train_config": config_dict(config)}, last)
+                    "best_score": best_score, "train_config": to_dict(config)}, last)
 
     with (run_dir / "log.jsonl").open("a") if lead else open(os.devnull, "w") as log:
         def record(entry: dict[str, Any]) -> None:
@@ -195,12 +227,15 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, schedule)
             generator.manual_seed((schedule.seed * 1_000_003 + step) * world + rank)
-            loss, logs = task.loss(model, batch, step, generator)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=autocast):
+                loss, logs = task.loss(model, batch, step, generator)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
             optimizer.step()
             done = step + 1
+            progress.update(1)
+            progress.set_postfix(loss=f"{logs['total']:.3f}", refresh=False)
             if done % schedule.log_every == 0 and lead:
                 seconds = (time.perf_counter() - window) / schedule.log_every
                 window = time.perf_counter()
@@ -214,7 +249,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
                 if task.score(metrics) > best_score:
                     best_score = task.score(metrics)
                     task.save_best(core, best, {"step": done, "validation": metrics,
-                                                "train_config": config_dict(config)})
+                                                "train_config": to_dict(config)})
             out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
             if world > 1:  # every rank stops at the same step
                 flag = torch.tensor(float(out_of_time), device=device)
@@ -225,4 +260,5 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             if out_of_time:
                 logger.info("stopping at step %d after %.0f minutes", done, max_minutes)
                 break
+    progress.close()
     return best

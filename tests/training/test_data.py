@@ -72,3 +72,22 @@ def test_coarse_match_targets():
     valid = torch.tensor([[[True, False]]])
     targets = coarse_match_targets(DenseTruth(warp, valid, torch.zeros(1, 1, 2)), (2, 3))
     assert targets.tolist() == [[0, -1]]
+
+
+def test_covisibility_rejects_occluded_pixels():
+    from pmatch_sfm.training.planar_scenes import Camera, Rectangle, look_at
+
+    texture = textured_image(64, 64, seed=5)
+    wall = Rectangle(np.array([0.0, 0, 10]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 20, 20, texture)
+    occluder = Rectangle(np.array([0.0, 0, 5]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 0.6, 0.6, texture)
+    K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
+    cams = [Camera(K, *look_at(np.array([x, 0.0, 0.0]), np.array([x, 0.0, 10.0])), (48, 64)) for x in (-1.0, 1.0)]
+    view0, view1 = (render([wall, occluder], c) for c in cams)
+    pixels, valid = correspondence(view0, view1)
+    on_wall = view0.plane == 0
+    col = pixels[..., 0].astype(int).clip(0, 63)
+    row = pixels[..., 1].astype(int).clip(0, 47)
+    hidden = on_wall & (view1.plane[row, col] == 1)  # wall points that view 1 sees the occluder at
+    assert hidden.sum() > 20
+    assert not valid[hidden].any()
+    assert valid[on_wall & ~hidden & (pixels[..., 0] > 1) & (pixels[..., 0] < 63)].mean() > 0.95

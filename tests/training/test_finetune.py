@@ -61,3 +61,46 @@ def test_mixed_pairs_draw_from_both_sources_deterministically():
     sources = [int(mixed[i]["source"]) for i in range(100)]
     assert 15 < sum(sources) < 45
     assert [int(mixed[i]["i"]) for i in range(20)] == [int(mixed[i]["i"]) for i in range(20)]
+
+
+def test_a_few_steps_lower_the_loss_on_a_fixed_batch(synthetic_photos):
+    torch.manual_seed(0)
+    config = tiny_config(scene_fraction=0.0)
+    data = ft.SyntheticPairs.for_training(config)
+    batch = torch.utils.data.default_collate([data[i] for i in range(2)])
+    model = PMatch.from_preset("small").train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(12):
+        loss, _ = ft.compute_loss(model, batch, config, torch.Generator().manual_seed(0))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_stage_configs_from_presets_and_files(tmp_path):
+    from pmatch_sfm.training.loop import load_stage_config
+
+    gpu = load_stage_config(ft.FinetuneConfig, "finetune", "gpu")
+    assert gpu.batch_size == 16 and gpu.mixed_precision and gpu.homography.image_size == (384, 512)
+    (tmp_path / "c.json").write_text('{"lr": 0.001, "homography": {"image_size": [64, 64]}}')
+    custom = load_stage_config(ft.FinetuneConfig, "finetune", tmp_path / "c.json")
+    assert custom.lr == 0.001 and custom.homography.image_size == (64, 64)
+    (tmp_path / "typo.json").write_text('{"homography": {"image_sise": [64, 64]}}')
+    with pytest.raises(ValueError, match=r"image_sise.*typo.json.homography"):
+        load_stage_config(ft.FinetuneConfig, "finetune", tmp_path / "typo.json")
+    with pytest.raises(FileNotFoundError, match="neither a finetune preset"):
+        load_stage_config(ft.FinetuneConfig, "finetune", "tpu")
+    with pytest.raises(ValueError, match="optimizer"):
+        ft.finetune(tmp_path / "run", tiny_config(optimizer="sgd"), device="cpu")
+
+
+def test_missing_photos_say_how_to_install(monkeypatch):
+    from pmatch_sfm.training import photos
+
+    monkeypatch.setattr(photos, "_skimage_files", lambda: [])
+    monkeypatch.setattr(photos, "_debian_files", lambda: [])
+    with pytest.raises(FileNotFoundError, match="pip install scikit-image"):
+        photos.photo_files("train")
