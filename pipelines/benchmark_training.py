@@ -1,0 +1,85 @@
+"""Training throughput on this machine: optimisation steps and data generation, measured apart.
+
+For each stage (pMIM pretraining and finetuning, ``small`` preset at the shipped cpu-small
+settings) one fixed batch is optimised ``--steps`` times after a warm-up step: pairs per second
+of the model alone. Data generation (homography pairs and rendered scenes) is timed in the same
+process, single-threaded, as it runs in a data-loading worker.
+
+    python -m pipelines.benchmark_training --steps 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pmatch_sfm.training.finetune import FinetuneConfig, FinetuneTask, SyntheticPairs
+from pmatch_sfm.training.homography_pairs import sample_pair
+from pmatch_sfm.training.loop import load_stage_config
+from pmatch_sfm.training.planar_scenes import sample_scene_pair
+from pmatch_sfm.training.pmim import PretrainConfig, PretrainTask
+
+
+def time_steps(task, config, steps: int) -> float:
+    """Seconds per optimisation step on one fixed batch (after one warm-up step)."""
+    torch.manual_seed(0)
+    model = task.build(None).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    batch = torch.utils.data.default_collate([task.dataset[i] for i in range(config.batch_size)])
+    times = []
+    for step in range(steps + 1):
+        start = time.perf_counter()
+        loss, _ = task.loss(model, batch, step, torch.Generator().manual_seed(step))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times[1:]))
+
+
+def time_data(data: SyntheticPairs, count: int) -> dict[str, float]:
+    """Seconds per pair of each generator, single-threaded."""
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    size = data.homography.image_size
+    start = time.perf_counter()
+    for _ in range(count):
+        sample_pair(data.photos[int(rng.integers(len(data.photos)))], rng, data.homography, data.photometric)
+    homography = (time.perf_counter() - start) / count
+    start = time.perf_counter()
+    for _ in range(count):
+        sample_scene_pair(data.textures, rng, size)
+    scene = (time.perf_counter() - start) / count
+    return {"homography_pair_s": homography, "scene_pair_s": scene}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=5)
+    parser.add_argument("--data-pairs", type=int, default=10)
+    parser.add_argument("--output", type=Path)
+    args = parser.parse_args(argv)
+    threads = torch.get_num_threads()
+    finetune = load_stage_config(FinetuneConfig, "finetune", "cpu-small")
+    pretrain = load_stage_config(PretrainConfig, "pretrain", "cpu-small")
+    results = {"threads": threads}
+    for name, config, task in (("pretrain", pretrain, PretrainTask(pretrain)),
+                               ("finetune", finetune, FinetuneTask(finetune))):
+        seconds = time_steps(task, config, args.steps)
+        results[name] = {"image_size": list(config.homography.image_size), "batch_size": config.batch_size,
+                         "seconds_per_step": seconds, "pairs_per_second": config.batch_size / seconds}
+    results["data"] = time_data(SyntheticPairs.for_training(finetune), args.data_pairs)
+    torch.set_num_threads(threads)
+    print(json.dumps(results, indent=2))
+    if args.output:
+        args.output.write_text(json.dumps(results, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main()
