@@ -160,6 +160,18 @@ class StepShards(Sampler[int]):
         return max(self.steps - self.start, 0) * self.batch
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log records past ``step``: a resumed run redoes those steps and logs them again."""
+    if path.is_file():
+        kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+        path.write_text("".join(line + "\n" for line in kept))
+
+
+def _lower_priority(worker_id: int) -> None:
+    """Data workers yield the CPU to the optimisation step when both compete for cores."""
+    os.nice(10)
+
+
 def _optimizer(model: nn.Module, schedule: Schedule) -> torch.optim.Optimizer:
     if schedule.optimizer == "adam":
         return torch.optim.Adam(model.parameters(), lr=schedule.lr, weight_decay=schedule.weight_decay)
@@ -207,7 +219,8 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
         start, best_score = saved["step"], saved["best_score"]
     loader = DataLoader(task.dataset, batch_size=schedule.batch_size,
                         sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
-                        num_workers=schedule.workers, persistent_workers=schedule.workers > 0)
+                        num_workers=schedule.workers, persistent_workers=schedule.workers > 0,
+                        worker_init_fn=_lower_priority if schedule.workers else None)
     generator = torch.Generator(device=device)
     autocast = schedule.mixed_precision and device.startswith("cuda")
     progress = tqdm(total=schedule.steps, initial=start, disable=not lead, unit="step", dynamic_ncols=True)
@@ -217,6 +230,8 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
         torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
                     "best_score": best_score, "train_config": to_dict(config)}, last)
 
+    if lead:
+        _truncate_log(run_dir / "log.jsonl", start)
     with (run_dir / "log.jsonl").open("a") if lead else open(os.devnull, "w") as log:
         def record(entry: dict[str, Any]) -> None:
             log.write(json.dumps(entry) + "\n")

@@ -70,8 +70,9 @@ def _pixel_rays(camera: Camera) -> np.ndarray:
     return (pixels @ np.linalg.inv(camera.K).T) @ camera.R  # = R^T K^-1 x, row-wise
 
 
-def render(rectangles: list[Rectangle], camera: Camera) -> View:
-    """Ray-cast the rectangles into ``camera`` with a depth test."""
+def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -> View:
+    """Ray-cast the rectangles into ``camera`` with a depth test (``textured=False``: geometry only,
+    the image stays black)."""
     h, w = camera.size
     rays, origin = _pixel_rays(camera), camera.centre
     depth = np.full(h * w, np.inf)
@@ -92,7 +93,7 @@ def render(rectangles: list[Rectangle], camera: Camera) -> View:
         coords[inside, 1] = (t[inside] + rect.half_v) / (2 * rect.half_v) * tex_h - 0.5
     image = np.zeros((h * w, 3), np.uint8)
     maps = coords.astype(np.float32).reshape(h, w, 2)
-    for index, rect in enumerate(rectangles):
+    for index, rect in enumerate(rectangles if textured else []):
         mask = plane == index
         if mask.any():
             sampled = cv2.remap(rect.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
@@ -273,20 +274,29 @@ def sample_cameras(rng: np.random.Generator, scene: Scene, size: tuple[int, int]
     return cameras
 
 
+def _downscaled(camera: Camera, factor: int) -> Camera:
+    """The same camera with an image ``factor`` times smaller (pixel coordinates scale exactly)."""
+    scale = np.diag([1.0 / factor, 1.0 / factor, 1.0])
+    h, w = camera.size
+    return Camera(scale @ camera.K, camera.R, camera.t, (max(1, h // factor), max(1, w // factor)))
+
+
 def sample_scene_pair(photos: list[np.ndarray], rng: np.random.Generator, size: tuple[int, int],
                       min_covisible: float = 0.15, attempts: int = 8) -> dict[str, torch.Tensor]:
     """A training pair from a random scene, in the layout of :func:`homography_pairs.sample_pair`.
 
     Tries up to ``attempts`` camera pairs for one whose co-visible fraction is at least
-    ``min_covisible`` (keeps the last one otherwise).
+    ``min_covisible`` (keeps the last one otherwise); candidates are screened on untextured
+    renderings at 1/8 of the resolution, and only the chosen pair is rendered in full.
     """
     scene = sample_scene(photos, rng)
     for _ in range(attempts):
         cam0, cam1 = sample_cameras(rng, scene, size)
-        view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
-        pix01, valid0 = correspondence(view0, view1)
-        if valid0.mean() >= min_covisible:
+        small = [render(scene.rectangles, _downscaled(c, 8), textured=False) for c in (cam0, cam1)]
+        if correspondence(*small)[1].mean() >= min_covisible:
             break
+    view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
+    pix01, valid0 = correspondence(view0, view1)
     pix10, valid1 = correspondence(view1, view0)
 
     def warp(pixels: np.ndarray) -> torch.Tensor:

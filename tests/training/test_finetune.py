@@ -32,6 +32,8 @@ def test_finetune_trains_validates_checkpoints_and_resumes(tmp_path, synthetic_p
     assert [r["step"] for r in records if "total" in r] == [1, 2, 3]
     assert all(torch.isfinite(torch.tensor(r["total"])) for r in records if "total" in r)
     before = torch.load(tmp_path / "last.pth", weights_only=True)["step"]
+    with (tmp_path / "log.jsonl").open("a") as log:  # a step logged after the last checkpoint, then killed
+        log.write(json.dumps({"step": 4, "total": 1.0}) + "\n")
     ft.finetune(tmp_path, tiny_config(steps=4), device="cpu")
     assert before == 3 and torch.load(tmp_path / "last.pth", weights_only=True)["step"] == 4
     records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
