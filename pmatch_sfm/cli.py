@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .model.checkpoint import CheckpointMismatchError
 
 
 def _add_match(subparsers: argparse._SubParsersAction) -> None:
@@ -152,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.run(args)
-    except (FileNotFoundError, ValueError, KeyError) as error:
+    except (FileNotFoundError, ValueError, KeyError, CheckpointMismatchError) as error:
         print(f"pmatch-sfm {args.command}: error: {error}", file=sys.stderr)
         return 2
 

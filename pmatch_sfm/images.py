@@ -37,8 +37,9 @@ def load_image(path: str | Path) -> np.ndarray:
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise ValueError(f"could not decode {path} as an image (corrupt or unsupported format)")
-    if image.ndim == 2:
-        return np.repeat(image[..., None], 3, axis=2)
+    if image.ndim == 2 or image.shape[2] <= 2:  # grey, or grey + alpha
+        grey = image if image.ndim == 2 else image[..., 0]
+        return np.repeat(grey[..., None], 3, axis=2)
     code = cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB
     return cv2.cvtColor(image, code)
 
@@ -123,6 +124,8 @@ def images_to_batch(images: ImageBatchLike) -> torch.Tensor:
 
 def working_size(size_hw: tuple[int, int], long_side: int, multiple: int = 8) -> tuple[int, int]:
     """Size ``(h, w)`` with long side ~``long_side``, the aspect ratio kept, both multiples of 8."""
+    if long_side < MIN_SIDE:
+        raise ValueError(f"working size (long side) must be at least {MIN_SIDE} pixels, got {long_side}")
     h, w = size_hw
     scale = long_side / max(h, w)
     return (max(multiple, round(h * scale / multiple) * multiple),

@@ -157,6 +157,8 @@ class PMatchConfig:
 PRESETS: dict[str, PMatchConfig] = {
     # The released network (pmatch_mega.pth / pmatch_scannet.pth), 42.6 M parameters.
     "official": PMatchConfig(),
+    # The released layout with the paper's pMIM stem (3x3, so masked patches do not leak).
+    "official-pmim": PMatchConfig(encoder=EncoderConfig(stem_kernel=3)),
     # The CPU default: the same components, narrowed and made shallower.
     "small": PMatchConfig(
         encoder=EncoderConfig(stem_kernel=3, widths=(16, 32, 96), blocks_per_stage=1),

@@ -20,7 +20,11 @@ from .config import GlobalMatcherConfig
 def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature: float) -> torch.Tensor:
     """Correlation volume ``(B, N0, N1)`` of tokens ``(B, N0, D)`` and ``(B, N1, D)``."""
     scale = 1.0 / (math.sqrt(tokens0.shape[-1]) * temperature)
-    return flush_tiny_gradients(torch.einsum("bnd,bmd->bnm", tokens0, tokens1) * scale)
+    # float32 even under autocast: with gamma = 0.1 the logits reach tens, where bfloat16's 8-bit
+    # mantissa would perturb the softmax weights by up to ~20%.
+    with torch.autocast(tokens0.device.type, enabled=False):
+        logits = torch.einsum("bnd,bmd->bnm", tokens0.float(), tokens1.float()) * scale
+    return flush_tiny_gradients(logits)
 
 
 def _floored(logits: torch.Tensor, dim: int, depth: float) -> torch.Tensor:
@@ -169,12 +173,17 @@ class GlobalMatcher(nn.Module):
         Returns:
             ``(B, E, h0, w0)`` and ``(B, E, h1, w1)`` (or ``None``) coarse embeddings.
         """
+        with torch.autocast(similarity.device.type, enabled=False):  # float32, see similarity_logits
+            return self._embeddings(similarity.float(), hw0, hw1, symmetric)
+
+    def _embeddings(self, similarity: torch.Tensor, hw0: tuple[int, int], hw1: tuple[int, int],
+                    symmetric: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         b = similarity.shape[0]
-        grid1 = self.support_embedding(b, *hw1).flatten(2)  # (B, E, N1)
+        grid1 = self.support_embedding(b, *hw1).flatten(2).float()  # (B, E, N1)
         emb01 = _softmax_weighted_sum(similarity, grid1, dim=2).reshape(b, -1, *hw0)
         if not symmetric:
             return emb01, None
-        grid0 = self.support_embedding(b, *hw0).flatten(2)  # (B, E, N0)
+        grid0 = self.support_embedding(b, *hw0).flatten(2).float()  # (B, E, N0)
         emb10 = _softmax_weighted_sum(similarity, grid0, dim=1).reshape(b, -1, *hw1)
         return emb01, emb10
 

@@ -78,6 +78,18 @@ def _split_direction(d: DenseDirection) -> tuple[DenseDirection, DenseDirection]
     return DenseDirection(w0, c0), DenseDirection(w1, c1)
 
 
+def normalize_image(image: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """``(image - mean) / std`` of RGB images ``(B, 3, H, W)``, channels-last for the convolutions."""
+    return ((image - mean) / std).contiguous(memory_format=torch.channels_last)
+
+
+def _official_state(obj: Any) -> dict[str, torch.Tensor] | None:
+    """The official state_dict in ``obj`` (flat, or wrapped as ``{"state_dict": ...}``), else ``None``."""
+    if isinstance(obj, dict) and "state_dict" in obj and is_official_state_dict(obj["state_dict"]):
+        obj = obj["state_dict"]
+    return obj if is_official_state_dict(obj) else None
+
+
 def attend_and_stack(pmim_transformer: FeatureTransformer, matching_transformer: FeatureTransformer,
                      pyramid0: dict[int, torch.Tensor], pyramid1: dict[int, torch.Tensor]
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,10 +164,8 @@ class PMatch(nn.Module):
     @classmethod
     def load_official(cls, path: str | Path) -> PMatch:
         """Load an official release file (``pmatch_mega.pth`` / ``pmatch_scannet.pth``) strictly."""
-        state = read_checkpoint(path)
-        if isinstance(state, dict) and "state_dict" in state and not is_official_state_dict(state):
-            state = state["state_dict"]
-        if not is_official_state_dict(state):
+        state = _official_state(read_checkpoint(path))
+        if state is None:
             raise ValueError(f"{path} is not an official PMatch state_dict "
                              "(no 'loftr.backbone.conv1.weight' tensor)")
         model = cls.from_preset("official")
@@ -172,9 +182,12 @@ class PMatch(nn.Module):
 
         path = resolve_weights(name_or_path)
         obj = read_checkpoint(path)
-        if is_official_state_dict(obj):
-            return cls.load_official(path)
-        return cls.from_checkpoint(path)
+        official = _official_state(obj)
+        if official is not None:
+            model = cls.from_preset("official")
+            model.load_official_state_dict(official, str(path))
+            return model
+        return cls.from_checkpoint_dict(obj, str(path))
 
     def checkpoint_dict(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
         """This model (config, weights, metadata) as a checkpoint dictionary of our format."""
@@ -209,13 +222,17 @@ class PMatch(nn.Module):
         return next(self.parameters()).device
 
     # ------------------------------------------------------------------ network
+    def normalize(self, image: torch.Tensor) -> torch.Tensor:
+        """ImageNet-normalised, channels-last copy of RGB images ``(B, 3, H, W)`` in ``[0, 1]``."""
+        return normalize_image(image, self.mean, self.std)
+
     def encode(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
         """Feature pyramid ``{1, 2, 4, 8}`` of RGB images ``(B, 3, H, W)`` in ``[0, 1]``.
 
         Stride 1 holds the ImageNet-normalised image itself; stride 8 holds the FPN feature
         before positional encoding and attention.
         """
-        normalised = ((image - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
+        normalised = self.normalize(image)
         pyramid = self.encoder(normalised)
         pyramid[1] = normalised
         return pyramid
@@ -310,7 +327,7 @@ class PMatch(nn.Module):
         if batch0.shape[0] != batch1.shape[0]:
             raise ValueError(f"got {batch0.shape[0]} image0 but {batch1.shape[0]} image1: "
                              "pass one image1 per image0")
-        long_side = working_size or self.config.working_size
+        long_side = self.config.working_size if working_size is None else working_size
         size0, size1 = tuple(batch0.shape[-2:]), tuple(batch1.shape[-2:])
         was_training = self.training
         self.eval()
@@ -321,7 +338,7 @@ class PMatch(nn.Module):
             directions = [(out.forward.warps[1], out.forward.certainty_logits[1])]
             if symmetric:
                 directions.append((out.backward.warps[1], out.backward.certainty_logits[1]))
-            if upsample_size:
+            if upsample_size is not None:
                 directions = self._upsample_pass(batch0, batch1, directions, upsample_size)
         finally:
             self.train(was_training)
@@ -335,7 +352,7 @@ class PMatch(nn.Module):
         """Re-run the stride-1 refiner at a larger working size."""
         hi0 = image_io.resize(batch0, image_io.working_size(tuple(batch0.shape[-2:]), long_side))
         hi1 = image_io.resize(batch1, image_io.working_size(tuple(batch1.shape[-2:]), long_side))
-        norm0, norm1 = (hi0 - self.mean) / self.std, (hi1 - self.mean) / self.std
+        norm0, norm1 = self.normalize(hi0), self.normalize(hi1)
         pairs = ((norm0, norm1), (norm1, norm0))[:len(directions)]
         refined = []
         for (warp, certainty), (source, support) in zip(directions, pairs, strict=True):

@@ -41,7 +41,11 @@ class MatchResult:
         return self.warp1to0 is not None
 
     def __getitem__(self, index: int) -> MatchResult:
-        """The result of pair ``index`` as a batch of one."""
+        """The result of pair ``index`` (negative counts from the end) as a batch of one."""
+        if not -self.batch_size <= index < self.batch_size:
+            raise IndexError(f"pair {index} of a batch of {self.batch_size}")
+        index %= self.batch_size
+
         def pick(t: torch.Tensor | None) -> torch.Tensor | None:
             return None if t is None else t[index:index + 1]
         return MatchResult(pick(self.warp0to1), pick(self.certainty0to1), pick(self.warp1to0),

@@ -59,13 +59,16 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05, ba
     if num <= 0:
         raise ValueError(f"num must be positive, got {num}")
     kpts0, kpts1, scores = (t.float().cpu() for t in _candidates(result))
-    keep = scores >= threshold
+    keep = (scores >= threshold) & (scores > 0)  # certainty 0: the warp leaves the other image
     kpts0, kpts1, scores = kpts0[keep], kpts1[keep], scores[keep]
     if scores.numel() > num:
         weights = torch.ones_like(scores)
         if balanced:
             weights = weights / _cell_density(kpts0, kpts1, result.size0, result.size1, bins)
+        # Weighted sampling without replacement as Gumbel top-k: equivalent to multinomial, with no
+        # limit on the number of candidates (torch.multinomial stops at 2^24).
         generator = torch.Generator().manual_seed(seed)
-        index = torch.multinomial(weights, num, replacement=False, generator=generator)
+        uniform = torch.rand(weights.shape, generator=generator).clamp_(min=1e-12)
+        index = torch.topk(weights.log() - torch.log(-torch.log(uniform)), num).indices
         kpts0, kpts1, scores = kpts0[index], kpts1[index], scores[index]
     return SparseMatches(kpts0, kpts1, scores)

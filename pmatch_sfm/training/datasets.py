@@ -4,8 +4,9 @@ Every reader returns training pairs in the layout of the synthetic data engine (
 ``image1``, ``warp0to1``, ``warp1to0``, ``valid0``, ``valid1``, ``plane0``, ``plane1``) at one
 fixed ``size``: images are scaled to cover it and centre-cropped (never stretched) and the
 intrinsics follow. Dense ground truth comes from depth maps (a pixel is valid when its depth,
-moved into the other view, agrees with the depth there within 5%); real data carries no plane
-labels, so every pixel gets its own plane id and the homography loss sees no co-planar pairs.
+moved into the other view, agrees with the depth there within 5%). Real data carries no plane
+labels: its plane id is -1 (unknown), so the homography loss sees no co-planar pairs there (the
+depth-based rule of :mod:`coplanarity` is not wired into the loss yet).
 
 Conventions: ``T_0to1`` maps view-0 camera coordinates to view-1's (4x4); pixel coordinates have
 the top-left pixel centre at (0.5, 0.5).
@@ -63,6 +64,7 @@ class View:
     depth: np.ndarray  # (H, W) float, 0 = missing
     K: np.ndarray  # 3x3
     to_view: np.ndarray
+    file_size: tuple[int, int]  # (H, W) of the original image
 
 
 def cover_and_crop(image: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> View:
@@ -76,7 +78,7 @@ def cover_and_crop(image: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tu
     x0, y0 = (new_w - w) // 2, (new_h - h) // 2
     # Pixel coordinates (edge-based, COLMAP convention) scale exactly by new/old size per axis.
     to_view = np.array([[new_w / old_w, 0, -x0], [0, new_h / old_h, -y0], [0, 0, 1.0]])
-    return View(image[y0:y0 + h, x0:x0 + w], depth[y0:y0 + h, x0:x0 + w], to_view @ K, to_view)
+    return View(image[y0:y0 + h, x0:x0 + w], depth[y0:y0 + h, x0:x0 + w], to_view @ K, to_view, (old_h, old_w))
 
 
 def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch.Tensor]:
@@ -88,12 +90,12 @@ def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch
     def image(v: View) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(v.image)).permute(2, 0, 1).float() / 255.0
 
-    unique_planes = torch.arange(size[0] * size[1]).view(size)
+    unknown_plane = torch.full(size, -1, dtype=torch.int64)
     return {"image0": image(view0), "image1": image(view1),
             "warp0to1": pixels_to_normalized(torch.from_numpy(pix01), size).float(),
             "warp1to0": pixels_to_normalized(torch.from_numpy(pix10), size).float(),
             "valid0": torch.from_numpy(valid0), "valid1": torch.from_numpy(valid1),
-            "plane0": unique_planes, "plane1": unique_planes.clone()}
+            "plane0": unknown_plane, "plane1": unknown_plane.clone()}
 
 
 # ---------------------------------------------------------------------------------- MegaDepth
@@ -298,35 +300,47 @@ class ColmapPairs(Dataset):
         return sample
 
     def _sparse_truth(self, sample: dict[str, torch.Tensor], id0: int, id1: int, view0: View, view1: View) -> None:
-        """Supervision at the shared track observations: the pixel holding each observation maps to
-        the other observation (shifted by the observation's offset from the pixel centre)."""
-        def observations(image_id: int) -> dict[int, np.ndarray]:
-            return {p.point3D_id: np.asarray(p.xy, float) for p in self.model.images[image_id].points2D
-                    if p.has_point3D()}
-        obs0, obs1 = observations(id0), observations(id1)
+        """Supervision at the shared track observations, at every stride.
+
+        At stride ``s`` the cell holding an observation maps to the other observation, shifted by
+        the observation's offset from the cell centre; only those cells are known (valid).
+        """
+        def observations(image_id: int, view: View) -> dict[int, np.ndarray]:
+            image = self.model.images[image_id]
+            camera = self.model.cameras[image.camera_id]
+            # Observations are in the model camera's pixels; the view's transform expects the file's.
+            to_file = np.diag([view.file_size[1] / camera.width, view.file_size[0] / camera.height, 1.0])
+            return {p.point3D_id: (view.to_view @ to_file @ np.append(np.asarray(p.xy, float), 1.0))[:2]
+                    for p in image.points2D if p.has_point3D()}
+
+        obs0, obs1 = observations(id0, view0), observations(id1, view1)
         common = sorted(set(obs0) & set(obs1))
         h, w = self.size
-        for side, (src, dst, view_s, view_d) in enumerate(((obs0, obs1, view0, view1), (obs1, obs0, view1, view0))):
-            warp = np.zeros((h, w, 2))
-            valid = np.zeros((h, w), bool)
-            for pid in common:
-                p = (view_s.to_view @ np.append(src[pid], 1.0))[:2]
-                q = (view_d.to_view @ np.append(dst[pid], 1.0))[:2]
-                col, row = int(np.floor(p[0])), int(np.floor(p[1]))
-                if 0 <= col < w and 0 <= row < h and 0 <= q[0] < w and 0 <= q[1] < h:
-                    warp[row, col] = q + (np.array([col + 0.5, row + 0.5]) - p)
-                    valid[row, col] = True
+        for side, (src, dst) in enumerate(((obs0, obs1), (obs1, obs0))):
             key = "0to1" if side == 0 else "1to0"
-            sample[f"warp{key}"] = pixels_to_normalized(torch.from_numpy(warp), self.size).float()
-            sample[f"valid{side}"] = torch.from_numpy(valid)
+            for scale in (1, 2, 4, 8):
+                hs, ws = h // scale, w // scale
+                warp = np.zeros((hs, ws, 2))
+                valid = np.zeros((hs, ws), bool)
+                for pid in common:
+                    p, q = src[pid], dst[pid]
+                    col, row = int(np.floor(p[0] / scale)), int(np.floor(p[1] / scale))
+                    if 0 <= col < ws and 0 <= row < hs and 0 <= q[0] < w and 0 <= q[1] < h:
+                        warp[row, col] = q + (np.array([col + 0.5, row + 0.5]) * scale - p)
+                        valid[row, col] = True
+                suffix = "" if scale == 1 else f"@{scale}"
+                sample[f"warp{key}{suffix}"] = pixels_to_normalized(torch.from_numpy(warp), (h, w)).float()
+                sample[f"valid{side}{suffix}"] = torch.from_numpy(valid)
+                sample[f"known{side}{suffix}"] = torch.from_numpy(valid.copy())
+                sample[f"plane{side}{suffix}"] = torch.full((hs, ws), -1, dtype=torch.int64)
 
 
 # ------------------------------------------------------------------------- image pairs only
 class ImagePairList(Dataset):
     """Pairs from a ``pairs.txt`` (``name0 name1`` per line, names relative to ``image_root``).
 
-    No ground truth: for pMIM, which needs none. The ground-truth fields are present (all
-    invalid) so that these pairs batch with supervised ones.
+    No ground truth: for pMIM, which needs none. The ground-truth fields are present (nothing
+    valid, nothing known) so that these pairs batch with supervised ones.
     """
 
     def __init__(self, pairs_txt: Path, image_root: Path, size: tuple[int, int]) -> None:
@@ -357,7 +371,8 @@ class ImagePairList(Dataset):
             sample[key] = torch.zeros(h, w, 2)
         for i in (0, 1):
             sample[f"valid{i}"] = torch.zeros(h, w, dtype=torch.bool)
-            sample[f"plane{i}"] = torch.zeros(h, w, dtype=torch.int64)
+            sample[f"known{i}"] = torch.zeros(h, w, dtype=torch.bool)
+            sample[f"plane{i}"] = torch.full((h, w), -1, dtype=torch.int64)
         return sample
 
 

@@ -29,7 +29,7 @@ from .losses import (
 from .photometric import PhotometricConfig, augment
 from .photos import load_photos, photo_files
 from .planar_scenes import sample_scene_pair
-from .supervision import DenseTruth, at_resolution, coarse_match_targets
+from .supervision import DenseTruth, coarse_match_targets, truths_from_sample, with_scales
 
 
 @dataclass(frozen=True)
@@ -99,12 +99,6 @@ class SyntheticPairs(Dataset):
         return sample_pair(photo, rng, self.homography, self.photometric)
 
 
-def _truths(batch: dict[str, torch.Tensor], side: str, size_hw: tuple[int, int]) -> dict[int, DenseTruth]:
-    other = "1" if side == "0" else "0"
-    full = DenseTruth(batch[f"warp{side}to{other}"], batch[f"valid{side}"], batch[f"plane{side}"])
-    return {s: at_resolution(full, (size_hw[0] // s, size_hw[1] // s)) for s in SCALES}
-
-
 def direction_losses(direction: DenseDirection, truths: dict[int, DenseTruth], config: FinetuneConfig,
                      generator: torch.Generator) -> dict[str, dict[int, torch.Tensor]]:
     """Refinement, certainty and homography losses of one direction at every scale."""
@@ -114,7 +108,7 @@ def direction_losses(direction: DenseDirection, truths: dict[int, DenseTruth], c
     for s in SCALES:
         truth = truths[s]
         losses["refinement"][s] = refinement_loss(warps[s], truth.warp, masks[s])
-        losses["certainty"][s] = certainty_loss(direction.certainty_logits[s][:, 0], truth.valid)
+        losses["certainty"][s] = certainty_loss(direction.certainty_logits[s][:, 0], truth.valid, truth.known)
         losses["homography"][s] = homography_loss(warps[s], truth.warp, truth.valid, truth.plane,
                                                   config.losses.homography_samples, generator)
     return losses
@@ -125,7 +119,7 @@ def compute_loss(model: PMatch, batch: dict[str, torch.Tensor], config: Finetune
     """The paper's total loss on a batch, averaged over both matching directions."""
     size_hw = tuple(batch["image0"].shape[-2:])
     out = model(batch["image0"], batch["image1"], symmetric=True)
-    truths0, truths1 = _truths(batch, "0", size_hw), _truths(batch, "1", size_hw)
+    truths0, truths1 = truths_from_sample(batch, "0", size_hw), truths_from_sample(batch, "1", size_hw)
     coarse_hw = tuple(truths0[8].warp.shape[1:3])
     global_loss = 0.5 * (
         global_matching_loss(out.similarity, coarse_match_targets(truths0[8], coarse_hw))
@@ -152,19 +146,24 @@ def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, f
     for pair in pairs:
         image0, image1 = pair["image0"][None].to(model.device), pair["image1"][None].to(model.device)
         warp = model(image0, image1).forward.warps[1][0].permute(1, 2, 0).cpu()
-        h, w = warp.shape[:2]
+        h, w = image1.shape[-2:]  # errors in support-image pixels
         scale = torch.tensor([w / 2, h / 2])
         error = ((warp - pair["warp0to1"]) * scale).norm(dim=-1)
         errors.append(error[pair["valid0"]])
     model.train(was_training)
     error = torch.cat(errors)
+    if error.numel() == 0:
+        raise ValueError("the validation pairs have no co-visible pixels: check the validation data")
     metrics = {f"pck@{t}": float((error <= t).float().mean() * 100) for t in (1, 3, 5)}
     metrics["epe"] = float(error.mean())
     return metrics
 
 
 class MixedPairs(Dataset):
-    """Item ``i`` is a pair of ``real`` with probability ``real_fraction`` (seeded by ``i``), else ``synthetic[i]``."""
+    """Item ``i`` is a pair of ``real`` with probability ``real_fraction`` (seeded by ``i``), else ``synthetic[i]``.
+
+    Items carry per-scale truth (:func:`supervision.with_scales`) so that sparse and dense ones batch.
+    """
 
     def __init__(self, synthetic: Dataset, real: Dataset, real_fraction: float, seed: int) -> None:
         self.synthetic, self.real, self.real_fraction, self.seed = synthetic, real, real_fraction, seed
@@ -175,15 +174,21 @@ class MixedPairs(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, index, 1])
         if rng.random() < self.real_fraction:
-            return self.real[int(rng.integers(len(self.real)))]
-        return self.synthetic[index]
+            return with_scales(self.real[int(rng.integers(len(self.real)))])
+        return with_scales(self.synthetic[index])
 
 
-def training_pairs(config: Any) -> Dataset:
-    """The training pairs of a finetuning or pMIM config: synthetic, mixed with ``real_data`` if set."""
+def training_pairs(config: Any, needs_truth: bool = True) -> Dataset:
+    """The training pairs of a finetuning or pMIM config: synthetic, mixed with ``real_data`` if set.
+
+    ``needs_truth`` (finetuning) refuses ``pairs:`` data, which has no ground truth.
+    """
     synthetic = SyntheticPairs.for_training(config)
     if not config.real_data:
         return synthetic
+    if needs_truth and config.real_data.startswith("pairs:"):
+        raise ValueError("pairs: data has no ground truth and only serves pMIM pretraining; finetune on "
+                         "megadepth:, scannet: or colmap: data")
     return MixedPairs(synthetic, open_dataset(config.real_data, config.homography.image_size), config.real_fraction,
                       config.seed)
 

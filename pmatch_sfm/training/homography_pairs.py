@@ -61,7 +61,9 @@ def _render(photo: np.ndarray, homography: np.ndarray, out_hw: tuple[int, int]) 
     level = 0
     while scale >= 2.0 and min(photo.shape[:2]) > 64:
         photo, scale, level = cv2.pyrDown(photo), scale / 2, level + 1
-    to_level = np.diag([0.5 ** level, 0.5 ** level, 1.0]) @ homography
+    # cv2.pyrDown centres output pixel j on input pixel 2j: in COLMAP coordinates c' = c / 2 + 1/4.
+    down = np.array([[0.5, 0.0, 0.25], [0.0, 0.5, 0.25], [0.0, 0.0, 1.0]])
+    to_level = np.linalg.matrix_power(down, level) @ homography
     opencv = np.linalg.inv(_HALF_PIXEL) @ to_level @ _HALF_PIXEL
     return cv2.warpPerspective(photo, opencv, (out_hw[1], out_hw[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_CONSTANT)

@@ -11,7 +11,8 @@ The batch of step ``k`` holds dataset items ``k * B ... (k + 1) * B - 1``; datas
 
 Several GPUs or machines: launch with ``torchrun`` (``WORLD_SIZE`` > 1 in the environment). Each
 rank then takes its ``B`` items of a global batch of ``B * WORLD_SIZE``, gradients are averaged
-by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoints.
+by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoints. BatchNorm
+statistics are per rank (not synchronised); a run resumes only with the same number of ranks.
 """
 
 from __future__ import annotations
@@ -74,7 +75,9 @@ class Schedule:
     workers: int = 0
 
 
-# Settings that may change when a run is resumed: they do not change what is learned.
+# Settings that may change when a run is resumed. All but `steps` leave what is learned unchanged;
+# a new `steps` extends (or shortens) the run and with it the learning-rate decay and the pMIM
+# masking schedule, which are fractions of it.
 RESUMABLE_CHANGES = frozenset({"steps", "workers", "checkpoint_every", "log_every", "validate_every"})
 
 
@@ -207,6 +210,9 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     saved = read_checkpoint(last) if last.is_file() else None
     if saved is not None:
         _check_resume(saved["train_config"], config)
+        if saved.get("world_size", 1) != world:
+            raise ValueError(f"{last} was trained on {saved.get('world_size', 1)} process(es), this launch has "
+                             f"{world}: the global batch and data order would change; relaunch with as many")
     model = task.build(saved["model"] if saved else None).to(device).train()
     core = model  # the bare model: validated and saved; `model` may be its DDP wrapper
     if world > 1:
@@ -227,8 +233,11 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     began = window = time.perf_counter()
 
     def save(step: int) -> None:
+        """Write ``last.pth`` atomically (a kill mid-write leaves the previous one intact)."""
+        partial = last.with_suffix(".pth.partial")
         torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
-                    "best_score": best_score, "train_config": to_dict(config)}, last)
+                    "best_score": best_score, "world_size": world, "train_config": to_dict(config)}, partial)
+        os.replace(partial, last)
 
     if lead:
         _truncate_log(run_dir / "log.jsonl", start)
@@ -265,6 +274,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
                     best_score = task.score(metrics)
                     task.save_best(core, best, {"step": done, "validation": metrics,
                                                 "train_config": to_dict(config)})
+                    save(done)  # keep last.pth's best score in step with best.pth
             out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
             if world > 1:  # every rank stops at the same step
                 flag = torch.tensor(float(out_of_time), device=device)

@@ -67,9 +67,13 @@ def refinement_masks(warps: dict[int, torch.Tensor], truths: dict[int, DenseTrut
     return masks
 
 
-def certainty_loss(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Balanced BCE: ``-mean_{P+} log p - mean_{P-} log(1 - p)``; ``logits, valid: (B, H, W)``."""
-    positive, negative = valid, ~valid
+def certainty_loss(logits: torch.Tensor, valid: torch.Tensor, known: torch.Tensor | None = None) -> torch.Tensor:
+    """Balanced BCE: ``-mean_{P+} log p - mean_{P-} log(1 - p)``; ``logits, valid: (B, H, W)``.
+
+    ``known`` (default: everywhere) restricts both sets to pixels whose validity is known.
+    """
+    known = torch.ones_like(valid) if known is None else known
+    positive, negative = valid & known, ~valid & known
     return (_masked_mean(-F.logsigmoid(logits), positive)
             + _masked_mean(-F.logsigmoid(-logits), negative))
 
@@ -79,7 +83,8 @@ def homography_loss(warp: torch.Tensor, truth_warp: torch.Tensor, valid: torch.T
     """Penalty on correspondence differences of co-planar point pairs.
 
     For ``K`` anchors ``p`` and ``K`` candidates ``q`` drawn among valid pixels of each batch
-    item, ``mean over co-planar (p, q) of |(T_p - T_q) - (T_gt_p - T_gt_q)|_1``.
+    item, ``mean over co-planar (p, q) of |(T_p - T_q) - (T_gt_p - T_gt_q)|_1``; co-planar means
+    one plane id >= 0 (-1 marks an unknown plane).
 
     Args:
         warp, truth_warp: ``(B, H, W, 2)``; valid: ``(B, H, W)`` bool; plane: ``(B, H, W)`` ids.
@@ -95,7 +100,7 @@ def homography_loss(warp: torch.Tensor, truth_warp: torch.Tensor, valid: torch.T
         draws = torch.randint(index.numel(), (2, num_samples), generator=generator, device=index.device)
         anchors, candidates = index[draws[0]], index[draws[1]]
         ids = plane[item].flatten()
-        coplanar = ids[anchors][:, None] == ids[candidates][None, :]
+        coplanar = (ids[anchors][:, None] == ids[candidates][None, :]) & (ids[anchors] >= 0)[:, None]
         diff = (error[item, anchors][:, None] - error[item, candidates][None, :]).abs().sum(-1)
         total = total + (diff * coplanar).sum()
         count += int(coplanar.sum())

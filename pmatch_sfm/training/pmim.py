@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..model.config import PMatchConfig, config_from_dict, config_to_dict, get_preset
-from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack
+from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack, normalize_image
 from ..model.refiner import ConvRefiner, DepthwiseBlock, PretextRefiner
 from .finetune import SyntheticPairs, training_pairs
 from .homography_pairs import HomographyConfig
@@ -111,7 +111,7 @@ class PMIMNet(nn.Module):
 
     def _encode(self, image: torch.Tensor, mask: torch.Tensor, view: int) -> dict[int, torch.Tensor]:
         select_view(self.encoder, view)
-        stem = self.encoder.stem(((image - self.mean) / self.std).contiguous(memory_format=torch.channels_last))
+        stem = self.encoder.stem(normalize_image(image, self.mean, self.std))
         cell_mask = F.interpolate(mask[:, None].float(), size=stem.shape[-2:], mode="nearest")
         stem = stem * (1 - cell_mask) + self.mask_token.view(1, -1, 1, 1) * cell_mask
         return self.encoder.pyramid(stem)
@@ -204,7 +204,7 @@ class PretrainTask:
 
     def __init__(self, config: PretrainConfig) -> None:
         self.config = config
-        self.dataset = training_pairs(config)
+        self.dataset = training_pairs(config, needs_truth=False)
         val_set = SyntheticPairs.for_training(config, "val")
         self.val_pairs = [val_set[i] for i in range(config.val_pairs)]
 
@@ -240,7 +240,8 @@ class PretrainTask:
             mask0, mask1 = (m.to(image0.device) for m in self._masks(
                 1, tuple(image0.shape[-2:]), (self.config.source_ratio, 0.0), generator, torch.device("cpu")))
             recon = model(image0, image1, mask0, mask1)[PRETEXT_SCALES[-1]][0]
-            errors.append(float((recon - image0).abs().mean(1)[mask0].mean()))
+            region = mask0 if mask0.any() else torch.ones_like(mask0)  # r1 = 0: score every pixel
+            errors.append(float((recon - image0).abs().mean(1)[region].mean()))
         model.train(was_training)
         return {"masked_l1": sum(errors) / len(errors)}
 

@@ -166,3 +166,26 @@ def test_corrupt_file_and_mismatched_batches(small_model, tmp_path, image_pair):
         small_model.match([image_pair[0], image_pair[0]], image_pair[1])
     with pytest.raises(ValueError, match="share one size"):
         small_model.match([image_pair[0], image_pair[1]], [image_pair[1], image_pair[1]])
+
+
+def test_more_input_checks(small_model, image_pair, tmp_path):
+    import cv2
+
+    with pytest.raises(ValueError, match="at least 16"):
+        small_model.match(*image_pair, working_size=0)
+    result = small_model.match([image_pair[0]] * 2, [image_pair[1]] * 2, working_size=64)
+    torch.testing.assert_close(result[-1].warp0to1, result[1].warp0to1)
+    with pytest.raises(IndexError):
+        result[2]
+    cv2.imwrite(str(tmp_path / "grey16.png"), image_pair[0][..., 0].astype(np.uint16) * 257)
+    assert small_model.match(tmp_path / "grey16.png", image_pair[1], working_size=64).size0 == (96, 128)
+
+
+def test_sampling_never_returns_matches_that_leave_the_image(small_model, monkeypatch):
+    shift_out = np.array([[1.0, 0, 300.0], [0, 1.0, 0], [0, 0, 1.0]])
+    monkeypatch.setattr(small_model, "forward", oracle_forward(shift_out))
+    result = small_model.match(np.zeros((*SIZE0, 3), np.uint8), np.zeros((*SIZE1, 3), np.uint8),
+                               working_size=160, symmetric=False)
+    matches = small_model.sample(result, 10**6, threshold=0.0)
+    assert len(matches) > 0 and torch.all(matches.keypoints1[:, 0] <= SIZE1[1] + 1e-3)
+    assert torch.all(matches.scores > 0)

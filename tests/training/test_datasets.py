@@ -160,9 +160,29 @@ def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
     sparse = ColmapPairs(model, images, SIZE, min_shared=10)[0]
     warp, _ = expected_warp(views)
     assert 30 <= int(sparse["valid0"].sum()) <= 40
+    assert torch.equal(sparse["known0"], sparse["valid0"])
     assert (sparse["warp0to1"][sparse["valid0"]] - warp[sparse["valid0"]]).abs().max() < 0.02
+    # Every stride keeps supervision (a cell per observation), so coarse losses see it too.
+    from pmatch_sfm.training.supervision import truths_from_sample
+
+    truths = truths_from_sample({k: v[None] for k, v in sparse.items()}, "0", SIZE)
+    assert all(truths[s].valid.sum() >= 10 for s in (8, 4, 2, 1))
+    assert torch.equal(truths[8].known, truths[8].valid)
     with pytest.raises(ValueError, match="share 100"):
         ColmapPairs(model, images, SIZE, min_shared=100)
+
+
+def test_depth_data_without_plane_labels_keeps_coarse_supervision(rendered, tmp_path):
+    """Unknown planes (-1) must not invalidate coarse cells (regression: unique ids per pixel did)."""
+    from pmatch_sfm.training.datasets import View, pair_sample
+    from pmatch_sfm.training.supervision import truths_from_sample
+
+    views, depth, poses = rendered
+    pair = pair_sample(*(View(v.image, d, v.camera.K, np.eye(3), SIZE) for v, d in zip(views, depth, strict=True)),
+                       poses[1] @ np.linalg.inv(poses[0]))
+    truths = truths_from_sample({k: v[None] for k, v in pair.items()}, "0", SIZE)
+    assert truths[8].valid.float().mean() > 0.5 * truths[1].valid.float().mean()
+    assert (truths[8].plane == -1).all()
 
 
 def test_pair_list_and_dataset_specs(tmp_path):
@@ -173,7 +193,7 @@ def test_pair_list_and_dataset_specs(tmp_path):
     (tmp_path / "pairs.txt").write_text("# comment\na.png b.png\n")
     pairs = open_dataset(f"pairs:{tmp_path / 'pairs.txt'}:{tmp_path}", SIZE)
     sample = pairs[0]
-    assert sample["image0"].shape == (3, *SIZE) and not sample["valid0"].any()
+    assert sample["image0"].shape == (3, *SIZE) and not sample["valid0"].any() and not sample["known0"].any()
     (tmp_path / "bad.txt").write_text("a.png\n")
     with pytest.raises(ValueError, match="bad.txt:1"):
         open_dataset(f"pairs:{tmp_path / 'bad.txt'}:{tmp_path}", SIZE)

@@ -56,13 +56,25 @@ def test_learning_rate_schedule():
     assert learning_rate(999, config) == pytest.approx(0.1, abs=0.01)
 
 
+def _tiny_sample(source: int, index: int) -> dict:
+    sample = {"image0": torch.zeros(3, 16, 16), "image1": torch.zeros(3, 16, 16),
+              "source": torch.tensor(source), "i": torch.tensor(index)}
+    for side, key in (("0", "0to1"), ("1", "1to0")):
+        sample[f"warp{key}"] = torch.zeros(16, 16, 2)
+        sample[f"valid{side}"] = torch.ones(16, 16, dtype=torch.bool)
+        sample[f"plane{side}"] = torch.zeros(16, 16, dtype=torch.int64)
+    return sample
+
+
 def test_mixed_pairs_draw_from_both_sources_deterministically():
-    synthetic = [{"source": torch.tensor(0), "i": torch.tensor(i)} for i in range(100)]
-    real = [{"source": torch.tensor(1), "i": torch.tensor(i)} for i in range(3)]
+    synthetic = [_tiny_sample(0, i) for i in range(100)]
+    real = [_tiny_sample(1, i) for i in range(3)]
     mixed = ft.MixedPairs(synthetic, real, 0.3, seed=0)
     sources = [int(mixed[i]["source"]) for i in range(100)]
     assert 15 < sum(sources) < 45
     assert [int(mixed[i]["i"]) for i in range(20)] == [int(mixed[i]["i"]) for i in range(20)]
+    batch = torch.utils.data.default_collate([mixed[i] for i in range(8)])  # sources batch together
+    assert batch["valid0@8"].shape == (8, 2, 2) and batch["known0"].all()
 
 
 def test_a_few_steps_lower_the_loss_on_a_fixed_batch(synthetic_photos):
