@@ -1,0 +1,62 @@
+"""Copy a training run's best model into the package as shipped weights, with its curves.
+
+Writes ``pmatch_sfm/weights/<file>`` (model and config only, no optimizer state), with metadata
+on the run (steps, wall time from the log, hardware, data sources, validation) and
+``pmatch_sfm/weights/<stem>_curves.png`` (needs matplotlib). The model card is written by hand
+from these numbers.
+
+    python -m pipelines.ship_weights runs/small_v1 --name small-v0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+import torch
+
+from pipelines.plot_training import plot, read_log
+from pmatch_sfm import PMatch
+from pmatch_sfm import weights as shipped
+from pmatch_sfm.training.photos import photo_files
+
+
+def ship(run_dir: Path, name: str, checkpoint: str = "best.pth") -> Path:
+    """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path."""
+    if name not in shipped.SHIPPED:
+        raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
+    model = PMatch.from_checkpoint(run_dir / checkpoint)
+    train, validation = read_log(run_dir / "log.jsonl")
+    metadata = {
+        "name": name,
+        "source": f"{run_dir.name}/{checkpoint}",
+        "step": model.metadata.get("step"),
+        "validation": model.metadata.get("validation"),
+        "train_config": model.metadata.get("train_config"),
+        "logged_steps": train[-1]["step"] if train else 0,
+        "train_wall_hours": sum(r["seconds_per_step"] * (r["step"] - prev["step"])
+                                for prev, r in zip([{"step": 0}] + train, train, strict=False)) / 3600,
+        "hardware": f"{platform.machine()} CPU, {torch.get_num_threads()} threads",
+        "training_photos": sorted(p.name for p in photo_files("train")),
+        "validation_photos": sorted(p.name for p in photo_files("val")),
+        "validation_history": [{"step": r["step"], **r["validation"]} for r in validation],
+    }
+    path = model.eval().save_checkpoint(shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
+    plot(run_dir / "log.jsonl", path.with_name(path.stem + "_curves.png"), title=f"pmatch {name}: {run_dir.name}")
+    print(json.dumps({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--name", required=True)
+    parser.add_argument("--checkpoint", default="best.pth")
+    args = parser.parse_args(argv)
+    print(ship(args.run_dir, args.name, args.checkpoint))
+
+
+if __name__ == "__main__":
+    main()
