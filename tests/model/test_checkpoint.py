@@ -52,3 +52,9 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
         PMatch.from_pretrained("no-such-weights")
     PMatch.from_preset("small").save_checkpoint(tmp_path / shipped.SHIPPED[shipped.DEFAULT])
     assert PMatch.from_pretrained().config == PMatch.from_preset("small").config
+
+
+def test_the_shipped_default_weights_load_offline():
+    model = PMatch.from_pretrained()
+    assert model.config == PMatch.from_preset("small").config
+    assert model.metadata["name"] == shipped.DEFAULT and "validation_history" in model.metadata
