@@ -5,6 +5,7 @@ import h5py
 import pytest
 
 from pmatch_sfm.cli import main
+from pmatch_sfm.matching.h5 import read_pair_matches
 from tests.conftest import textured_image
 
 
@@ -29,6 +30,11 @@ def test_match_command_writes_matches_and_pictures(small_model, pair_files, tmp_
         group = f["img1.jpg|img2.jpg"]
         assert group["keypoints0"].shape == (200, 2) and group["scores"].shape == (200,)
         assert tuple(group.attrs["size1"]) == (100, 150)
+    matches = read_pair_matches(out / "matches.h5", "img1.jpg", "img2.jpg")
+    assert matches["keypoints1"].shape == (200, 2)
+    assert (matches["keypoints1"][:, 0] <= 150).all() and (matches["keypoints1"][:, 1] <= 100).all()
+    with pytest.raises(KeyError, match="no matches"):
+        read_pair_matches(out / "matches.h5", "img2.jpg", "img1.jpg")
     for name in ("matches.png", "certainty.png", "warped.png"):
         assert cv2.imread(str(out / name)) is not None
     assert json.loads((out / "summary.json").read_text())["num_matches"] == 200
