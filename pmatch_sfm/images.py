@@ -44,6 +44,11 @@ def load_image(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(image, code)
 
 
+def rgb_to_tensor(image: np.ndarray) -> torch.Tensor:
+    """An ``(H, W, 3)`` uint8 RGB array as a ``(3, H, W)`` float32 tensor in ``[0, 1]`` (no checks)."""
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0
+
+
 def _scale_to_unit(data: torch.Tensor, what: str) -> torch.Tensor:
     if data.dtype == torch.uint8:
         return data.float() / 255.0

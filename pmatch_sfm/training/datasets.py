@@ -24,7 +24,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..coordinates import pixels_to_normalized
-from ..images import load_image
+from ..images import load_image, rgb_to_tensor
 
 
 def warp_from_depth(depth0: np.ndarray, depth1: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray,
@@ -88,7 +88,7 @@ def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch
     pix10, valid1 = warp_from_depth(view1.depth, view0.depth, view1.K, view0.K, np.linalg.inv(T_0to1))
 
     def image(v: View) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(v.image)).permute(2, 0, 1).float() / 255.0
+        return rgb_to_tensor(v.image)
 
     unknown_plane = torch.full(size, -1, dtype=torch.int64)
     return {"image0": image(view0), "image1": image(view1),
@@ -365,7 +365,7 @@ class ImagePairList(Dataset):
         views = [cover_and_crop(load_image(self.root / name), np.zeros((1, 1), np.float32), np.eye(3), self.size)
                  for name in self.pairs[k]]
         h, w = self.size
-        sample = {f"image{i}": torch.from_numpy(np.ascontiguousarray(v.image)).permute(2, 0, 1).float() / 255.0
+        sample = {f"image{i}": rgb_to_tensor(v.image)
                   for i, v in enumerate(views)}
         for key in ("warp0to1", "warp1to0"):
             sample[key] = torch.zeros(h, w, 2)

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..images import rgb_to_tensor
 from ..model.pmatch import SCALES, DenseDirection, PMatch
 from .datasets import open_dataset
 from .homography_pairs import HomographyConfig, sample_pair
@@ -93,7 +94,7 @@ class SyntheticPairs(Dataset):
             if self.photometric is not None:
                 for key in ("image0", "image1"):
                     view = (pair[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-                    pair[key] = torch.from_numpy(augment(view, rng, self.photometric)).permute(2, 0, 1).float() / 255
+                    pair[key] = rgb_to_tensor(augment(view, rng, self.photometric))
             return pair
         photo = self.photos[int(rng.integers(len(self.photos)))]
         return sample_pair(photo, rng, self.homography, self.photometric)

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ..coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
+from ..images import rgb_to_tensor
 from .photometric import PhotometricConfig, augment
 
 _HALF_PIXEL = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
@@ -106,7 +107,7 @@ def sample_pair(photo: np.ndarray, rng: np.random.Generator, config: HomographyC
         views = [augment(v, rng, photometric) for v in views]
     warp0to1, valid0 = _warp_and_validity(h0, h1, out_hw, out_hw, photo_hw)
     warp1to0, valid1 = _warp_and_validity(h1, h0, out_hw, out_hw, photo_hw)
-    images = [torch.from_numpy(np.ascontiguousarray(v)).permute(2, 0, 1).float() / 255.0 for v in views]
+    images = [rgb_to_tensor(v) for v in views]
     zeros = torch.zeros(out_hw, dtype=torch.int64)
     return {"image0": images[0], "image1": images[1], "warp0to1": warp0to1, "warp1to0": warp1to0,
             "valid0": valid0, "valid1": valid1, "plane0": zeros, "plane1": zeros.clone()}

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..coordinates import pixels_to_normalized
+from ..images import rgb_to_tensor
 
 
 @dataclass(frozen=True)
@@ -303,7 +304,7 @@ def sample_scene_pair(photos: list[np.ndarray], rng: np.random.Generator, size: 
         return pixels_to_normalized(torch.from_numpy(pixels), size).float()
 
     def image(view: View) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(view.image)).permute(2, 0, 1).float() / 255.0
+        return rgb_to_tensor(view.image)
     return {"image0": image(view0), "image1": image(view1), "warp0to1": warp(pix01), "warp1to0": warp(pix10),
             "valid0": torch.from_numpy(valid0), "valid1": torch.from_numpy(valid1),
             "plane0": torch.from_numpy(np.maximum(view0.plane, 0)),
