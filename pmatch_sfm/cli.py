@@ -48,6 +48,75 @@ def _run_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("reconstruct", help="COLMAP sparse model of a folder of photos",
+                              description="Images -> pairs -> PMatch matches -> merged tracks -> COLMAP database "
+                              "-> mapping. Rerunning with the same output folder resumes.")
+    p.add_argument("images", type=Path, help="folder of images (searched recursively)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
+    p.add_argument("--matcher", choices=("pmatch", "sift"), default="pmatch",
+                   help="pmatch (default) or COLMAP's SIFT as a baseline through the same stages")
+    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--pairs", default="auto",
+                   help="auto (default: exhaustive up to 60 images, else retrieval), exhaustive, sequential, "
+                   "retrieval, or a pairs file (one 'name0 name1' per line)")
+    p.add_argument("--window", type=int, default=5, help="sequential pairing: frames apart (default 5)")
+    p.add_argument("--loop-closure", type=int, default=0, help="sequential pairing: extra far pairs per frame")
+    p.add_argument("--top-k", type=int, default=20, help="retrieval pairing: neighbours per image (default 20)")
+    p.add_argument("--num-matches", type=int, default=5000, help="matches sampled per pair (default 5000)")
+    p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty of a match (default 0.05)")
+    p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
+    p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (default 1)")
+    p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
+    p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
+    p.add_argument("--max-keypoints", type=int, default=30000, help="keypoints per image at most (default 30000)")
+    p.add_argument("--camera-mode", default="auto", choices=("auto", "single", "per-folder", "per-image"))
+    p.add_argument("--camera-model", default="SIMPLE_RADIAL", help="COLMAP camera model (default SIMPLE_RADIAL)")
+    p.add_argument("--camera-params", default="", help="known intrinsics, comma-separated, in the model's order")
+    p.add_argument("--ransac-max-error", type=float, default=4.0, help="verification inlier threshold, px")
+    p.add_argument("--mapper", default="incremental", choices=("incremental", "global", "hierarchical"))
+    p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
+    p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
+    p.set_defaults(run=_run_reconstruct)
+
+
+def _run_reconstruct(args: argparse.Namespace) -> int:
+    from .matching.dense import DenseMatchingConfig
+    from .sfm.image_set import CameraConfig
+    from .sfm.mapping import MappingConfig
+    from .sfm.reconstruct import PAIRING_METHODS, PairingConfig, ReconstructConfig, ReconstructionError, reconstruct
+    from .sfm.tracks import MergeConfig
+
+    pairing = (PairingConfig(method=args.pairs, window=args.window, loop_closure=args.loop_closure, top_k=args.top_k)
+               if args.pairs in PAIRING_METHODS else PairingConfig(pairs_file=args.pairs))
+    config = ReconstructConfig(
+        matcher=args.matcher, weights=args.weights, device=args.device,
+        camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
+        matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
+                                     working_size=args.working_size, batch_size=args.batch_size),
+        merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints),
+        ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
+    try:
+        summary = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,
+                              overwrite=args.overwrite)
+    except ReconstructionError as error:
+        print(f"pmatch-sfm reconstruct: {error}", file=sys.stderr)
+        return 1
+    if "rank" in summary:
+        return 0
+    print(f"{summary['registered_images']}/{summary['images']} images registered, {summary['points']} points, "
+          f"mean track length {summary['mean_track_length']:.2f}, mean reprojection error "
+          f"{summary['mean_reprojection_error']:.2f} px -> {args.output / 'sparse' / '0'}")
+    if "ground_truth" in summary:
+        truth = summary["ground_truth"]
+        print(f"  against the ground truth: median rotation error {truth['median_rotation_error_deg']:.3f} deg, "
+              f"pose AUC@5/10/20 {truth['auc@5']:.1f}/{truth['auc@10']:.1f}/{truth['auc@20']:.1f}")
+    print("  seconds per stage: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()))
+    print(f"  summary: {args.output / 'summary.json'}")
+    return 0
+
+
 def _add_schedule_arguments(p: argparse.ArgumentParser, stage: str) -> None:
     p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
     p.add_argument("--config", help=f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON "
@@ -142,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pmatch-sfm {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     subparsers = parser.add_subparsers(dest="command", required=True)
+    _add_reconstruct(subparsers)
     _add_match(subparsers)
     _add_train(subparsers)
     return parser

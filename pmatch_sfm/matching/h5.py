@@ -6,21 +6,32 @@ Group ``pair_key(name0, name1)`` holds
   the ORIGINAL images, COLMAP convention (centre of the top-left pixel at (0.5, 0.5));
 * ``scores`` ``(N,)`` float32 certainty in [0, 1];
 * attributes ``name0``, ``name1`` (the image names as given) and ``size0``, ``size1`` ((H, W)).
+
+A group is written completely or not at all (its ``complete`` attribute is set last), so an
+interrupted write is detected by :func:`stored_pairs` and redone.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from urllib.parse import quote
 
 import h5py
 import numpy as np
 
 from ..model.result import SparseMatches
 
+ARRAYS = ("keypoints0", "keypoints1", "scores")
+
+
+def image_key(name: str) -> str:
+    """HDF5 name of an image: percent-escaped, as ``/`` would nest groups."""
+    return quote(name, safe="")
+
 
 def pair_key(name0: str, name1: str) -> str:
-    """HDF5 group name of a pair (``/`` in names would create nested groups, so it is escaped)."""
-    return f"{name0}|{name1}".replace("/", ":")
+    """HDF5 group name of a pair: both image keys joined by ``|``."""
+    return f"{image_key(name0)}|{image_key(name1)}"
 
 
 def write_pair_matches(path: str | Path, name0: str, name1: str, matches: SparseMatches,
@@ -29,18 +40,54 @@ def write_pair_matches(path: str | Path, name0: str, name1: str, matches: Sparse
 
     Raises ``FileExistsError`` if the pair is already stored and ``overwrite`` is false.
     """
-    key = pair_key(name0, name1)
     with h5py.File(path, "a") as f:
-        if key in f:
-            if not overwrite:
-                raise FileExistsError(f"{path} already holds matches for {name0} - {name1}; "
-                                      "pass overwrite=True to replace them")
-            del f[key]
-        group = f.create_group(key)
-        group.create_dataset("keypoints0", data=matches.keypoints0.numpy().astype(np.float32))
-        group.create_dataset("keypoints1", data=matches.keypoints1.numpy().astype(np.float32))
-        group.create_dataset("scores", data=matches.scores.numpy().astype(np.float32))
-        group.attrs.update({"name0": name0, "name1": name1, "size0": size0, "size1": size1})
+        write_group(f, name0, name1, matches.keypoints0.numpy(), matches.keypoints1.numpy(),
+                    matches.scores.numpy(), size0, size1, overwrite=overwrite)
+
+
+def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, keypoints1: np.ndarray,
+                scores: np.ndarray, size0: tuple[int, int], size1: tuple[int, int], *,
+                overwrite: bool = False) -> None:
+    """Write one pair into an open file (see :func:`write_pair_matches`)."""
+    key = pair_key(name0, name1)
+    if key in f:
+        if not overwrite:
+            raise FileExistsError(f"{f.filename} already holds matches for {name0} - {name1}; "
+                                  "pass overwrite=True to replace them")
+        del f[key]
+    group = f.create_group(key)
+    for name, data in zip(ARRAYS, (keypoints0, keypoints1, scores), strict=False):
+        group.create_dataset(name, data=np.asarray(data, np.float32))
+    group.attrs.update({"name0": name0, "name1": name1, "size0": size0, "size1": size1})
+    group.attrs["complete"] = True
+
+
+def _group_is_valid(group: h5py.Group) -> bool:
+    """The group was written completely and its arrays are consistent and finite."""
+    try:
+        if not group.attrs.get("complete", False) or any(name not in group for name in ARRAYS):
+            return False
+        k0, k1, s = (group[name][()] for name in ARRAYS)
+    except (OSError, KeyError, ValueError):  # truncated or corrupt chunks
+        return False
+    n = len(s)
+    return (s.ndim == 1 and k0.shape == (n, 2) and k1.shape == (n, 2)
+            and bool(np.isfinite(k0).all() and np.isfinite(k1).all() and np.isfinite(s).all()))
+
+
+def stored_pairs(path: str | Path) -> tuple[set[str], set[str]]:
+    """Keys of the valid pairs in ``path`` and of the invalid (partial or corrupt) ones.
+
+    A missing file holds nothing. Raises ``OSError`` if the file exists but cannot be opened as
+    HDF5 at all.
+    """
+    if not Path(path).exists():
+        return set(), set()
+    valid, invalid = set(), set()
+    with h5py.File(path, "r") as f:
+        for key in f:
+            (valid if isinstance(f[key], h5py.Group) and _group_is_valid(f[key]) else invalid).add(key)
+    return valid, invalid
 
 
 def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.ndarray]:
@@ -52,4 +99,4 @@ def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.
         key = pair_key(name0, name1)
         if key not in f:
             raise KeyError(f"{path} has no matches for {name0} - {name1}")
-        return {k: f[key][k][()] for k in ("keypoints0", "keypoints1", "scores")}
+        return {k: f[key][k][()] for k in ARRAYS}

@@ -1,0 +1,198 @@
+"""Matching a list of image pairs into an HDF5 cache that resumes.
+
+:func:`match_pairs` runs any pair matcher (PMatch through :class:`PMatchPairMatcher`, or a test
+oracle) over the pairs that are not stored yet, writing each pair as soon as it is done, so an
+interrupted run continues where it stopped. Pairs can be split over processes with ``shard``
+(one output file per shard, then :func:`merge_match_files`).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..images import load_image
+from ..model.pmatch import PMatch
+from ..sfm.tracks import PairMatches
+from .h5 import ARRAYS, pair_key, stored_pairs, write_group
+
+logger = logging.getLogger(__name__)
+
+Pair = tuple[str, str]
+PairMatcher = Callable[[Sequence[Pair]], list[PairMatches]]
+"""Matches a batch of pairs of image names; one :class:`PairMatches` per pair, in order."""
+
+
+@dataclass(frozen=True)
+class DenseMatchingConfig:
+    """How PMatch is run on each pair.
+
+    Attributes:
+        num_matches: matches sampled per pair (from both directions).
+        threshold: minimum certainty of a sampled match.
+        working_size: long side of the working resolution (``None``: the model's).
+        upsample_size: long side of an extra stride-1 refinement pass (``None``: none).
+        max_load_side: images with a longer side are downscaled right after decoding, so memory
+            stays bounded for huge photos; keypoints are scaled back to the original pixels.
+        batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).
+    """
+
+    num_matches: int = 5000
+    threshold: float = 0.05
+    working_size: int | None = None
+    upsample_size: int | None = None
+    max_load_side: int = 1600
+    batch_size: int = 1
+
+    def __post_init__(self) -> None:
+        if self.num_matches < 1:
+            raise ValueError(f"num_matches must be at least 1, got {self.num_matches}")
+        if not 0 <= self.threshold < 1:
+            raise ValueError(f"threshold must be in [0, 1), got {self.threshold}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
+        if self.max_load_side < 64:
+            raise ValueError(f"max_load_side must be at least 64, got {self.max_load_side}")
+
+
+def pair_seed(name0: str, name1: str) -> int:
+    """Sampling seed of a pair: a hash of its names, so results do not depend on order or sharding."""
+    return zlib.crc32(pair_key(name0, name1).encode("utf-8"))
+
+
+class PMatchPairMatcher:
+    """PMatch as a :data:`PairMatcher` over images of ``image_root`` (names relative to it)."""
+
+    def __init__(self, model: PMatch, image_root: Path, config: DenseMatchingConfig = DenseMatchingConfig()):
+        self.model, self.image_root, self.config = model, Path(image_root), config
+
+    def _load(self, name: str) -> tuple[np.ndarray, tuple[int, int]]:
+        """The image, downscaled to ``max_load_side`` if larger, and its original ``(H, W)``."""
+        image = load_image(self.image_root / name)
+        size = image.shape[:2]
+        scale = self.config.max_load_side / max(size)
+        if scale < 1:
+            new_wh = (max(1, round(size[1] * scale)), max(1, round(size[0] * scale)))
+            image = cv2.resize(image, new_wh, interpolation=cv2.INTER_AREA)
+        return image, size
+
+    def __call__(self, pairs: Sequence[Pair]) -> list[PairMatches]:
+        loaded = [(self._load(a), self._load(b)) for a, b in pairs]
+        shapes = {(first[0].shape, second[0].shape) for first, second in loaded}
+        with torch.inference_mode():
+            if len(shapes) == 1:
+                result = self.model.match([f[0] for f, _ in loaded], [s[0] for _, s in loaded], symmetric=True,
+                                          working_size=self.config.working_size,
+                                          upsample_size=self.config.upsample_size)
+                results = [result[i] for i in range(len(pairs))]
+            else:
+                results = [self.model.match(f[0], s[0], symmetric=True, working_size=self.config.working_size,
+                                            upsample_size=self.config.upsample_size) for f, s in loaded]
+        out = []
+        for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=False):
+            sparse = self.model.sample(result, self.config.num_matches, threshold=self.config.threshold,
+                                       seed=pair_seed(name0, name1))
+            out.append(PairMatches(name0, name1,
+                                   _to_original(sparse.keypoints0.numpy(), first[0].shape[:2], first[1]),
+                                   _to_original(sparse.keypoints1.numpy(), second[0].shape[:2], second[1]),
+                                   sparse.scores.numpy().astype(np.float32)))
+        return out
+
+
+def _to_original(points: np.ndarray, loaded_hw: tuple[int, int], original_hw: tuple[int, int]) -> np.ndarray:
+    """Pixels of a resized copy to pixels of the original (COLMAP coordinates scale with the size)."""
+    scale = np.array([original_hw[1] / loaded_hw[1], original_hw[0] / loaded_hw[0]], np.float32)
+    return (points * scale).astype(np.float32)
+
+
+def shard_of(pairs: Sequence[Pair], rank: int, world_size: int) -> list[Pair]:
+    """The pairs of shard ``rank`` of ``world_size`` (every ``world_size``-th pair)."""
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise ValueError(f"shard {rank} of {world_size} does not exist")
+    return list(pairs[rank::world_size])
+
+
+def _open_cache(path: Path, overwrite: bool) -> set[str]:
+    """Keys already done in ``path``; removes partial groups; sets aside an unreadable file."""
+    if overwrite and path.exists():
+        path.unlink()
+    try:
+        valid, invalid = stored_pairs(path)
+    except OSError as error:
+        aside = path.with_suffix(path.suffix + ".corrupt")
+        shutil.move(path, aside)
+        logger.warning("%s could not be read (%s); moved to %s, matching from scratch", path, error, aside)
+        return set()
+    if invalid:
+        logger.warning("%s: %d partial or corrupt pairs will be matched again", path, len(invalid))
+        with h5py.File(path, "a") as f:
+            for key in invalid:
+                del f[key]
+    return valid
+
+
+def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
+                sizes: dict[str, tuple[int, int]], batch_size: int = 1, overwrite: bool = False,
+                progress: bool = True) -> Path:
+    """Match every pair not yet in ``output`` (an HDF5 file, layout in :mod:`.h5`).
+
+    Args:
+        pairs: ``(name0, name1)`` image names.
+        output: the HDF5 cache; valid pairs in it are skipped, partial ones redone.
+        matcher: called with batches of up to ``batch_size`` pairs.
+        sizes: ``(H, W)`` of every image, stored with the pairs.
+        overwrite: discard the cache and match everything again.
+    Returns:
+        ``output``.
+    """
+    output.parent.mkdir(parents=True, exist_ok=True)
+    done = _open_cache(output, overwrite)
+    todo = [pair for pair in pairs if pair_key(*pair) not in done]
+    if len(todo) < len(pairs):
+        logger.info("%s: %d of %d pairs already matched", output.name, len(pairs) - len(todo), len(pairs))
+    with tqdm(total=len(todo), desc="matching", unit="pair", disable=not progress) as bar:
+        for start in range(0, len(todo), batch_size):
+            batch = todo[start:start + batch_size]
+            results = matcher(batch)
+            with h5py.File(output, "a") as f:
+                for pair, matches in zip(batch, results, strict=False):
+                    write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
+                                sizes[pair[0]], sizes[pair[1]], overwrite=True)
+            bar.update(len(batch))
+    return output
+
+
+def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
+    """The stored matches of ``pairs``, in order; ``KeyError`` naming the first missing pair."""
+    out = []
+    with h5py.File(path, "r") as f:
+        for name0, name1 in pairs:
+            key = pair_key(name0, name1)
+            if key not in f:
+                raise KeyError(f"{path} has no matches for {name0} - {name1}; run the matching stage")
+            k0, k1, s = (f[key][name][()] for name in ARRAYS)
+            out.append(PairMatches(name0, name1, k0, k1, s))
+    return out
+
+
+def merge_match_files(shards: Sequence[Path], output: Path) -> Path:
+    """Copy the pairs of several shard files into ``output`` (pairs already there are kept)."""
+    done = _open_cache(output, overwrite=False)
+    with h5py.File(output, "a") as out:
+        for shard in shards:
+            valid, _ = stored_pairs(shard)
+            with h5py.File(shard, "r") as f:
+                for key in sorted(valid - done):
+                    f.copy(f[key], out, name=key)
+                    done.add(key)
+    return output

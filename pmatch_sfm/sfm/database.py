@@ -1,0 +1,104 @@
+"""Writing merged matches into a COLMAP database and verifying them with pycolmap.
+
+Cameras, rigs, frames and images come from pycolmap's image reader (EXIF focal lengths set
+``has_prior_focal_length``); keypoints are in COLMAP pixels (top-left pixel centre at
+(0.5, 0.5)); two-view geometries come from pycolmap's RANSAC verification, never from
+placeholders (shared/docs/SFM_NOTES.md).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import numpy as np
+import pycolmap
+
+from .image_set import CameraConfig, ImageSet
+from .tracks import MergedMatches
+
+logger = logging.getLogger(__name__)
+
+_CAMERA_MODES = {"auto": pycolmap.CameraMode.AUTO, "single": pycolmap.CameraMode.SINGLE,
+                 "per-folder": pycolmap.CameraMode.PER_FOLDER, "per-image": pycolmap.CameraMode.PER_IMAGE}
+
+
+def camera_mode(camera: CameraConfig) -> pycolmap.CameraMode:
+    """pycolmap's camera mode for ``camera.mode``."""
+    return _CAMERA_MODES[camera.mode]
+
+
+def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
+    """pycolmap's image reader options for ``camera``; a bad model or parameter list is a ValueError."""
+    options = pycolmap.ImageReaderOptions()
+    try:
+        model_id = pycolmap.CameraModelId(camera.model)
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"unknown camera model {camera.model!r} (e.g. SIMPLE_RADIAL, PINHOLE, OPENCV)") from error
+    options.camera_model = camera.model
+    if camera.params:
+        try:
+            values = [float(v) for v in camera.params.split(",")]
+        except ValueError as error:
+            raise ValueError(f"camera parameters must be comma-separated numbers, got {camera.params!r}") from error
+        template = pycolmap.Camera.create_from_model_id(0, model_id, 1.0, 1, 1)
+        if len(values) != len(template.params):
+            raise ValueError(f"camera model {camera.model} takes {len(template.params)} parameters "
+                             f"({template.params_info}), got {len(values)}")
+        options.camera_params = camera.params
+    return options
+
+
+def import_image_set(database: Path, images: ImageSet, camera: CameraConfig) -> dict[str, int]:
+    """Create ``database`` with the cameras and images of ``images``; returns name -> image id.
+
+    Raises ``ValueError`` if COLMAP reads an image at another size than OpenCV did (which would
+    put every keypoint in the wrong place).
+    """
+    if database.exists():
+        database.unlink()
+    database.parent.mkdir(parents=True, exist_ok=True)
+    pycolmap.Database.open(str(database)).close()
+    pycolmap.import_images(str(database), str(images.root), camera_mode(camera), images.names,
+                           reader_options(camera))
+    with pycolmap.Database.open(str(database)) as db:
+        ids, cameras = {}, {c.camera_id: c for c in db.read_all_cameras()}
+        for image in db.read_all_images():
+            ids[image.name] = image.image_id
+            cam = cameras[image.camera_id]
+            if (cam.height, cam.width) != images.sizes[image.name]:
+                raise ValueError(f"{image.name}: COLMAP reads it as {cam.width}x{cam.height} but it decodes as "
+                                 f"{images.sizes[image.name][1]}x{images.sizes[image.name][0]}; re-save the image "
+                                 "without EXIF orientation")
+    missing = sorted(set(images.names) - set(ids))
+    if missing:
+        raise ValueError(f"COLMAP could not import {len(missing)} images, e.g. {missing[0]}")
+    return ids
+
+
+def write_matches(database: Path, ids: dict[str, int], merged: MergedMatches) -> None:
+    """Write every image's keypoints (empty for images without any) and every pair's matches."""
+    with pycolmap.Database.open(str(database)) as db:
+        for name, image_id in ids.items():
+            points = merged.keypoints.get(name, np.zeros((0, 2), np.float32))
+            db.write_keypoints(image_id, np.ascontiguousarray(points, np.float32))
+        for (name0, name1), matches in merged.matches.items():
+            db.write_matches(ids[name0], ids[name1], np.ascontiguousarray(matches, np.uint32))
+
+
+def verify(database: Path, *, max_error: float = 4.0, min_inliers: int = 15, num_threads: int = -1) -> int:
+    """Geometric verification (RANSAC on E, F and H) of every matched pair; returns the verified count.
+
+    Args:
+        max_error: RANSAC inlier threshold in pixels.
+        min_inliers: pairs with fewer inliers are not used by mapping.
+    """
+    geometry = pycolmap.TwoViewGeometryOptions()
+    geometry.ransac.max_error = max_error
+    geometry.min_num_inliers = min_inliers
+    verifier = pycolmap.GeometricVerifierOptions()
+    verifier.num_threads = num_threads
+    pycolmap.geometric_verification(str(database), verifier_options=verifier, two_view_geometry_options=geometry)
+    with pycolmap.Database.open(str(database)) as db:
+        return db.num_verified_image_pairs()

@@ -1,0 +1,139 @@
+"""Camera pose errors of a reconstruction against ground truth.
+
+Two views of accuracy:
+
+* absolute: per image the rotation error (degrees) after the one rotation that best aligns all
+  camera orientations (the chordal mean), and the centre error (ground-truth units) after a
+  similarity transform estimated robustly from the camera centres;
+* relative (alignment-free, the protocol of SfM benchmarks): for every pair of ground-truth images,
+  the larger of the relative-rotation error and the angle between the translation directions;
+  pairs with an unregistered image count as failed (infinite error). Its AUC at 5/10/20 degrees
+  is the pose AUC.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import numpy as np
+import pycolmap
+
+AUC_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
+
+
+def pose_auc(errors: np.ndarray, thresholds: tuple[float, ...] = AUC_THRESHOLDS_DEG) -> dict[str, float]:
+    """Area under the recall-versus-error curve up to each threshold, in percent.
+
+    Infinite or NaN errors are failures. A perfect method scores 100, one that always fails 0.
+    """
+    errors = np.sort(np.nan_to_num(np.asarray(errors, float), nan=np.inf))
+    n = len(errors)
+    out = {}
+    for threshold in thresholds:
+        if n == 0:
+            out[f"auc@{threshold:g}"] = 0.0
+            continue
+        inside = errors[errors < threshold]
+        recall = np.arange(1, len(inside) + 1) / n
+        x = np.concatenate([[0.0], inside, [threshold]])
+        y = np.concatenate([[0.0], recall, [recall[-1] if len(recall) else 0.0]])
+        out[f"auc@{threshold:g}"] = float(100 * np.sum((x[1:] - x[:-1]) * y[:-1]) / threshold)
+    return out
+
+
+def rotation_angle_deg(rotation: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    cos = (np.trace(rotation) - 1) / 2
+    return float(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def direction_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two vectors in degrees (``inf`` if either is zero)."""
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-12 or nb < 1e-12:
+        return float("inf")
+    return float(np.rad2deg(np.arccos(np.clip(a @ b / (na * nb), -1.0, 1.0))))
+
+
+@dataclass(frozen=True)
+class PoseErrors:
+    """Errors of a model against ground truth.
+
+    Attributes:
+        registered: ground-truth images the model registered / their number.
+        rotation_deg: per registered image, after the best global rotation (``None`` if none is
+            registered).
+        centre: per registered image, after alignment (``None`` if the alignment failed, e.g.
+            fewer than 3 registered images).
+        relative_deg: per ground-truth image pair, ``max(rotation, translation angle)`` error.
+    """
+
+    registered: int
+    total: int
+    rotation_deg: dict[str, float] | None
+    centre: dict[str, float] | None
+    relative_deg: dict[tuple[str, str], float]
+
+    def summary(self) -> dict[str, float | int | None]:
+        """Registered count, medians and pose AUC, for a summary.json."""
+        def median(values: dict | None) -> float | None:
+            return float(np.median(list(values.values()))) if values else None
+        return {"registered": self.registered, "total": self.total,
+                "median_rotation_error_deg": median(self.rotation_deg),
+                "median_centre_error": median(self.centre),
+                "median_relative_error_deg": median(self.relative_deg),
+                **pose_auc(np.array(list(self.relative_deg.values())))}
+
+
+def _poses(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Name -> world-to-camera ``(R, t)`` of the registered images."""
+    out = {}
+    for image in model.images.values():
+        if image.has_pose:
+            pose = image.cam_from_world()
+            out[image.name] = (pose.rotation.matrix(), np.asarray(pose.translation))
+    return out
+
+
+def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
+                max_centre_error: float | None = None) -> PoseErrors:
+    """Compare ``model`` with ``truth`` (images matched by name).
+
+    Args:
+        max_centre_error: inlier threshold of the robust alignment in ground-truth units
+            (default: 5% of the spread of the true camera centres).
+    """
+    est, gt = _poses(model), _poses(truth)
+    common = sorted(set(est) & set(gt))
+    relative = {}
+    for a, b in itertools.combinations(sorted(gt), 2):
+        if a in est and b in est:
+            (ra, ta), (rb, tb) = est[a], est[b]
+            (ga, gta), (gb, gtb) = gt[a], gt[b]
+            rel_est, rel_gt = rb @ ra.T, gb @ ga.T
+            t_est, t_gt = tb - rel_est @ ta, gtb - rel_gt @ gta
+            relative[(a, b)] = max(rotation_angle_deg(rel_est @ rel_gt.T), direction_angle_deg(t_est, t_gt))
+        else:
+            relative[(a, b)] = float("inf")
+    rotation = centre = None
+    if common:
+        # est = gt . A^T for a world rotation A: A^T is the chordal mean of gt_i^T est_i.
+        u, _, vt = np.linalg.svd(sum(gt[n][0].T @ est[n][0] for n in common))
+        world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+        rotation = {n: rotation_angle_deg(est[n][0] @ world.T @ gt[n][0].T) for n in common}
+    if len(common) >= 3:
+        centres = np.stack([-g[0].T @ g[1] for g in gt.values()])
+        spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).mean())
+        threshold = max_centre_error if max_centre_error is not None else 0.05 * max(spread, 1e-9)
+        aligned = pycolmap.Reconstruction(model)
+        sim3 = pycolmap.align_reconstructions_via_proj_centers(aligned, truth, threshold)
+        if sim3 is not None:
+            aligned.transform(sim3)
+            est_aligned = _poses(aligned)
+            centre = {}
+            for name in common:
+                (r, t), (g, gt_t) = est_aligned[name], gt[name]
+                centre[name] = float(np.linalg.norm(-r.T @ t + g.T @ gt_t))
+    return PoseErrors(len(common), len(gt), rotation, centre, relative)

@@ -1,0 +1,85 @@
+"""Sparse mapping with pycolmap: incremental (default), global (GLOMAP) or hierarchical.
+
+Every sub-model is kept and written to ``sparse/<i>`` in order of decreasing number of
+registered images, so ``sparse/0`` is always the largest.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import pycolmap
+from tqdm import tqdm
+
+logger = logging.getLogger(__name__)
+
+MAPPERS = ("incremental", "global", "hierarchical")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Mapping options.
+
+    Attributes:
+        mapper: ``incremental``, ``global`` or ``hierarchical``.
+        min_num_matches: verified inliers a pair needs to be used.
+        num_threads: ``-1`` for all cores.
+        seed: random seed of the mapper (results are repeatable for a given seed).
+    """
+
+    mapper: str = "incremental"
+    min_num_matches: int = 15
+    num_threads: int = -1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mapper not in MAPPERS:
+            raise ValueError(f"mapper {self.mapper!r} is not one of {', '.join(MAPPERS)}")
+
+
+def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineOptions:
+    options = pycolmap.IncrementalPipelineOptions()
+    options.min_num_matches = config.min_num_matches
+    options.num_threads = config.num_threads
+    options.random_seed = config.seed
+    return options
+
+
+def run_mapping(database: Path, image_root: Path, output: Path, config: MappingConfig = MappingConfig(),
+                num_images: int | None = None) -> list[pycolmap.Reconstruction]:
+    """Map ``database`` into ``output/<i>`` (largest first); returns the models in that order.
+
+    ``num_images`` (the number of images in the database) sizes the progress bar of incremental
+    mapping. An empty list means no model could be initialised.
+    """
+    if output.exists():
+        shutil.rmtree(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".mapping-") as scratch:
+        if config.mapper == "incremental":
+            with tqdm(total=num_images, desc="registering", unit="image") as bar:
+                models = pycolmap.incremental_mapping(str(database), str(image_root), scratch,
+                                                      options=_incremental_options(config),
+                                                      next_image_callback=lambda: bar.update(1))
+        elif config.mapper == "global":
+            options = pycolmap.GlobalPipelineOptions()
+            options.min_num_matches = config.min_num_matches
+            options.num_threads = config.num_threads
+            options.random_seed = config.seed
+            models = pycolmap.global_mapping(str(database), str(image_root), scratch, options=options)
+        else:
+            options = pycolmap.HierarchicalPipelineOptions()
+            options.num_threads = config.num_threads
+            options.incremental_options = _incremental_options(config)
+            models = pycolmap.hierarchical_mapping(str(database), str(image_root), scratch, options=options)
+        ordered = sorted(models.values(), key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
+        output.mkdir(parents=True)
+        for index, model in enumerate(ordered):
+            (output / str(index)).mkdir()
+            model.write(str(output / str(index)))
+    return ordered

@@ -1,0 +1,108 @@
+"""Which image pairs to match: exhaustive, sequential, retrieval, or from a file.
+
+A pairs file has one pair per line, two image names separated by whitespace (names relative to
+the image root, ``/``-separated; a name with spaces cannot be written). Lines starting with ``#``
+and blank lines are ignored. Every list returned here has each unordered pair once, in a stable
+order, and never pairs an image with itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+Pair = tuple[str, str]
+
+
+def unique_pairs(pairs: Iterable[Pair]) -> list[Pair]:
+    """Drop self-pairs and repeats (in either order), keeping the first occurrence."""
+    seen: set[frozenset[str]] = set()
+    out = []
+    for a, b in pairs:
+        key = frozenset((a, b))
+        if a != b and key not in seen:
+            seen.add(key)
+            out.append((a, b))
+    return out
+
+
+def exhaustive_pairs(names: Sequence[str]) -> list[Pair]:
+    """All ``n (n - 1) / 2`` pairs."""
+    return [(names[i], names[j]) for i in range(len(names)) for j in range(i + 1, len(names))]
+
+
+def sequential_pairs(names: Sequence[str], window: int = 5, loop_closure: int = 0) -> list[Pair]:
+    """Pairs of frames at most ``window`` apart in ``names``' order (a video).
+
+    With ``loop_closure`` > 0, each frame is also paired with ``loop_closure`` frames spread
+    evenly over the rest of the sequence, so that returning to a place can be recognised.
+    """
+    if window < 1:
+        raise ValueError(f"window must be at least 1, got {window}")
+    n = len(names)
+    pairs = [(names[i], names[j]) for i in range(n) for j in range(i + 1, min(n, i + window + 1))]
+    if loop_closure > 0:
+        for i in range(n):
+            for j in np.linspace(0, n, loop_closure, endpoint=False).astype(int):
+                if abs(int(j) - i) > window:
+                    pairs.append((names[min(i, j)], names[max(i, j)]))
+    return unique_pairs(pairs)
+
+
+def retrieval_pairs(names: Sequence[str], descriptors: np.ndarray, top_k: int) -> list[Pair]:
+    """Each image with its ``top_k`` most similar others by cosine similarity of global descriptors.
+
+    Args:
+        descriptors: ``(n, D)`` one descriptor per name, any norm.
+    """
+    if len(descriptors) != len(names):
+        raise ValueError(f"{len(descriptors)} descriptors for {len(names)} images")
+    if top_k < 1:
+        raise ValueError(f"top_k must be at least 1, got {top_k}")
+    unit = descriptors / np.linalg.norm(descriptors, axis=1, keepdims=True).clip(min=1e-12)
+    similarity = unit @ unit.T
+    np.fill_diagonal(similarity, -np.inf)
+    k = min(top_k, len(names) - 1)
+    chosen = {(min(i, int(j)), max(i, int(j))) for i in range(len(names))
+              for j in np.argsort(-similarity[i], kind="stable")[:k]}
+    return [(names[i], names[j]) for i, j in sorted(chosen)]
+
+
+def write_pairs(path: Path, pairs: Iterable[Pair]) -> Path:
+    """Write ``path`` with one ``name0 name1`` line per pair."""
+    lines = []
+    for a, b in pairs:
+        if any(c.isspace() for c in a + b):
+            raise ValueError(f"image names with spaces cannot go into a pairs file: {a!r}, {b!r}")
+        lines.append(f"{a} {b}\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(lines), encoding="utf-8")
+    return path
+
+
+def read_pairs(path: Path, known: Iterable[str] | None = None) -> list[Pair]:
+    """Pairs of a pairs file; with ``known``, every name must be one of them.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a line without exactly two names, or an unknown name (with its line number).
+    """
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"pairs file not found: {path}")
+    names = set(known) if known is not None else None
+    pairs = []
+    for number, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split()
+        if len(fields) != 2:
+            raise ValueError(f"{path}:{number}: expected two image names, got {len(fields)} fields")
+        for name in fields:
+            if names is not None and name not in names:
+                raise ValueError(f"{path}:{number}: {name!r} is not one of the images (names are "
+                                 "relative to the image folder)")
+        pairs.append((fields[0], fields[1]))
+    return unique_pairs(pairs)

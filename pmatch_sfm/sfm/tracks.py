@@ -1,0 +1,202 @@
+"""Merging per-pair dense matches into per-image keypoints shared by every pair.
+
+A dense matcher returns, for each pair, matches at positions of its own choosing: the same 3-D
+point seen in pairs (A, B) and (A, C) lands at slightly different positions of A. COLMAP builds
+tracks from keypoint *indices*, so without merging no track is longer than two views and
+mapping fails. Per image:
+
+1. every observation of the image (from all its pairs, both sides) falls into a square cell of
+   ``cell_size`` pixels;
+2. each occupied cell becomes one keypoint, placed at the score-weighted average of its
+   observations (snapping to the cell centre costs an order of magnitude in pose accuracy,
+   see shared/docs/SFM_NOTES.md);
+3. only the ``max_keypoints`` cells with the largest total score are kept;
+4. each observation is re-assigned to the nearest kept keypoint within ``radius`` pixels (its
+   own cell's or a neighbour's); observations with none are dropped;
+5. per pair, matches between the same keypoints are fused and the rest made one-to-one, keeping
+   the highest score first.
+
+Coordinates are pixels of the original images, COLMAP convention (top-left pixel centre at
+(0.5, 0.5)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+Pair = tuple[str, str]
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    """Parameters of :func:`merge_matches` (pixels of the original images).
+
+    Attributes:
+        cell_size: side of the merging cells; larger cells give longer tracks but mix nearby
+            points into one keypoint.
+        radius: how far an observation may be from the keypoint it is re-assigned to.
+        max_keypoints: cap on keypoints per image (those with the largest total score stay).
+        min_score: observations of matches scored below this are ignored.
+    """
+
+    cell_size: float = 2.0
+    radius: float = 2.0
+    max_keypoints: int = 30000
+    min_score: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.cell_size > 0:
+            raise ValueError(f"cell_size must be positive, got {self.cell_size}")
+        if not self.radius > 0:
+            raise ValueError(f"radius must be positive, got {self.radius}")
+        if self.max_keypoints < 1:
+            raise ValueError(f"max_keypoints must be at least 1, got {self.max_keypoints}")
+
+
+@dataclass(frozen=True)
+class PairMatches:
+    """Raw matches of one pair: ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``scores (N,)``."""
+
+    name0: str
+    name1: str
+    keypoints0: np.ndarray
+    keypoints1: np.ndarray
+    scores: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.scores)
+        if self.keypoints0.shape != (n, 2) or self.keypoints1.shape != (n, 2):
+            raise ValueError(f"pair {self.name0} - {self.name1}: keypoints {self.keypoints0.shape} and "
+                             f"{self.keypoints1.shape} do not match {n} scores")
+        if self.name0 == self.name1:
+            raise ValueError(f"pair {self.name0} - {self.name1} matches an image with itself")
+
+
+@dataclass(frozen=True)
+class MergedMatches:
+    """Per-image keypoints and per-pair index matches, ready for a COLMAP database.
+
+    Attributes:
+        keypoints: image name -> ``(K, 2)`` float32 keypoints.
+        scores: image name -> ``(K,)`` float32 total score of the observations merged into each.
+        matches: ``(name0, name1)`` -> ``(M, 2)`` uint32 indices into the two images' keypoints.
+        match_scores: ``(name0, name1)`` -> ``(M,)`` float32 score of each match.
+    """
+
+    keypoints: dict[str, np.ndarray]
+    scores: dict[str, np.ndarray]
+    matches: dict[Pair, np.ndarray]
+    match_scores: dict[Pair, np.ndarray]
+
+
+def _cell_keys(cells: np.ndarray) -> np.ndarray:
+    """One int64 per integer cell ``(N, 2)`` (columns and rows up to +-2^31)."""
+    return (cells[:, 0].astype(np.int64) << 32) + (cells[:, 1].astype(np.int64) & 0xFFFFFFFF)
+
+
+def cluster_observations(points: np.ndarray, scores: np.ndarray,
+                         config: MergeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge the observations of one image into keypoints (steps 1-4 of the module docstring).
+
+    Args:
+        points: ``(N, 2)`` observation positions.
+        scores: ``(N,)`` positive weights.
+    Returns:
+        ``keypoints (K, 2)`` float32, ``keypoint_scores (K,)`` float32 and ``assignment (N,)``
+        int64: the keypoint of each observation, -1 when it was dropped.
+    """
+    if len(points) == 0:
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64)
+    cells = np.floor(points / config.cell_size).astype(np.int64)
+    unique_keys, cell_of = np.unique(_cell_keys(cells), return_inverse=True)
+    weight = np.bincount(cell_of, weights=scores, minlength=len(unique_keys))
+    centres = np.stack([np.bincount(cell_of, weights=scores * points[:, d], minlength=len(unique_keys))
+                        for d in range(2)], axis=1) / weight[:, None]
+    keep = np.argsort(-weight, kind="stable")[:config.max_keypoints]
+    keep.sort()  # keypoints ordered by cell key: deterministic, spatially coherent
+    kept_keys, centres, weight = unique_keys[keep], centres[keep], weight[keep]
+
+    # Nearest kept keypoint among the 3 x 3 neighbouring cells, within the radius. A cell larger
+    # than the radius cannot hide a closer keypoint beyond the neighbours.
+    reach = int(np.ceil(config.radius / config.cell_size))
+    best = np.full(len(points), -1, np.int64)
+    best_distance = np.full(len(points), config.radius)
+    for dx in range(-reach, reach + 1):
+        for dy in range(-reach, reach + 1):
+            keys = _cell_keys(cells + np.array([dx, dy]))
+            slot = np.searchsorted(kept_keys, keys).clip(max=len(kept_keys) - 1)
+            found = kept_keys[slot] == keys
+            distance = np.where(found, np.linalg.norm(points - centres[slot], axis=1), np.inf)
+            closer = distance <= best_distance
+            best[closer], best_distance[closer] = slot[closer], distance[closer]
+    return centres.astype(np.float32), weight.astype(np.float32), best
+
+
+def one_to_one(index0: np.ndarray, index1: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index matches ``(M, 2)`` uint32 and scores ``(M,)`` with every keypoint used at most once.
+
+    Matches between the same two keypoints are fused (their scores add up); then, by decreasing
+    score, a match is kept when neither of its keypoints is already taken (ties: the earlier
+    match wins).
+    """
+    valid = (index0 >= 0) & (index1 >= 0)
+    index0, index1, scores = index0[valid], index1[valid], scores[valid]
+    if index0.size == 0:
+        return np.zeros((0, 2), np.uint32), np.zeros(0, np.float32)
+    pairs, inverse = np.unique(np.stack([index0, index1], 1), axis=0, return_inverse=True)
+    fused = np.bincount(inverse.ravel(), weights=scores, minlength=len(pairs))
+    order = np.argsort(-fused, kind="stable")
+    pairs, fused = pairs[order], fused[order]
+    first0 = np.zeros(len(pairs), bool)
+    first0[np.unique(pairs[:, 0], return_index=True)[1]] = True
+    pairs, fused = pairs[first0], fused[first0]
+    first1 = np.zeros(len(pairs), bool)
+    first1[np.unique(pairs[:, 1], return_index=True)[1]] = True
+    return pairs[first1].astype(np.uint32), fused[first1].astype(np.float32)
+
+
+def merge_matches(pairs: Iterable[PairMatches], config: MergeConfig = MergeConfig()) -> MergedMatches:
+    """Per-image keypoints shared by all pairs, and one-to-one index matches per pair.
+
+    Images appear in the result when at least one of their pairs has a match. A pair given twice
+    (in either order) is an error, as the two sets of matches could not both be written to a
+    COLMAP database.
+    """
+    pair_list = list(pairs)
+    seen: set[frozenset[str]] = set()
+    for pair in pair_list:
+        key = frozenset((pair.name0, pair.name1))
+        if key in seen:
+            raise ValueError(f"the pair {pair.name0} - {pair.name1} is given twice; merge its matches first")
+        seen.add(key)
+
+    # Gather, per image, every observation: (pair number, side, match number).
+    observations: dict[str, list[tuple[np.ndarray, np.ndarray, int, int]]] = {}
+    for number, pair in enumerate(pair_list):
+        strong = pair.scores >= config.min_score
+        for side, (name, points) in enumerate(((pair.name0, pair.keypoints0), (pair.name1, pair.keypoints1))):
+            rows = np.nonzero(strong)[0]
+            observations.setdefault(name, []).append((points[rows].astype(np.float64),
+                                                      pair.scores[rows].astype(np.float64), number * 2 + side, rows))
+    keypoints, keypoint_scores = {}, {}
+    assigned = [np.full(len(p.scores), -1, np.int64) for p in pair_list for _ in range(2)]
+    for name, chunks in observations.items():
+        points = np.concatenate([c[0] for c in chunks])
+        scores = np.concatenate([c[1] for c in chunks])
+        kpts, weights, assignment = cluster_observations(points, np.maximum(scores, 1e-6), config)
+        keypoints[name], keypoint_scores[name] = kpts, weights
+        start = 0
+        for _, _, slot, rows in chunks:
+            assigned[slot][rows] = assignment[start:start + len(rows)]
+            start += len(rows)
+
+    matches, match_scores = {}, {}
+    for number, pair in enumerate(pair_list):
+        index_matches, scores = one_to_one(assigned[2 * number], assigned[2 * number + 1], pair.scores)
+        if len(index_matches):
+            matches[(pair.name0, pair.name1)] = index_matches
+            match_scores[(pair.name0, pair.name1)] = scores
+    return MergedMatches(keypoints, keypoint_scores, matches, match_scores)
