@@ -1,0 +1,157 @@
+"""End to end on a rendered scene with a ground-truth matcher; resume, shards and failures."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pycolmap
+import pytest
+
+from pmatch_sfm.cli import main
+from pmatch_sfm.matching.dense import match_pairs, merge_match_files, shard_of
+from pmatch_sfm.sfm.pairs import exhaustive_pairs
+from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
+
+
+def database_contents(path):
+    """Keypoints per image name and matches per name pair, and the two-view configurations."""
+    with pycolmap.Database.open(str(path)) as db:
+        names = {image.image_id: image.name for image in db.read_all_images()}
+        keypoints = {names[i]: db.read_keypoints(i) for i in names}
+        pair_ids, matches = db.read_all_matches()
+        pairs = {tuple(sorted(names[i] for i in pycolmap.pair_id_to_image_pair(p))): m for p, m in zip(pair_ids, matches)}
+        configs = [g.config for g in db.read_two_view_geometries()[1]]
+    return keypoints, pairs, configs
+
+
+def test_oracle_scene_registers_every_image_at_the_true_poses(scene_dir, tmp_path):
+    image_dir, truth, oracle = scene_dir
+    summary = reconstruct(image_dir, tmp_path / "out", ground_truth=truth, matcher=oracle)
+    assert summary["registered_images"] == 6 and summary["unregistered"] == []
+    assert summary["mean_track_length"] > 3.0
+    assert summary["mean_reprojection_error"] < 1.0
+    gt = summary["ground_truth"]
+    assert gt["median_rotation_error_deg"] < 0.1
+    assert gt["auc@5"] > 90
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["points"] == summary["points"]
+    for picture in summary["pictures"]:
+        assert cv2.imread(picture) is not None
+    # Database: keypoints in COLMAP pixels (inside the images up to noise), matches index them, real geometries.
+    keypoints, pairs, configs = database_contents(tmp_path / "out" / "database.db")
+    assert len(pairs) == 15
+    for (a, b), m in pairs.items():
+        assert m.max(0)[0] < len(keypoints[a]) and m.max(0)[1] < len(keypoints[b])
+    assert all(((k > -1) & (k < [321, 241])).all() for k in keypoints.values())  # oracle noise: 0.3 px
+    undefined = pycolmap.TwoViewGeometryConfiguration.UNDEFINED
+    assert configs and all(c != undefined for c in configs)
+
+
+class Crash(RuntimeError):
+    pass
+
+
+def test_interrupted_run_resumes_without_redoing_pairs_and_gives_the_same_database(scene_dir, tmp_path):
+    image_dir, _, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "reference", matcher=oracle)
+    reference = database_contents(tmp_path / "reference" / "database.db")
+
+    def crashing(pairs):
+        if oracle.calls >= 22:  # 15 pairs for the reference, then 7 of the second run
+            raise Crash
+        return oracle(pairs)
+    with pytest.raises(Crash):
+        reconstruct(image_dir, tmp_path / "run", matcher=crashing)
+    before = oracle.calls
+    reconstruct(image_dir, tmp_path / "run", matcher=oracle)
+    assert oracle.calls - before == 15 - 7  # only the pairs not stored
+    keypoints, pairs, _ = database_contents(tmp_path / "run" / "database.db")
+    assert keypoints.keys() == reference[0].keys()
+    for name in keypoints:
+        np.testing.assert_array_equal(keypoints[name], reference[0][name])
+    for key in pairs:
+        np.testing.assert_array_equal(pairs[key], reference[1][key])
+    # A finished run reruns nothing.
+    calls = oracle.calls
+    reconstruct(image_dir, tmp_path / "run", matcher=oracle)
+    assert oracle.calls == calls
+
+
+def test_corrupt_match_file_is_set_aside_and_recomputed(scene_dir, tmp_path):
+    image_dir, _, oracle = scene_dir
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "matches.h5").write_bytes(b"not hdf5 at all")
+    summary = reconstruct(image_dir, out, matcher=oracle)
+    assert summary["registered_images"] == 6
+    assert (out / "matches.h5.corrupt").read_bytes() == b"not hdf5 at all"
+
+
+def test_sharded_matching_gives_the_same_database(scene_dir, tmp_path):
+    image_dir, _, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "whole", matcher=oracle)
+    names = sorted(p.name for p in image_dir.iterdir())
+    pairs = exhaustive_pairs(names)
+    sizes = {n: (240, 320) for n in names}
+    shards = [match_pairs(shard_of(pairs, r, 3), tmp_path / "sharded" / f"matches.rank{r}.h5", oracle, sizes=sizes)
+              for r in range(3)]
+    merge_match_files(shards, tmp_path / "sharded" / "matches.h5")
+    reconstruct(image_dir, tmp_path / "sharded", matcher=oracle)
+    whole = database_contents(tmp_path / "whole" / "database.db")
+    sharded = database_contents(tmp_path / "sharded" / "database.db")
+    for name in whole[0]:
+        np.testing.assert_array_equal(whole[0][name], sharded[0][name])
+    assert whole[1].keys() == sharded[1].keys()
+
+
+def test_changed_merge_setting_reruns_only_what_depends_on_it(scene_dir, tmp_path):
+    import dataclasses
+
+    from pmatch_sfm.sfm.tracks import MergeConfig
+    image_dir, _, oracle = scene_dir
+    first = reconstruct(image_dir, tmp_path / "out", matcher=oracle)
+    calls = oracle.calls
+    second = reconstruct(image_dir, tmp_path / "out", dataclasses.replace(ReconstructConfig(), merge=MergeConfig(cell_size=4, radius=4)),
+                         matcher=oracle)
+    assert oracle.calls == calls  # matches reused
+    assert second["seconds"]["merging"] > 0 and second["seconds"]["matching"] == 0
+    assert second["mean_track_length"] != first["mean_track_length"]
+
+
+def test_fewer_than_two_images_is_a_clear_error(tmp_path, capsys):
+    (tmp_path / "images").mkdir()
+    cv2.imwrite(str(tmp_path / "images" / "only.png"), np.zeros((64, 64, 3), np.uint8))
+    (tmp_path / "images" / "broken.jpg").write_bytes(b"\xff\xd8 truncated")
+    with pytest.raises(ReconstructionError, match="1 usable image"):
+        reconstruct(tmp_path / "images", tmp_path / "out")
+    assert main(["reconstruct", str(tmp_path / "images"), "-o", str(tmp_path / "out")]) == 1
+    assert "at least 2" in capsys.readouterr().err
+
+
+def test_images_that_do_not_overlap_end_with_a_message(tmp_path, capsys):
+    from tests.conftest import textured_image
+    (tmp_path / "images").mkdir()
+    for seed in range(3):
+        cv2.imwrite(str(tmp_path / "images" / f"{seed}.png"), textured_image(96, 128, seed=seed))
+
+    def random_matcher(pairs):
+        from pmatch_sfm.sfm.tracks import PairMatches
+        rng = np.random.default_rng(0)
+        return [PairMatches(a, b, rng.uniform(0, 96, (300, 2)).astype(np.float32),
+                            rng.uniform(0, 96, (300, 2)).astype(np.float32), np.ones(300, np.float32)) for a, b in pairs]
+    with pytest.raises(ReconstructionError, match="geometric verification|no model"):
+        reconstruct(tmp_path / "images", tmp_path / "out", matcher=random_matcher)
+
+
+def test_missing_image_folder_exits_with_an_error(tmp_path, capsys):
+    assert main(["reconstruct", str(tmp_path / "nope"), "-o", str(tmp_path / "out")]) == 2
+    assert "image folder not found" in capsys.readouterr().err
+
+
+def test_sift_baseline_runs_through_the_same_stages(scene_dir, tmp_path):
+    image_dir, truth, _ = scene_dir
+    shutil.copytree(image_dir, tmp_path / "images")
+    summary = reconstruct(tmp_path / "images", tmp_path / "sift", ReconstructConfig(matcher="sift"), ground_truth=truth)
+    assert summary["matcher"] == "sift"
+    assert summary["registered_images"] >= 2
+    assert summary["seconds"]["database"] > 0
