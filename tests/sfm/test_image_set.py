@@ -1,0 +1,76 @@
+"""Image discovery and the image formats users bring."""
+
+import cv2
+import numpy as np
+import pytest
+
+from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher
+from pmatch_sfm.sfm.database import import_image_set
+from pmatch_sfm.sfm.image_set import CameraConfig, discover_images
+from pmatch_sfm.sfm.synthetic import with_exif
+from tests.conftest import textured_image
+
+
+@pytest.fixture
+def mixed_folder(tmp_path):
+    """Images of every awkward kind, in nested folders with non-ASCII names."""
+    root = tmp_path / "images"
+    (root / "a").mkdir(parents=True)
+    (root / "b" / "ünïcode").mkdir(parents=True)
+    rgb = textured_image(96, 128, seed=0)
+    cv2.imwrite(str(root / "a" / "same.png"), rgb[..., ::-1])
+    cv2.imwrite(str(root / "b" / "same.png"), rgb[..., ::-1])  # same file name in another folder
+    cv2.imwrite(str(root / "b" / "ünïcode" / "grey.png"), rgb[..., 0])
+    cv2.imwrite(str(root / "rgba.png"), np.dstack([rgb[..., ::-1], np.full(rgb.shape[:2], 255, np.uint8)]))
+    cv2.imwrite(str(root / "deep.tif"), (rgb[..., ::-1].astype(np.uint16) * 257))
+    ok, jpeg = cv2.imencode(".jpg", rgb[..., ::-1])
+    (root / "rotated.jpg").write_bytes(with_exif(jpeg.tobytes(), orientation=6))
+    cv2.imwrite(str(root / "huge.jpg"), cv2.resize(rgb[..., ::-1], (4000, 3000)))
+    cv2.imwrite(str(root / "tiny.png"), rgb[:8, :8])
+    (root / "broken.jpg").write_bytes(jpeg.tobytes()[:200])
+    (root / "notes.txt").write_text("not an image")
+    return root
+
+
+def test_discovery_keeps_nested_names_and_reports_bad_files(mixed_folder):
+    images = discover_images(mixed_folder)
+    assert images.names == ["a/same.png", "b/same.png", "b/ünïcode/grey.png", "deep.tif", "huge.jpg", "rgba.png",
+                            "rotated.jpg"]
+    assert set(images.skipped) == {"broken.jpg", "tiny.png"}
+    assert "too small" in images.skipped["tiny.png"]
+    assert images.sizes["huge.jpg"] == (3000, 4000)
+    # EXIF orientation is ignored by OpenCV's unchanged decoding and by COLMAP alike: same size.
+    assert images.sizes["rotated.jpg"] == (96, 128)
+
+
+def test_colmap_reads_every_image_at_the_size_we_match_it(mixed_folder, tmp_path):
+    images = discover_images(mixed_folder)
+    ids = import_image_set(tmp_path / "database.db", images, CameraConfig(mode="per-image"))
+    assert sorted(ids) == images.names
+
+
+def test_every_format_can_be_matched_and_keypoints_land_in_original_pixels(mixed_folder, small_model):
+    images = discover_images(mixed_folder)
+    matcher = PMatchPairMatcher(small_model, mixed_folder,
+                                DenseMatchingConfig(num_matches=200, threshold=0.0, working_size=64, max_load_side=256))
+    names = images.names
+    results = matcher([(names[i], names[(i + 1) % len(names)]) for i in range(len(names))])
+    for result in results:
+        for name, points in ((result.name0, result.keypoints0), (result.name1, result.keypoints1)):
+            h, w = images.sizes[name]
+            assert len(points) > 0
+            assert (points >= 0).all() and (points[:, 0] <= w).all() and (points[:, 1] <= h).all()
+    huge = next(r for r in results if r.name0 == "huge.jpg")
+    assert huge.keypoints0[:, 0].max() > 1000  # scaled back from the 256 px copy to 4000 px
+
+
+def test_bad_camera_settings_are_explained():
+    from pmatch_sfm.sfm.database import reader_options
+    with pytest.raises(ValueError, match="camera mode"):
+        CameraConfig(mode="per-camera")
+    with pytest.raises(ValueError, match="unknown camera model"):
+        reader_options(CameraConfig(model="FISHEYE_9000"))
+    with pytest.raises(ValueError, match="takes 4 parameters"):
+        reader_options(CameraConfig(model="PINHOLE", params="500,320,240"))
+    with pytest.raises(ValueError, match="comma-separated numbers"):
+        reader_options(CameraConfig(model="PINHOLE", params="a,b,c,d"))
