@@ -99,7 +99,7 @@ class PMatchPairMatcher:
                 results = [self.model.match(f[0], s[0], symmetric=True, working_size=self.config.working_size,
                                             upsample_size=self.config.upsample_size) for f, s in loaded]
         out = []
-        for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=False):
+        for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
             sparse = self.model.sample(result, self.config.num_matches, threshold=self.config.threshold,
                                        seed=pair_seed(name0, name1))
             out.append(PairMatches(name0, name1,
@@ -164,8 +164,10 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
         for start in range(0, len(todo), batch_size):
             batch = todo[start:start + batch_size]
             results = matcher(batch)
+            if len(results) != len(batch):
+                raise RuntimeError(f"the matcher returned {len(results)} results for {len(batch)} pairs")
             with h5py.File(output, "a") as f:
-                for pair, matches in zip(batch, results, strict=False):
+                for pair, matches in zip(batch, results, strict=True):
                     write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
                                 sizes[pair[0]], sizes[pair[1]], overwrite=True)
             bar.update(len(batch))

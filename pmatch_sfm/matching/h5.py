@@ -56,7 +56,7 @@ def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, ke
                                   "pass overwrite=True to replace them")
         del f[key]
     group = f.create_group(key)
-    for name, data in zip(ARRAYS, (keypoints0, keypoints1, scores), strict=False):
+    for name, data in zip(ARRAYS, (keypoints0, keypoints1, scores), strict=True):
         group.create_dataset(name, data=np.asarray(data, np.float32))
     group.attrs.update({"name0": name0, "name1": name1, "size0": size0, "size1": size1})
     group.attrs["complete"] = True

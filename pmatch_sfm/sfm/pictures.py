@@ -55,7 +55,7 @@ def top_view_picture(model: pycolmap.Reconstruction, size: int = 800) -> np.ndar
 
     def to_pixels(xy: np.ndarray) -> np.ndarray:
         return ((xy - (low + high) / 2) * scale + size / 2).round().astype(int)
-    for (x, y), colour in zip(to_pixels(flat_points), colours, strict=False):
+    for (x, y), colour in zip(to_pixels(flat_points), colours, strict=True):
         if 0 <= x < size and 0 <= y < size:
             canvas[y, x] = colour
     for x, y in to_pixels(flat_centres):

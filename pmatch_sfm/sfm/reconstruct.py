@@ -296,7 +296,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         stages.run("database", db_fp, [database], database_stage)
 
     with pycolmap.Database.open(str(database)) as db:
-        verified = sum(1 for _, geometry in zip(*db.read_two_view_geometries(), strict=False)
+        verified = sum(1 for _, geometry in zip(*db.read_two_view_geometries(), strict=True)
                        if len(geometry.inlier_matches) >= config.min_inliers)
     if verified == 0:
         raise ReconstructionError(f"no image pair passed geometric verification ({len(pairs)} pairs tried): the "

@@ -53,7 +53,7 @@ def ground_truth_model(cameras: list[Camera], names: list[str]) -> pycolmap.Reco
     if len(cameras) != len(names):
         raise ValueError(f"{len(cameras)} cameras but {len(names)} names")
     model = pycolmap.Reconstruction()
-    for index, (camera, name) in enumerate(zip(cameras, names, strict=False), start=1):
+    for index, (camera, name) in enumerate(zip(cameras, names, strict=True), start=1):
         h, w = camera.size
         k = camera.K
         model.add_camera_with_trivial_rig(pycolmap.Camera(
@@ -105,7 +105,7 @@ def write_scene(views: list[View], output: Path, *, prefix: str = "view") -> tup
     image_dir.mkdir(parents=True, exist_ok=True)
     truth_dir.mkdir(parents=True, exist_ok=True)
     names = [f"{prefix}_{index:02d}.jpg" for index in range(len(views))]
-    for name, view in zip(names, views, strict=False):
+    for name, view in zip(names, views, strict=True):
         ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(view.image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 92])
         if not ok:
             raise OSError(f"could not encode {name}")

@@ -20,7 +20,8 @@ def test_a_similarity_transformed_truth_has_zero_error_and_a_missing_image_fails
     names = [f"{i}.jpg" for i in range(5)]
     truth = ground_truth_model(cameras, names)
     moved = pycolmap.Reconstruction(truth)
-    moved.transform(pycolmap.Sim3d(2.5, pycolmap.Rotation3d(np.array([0.1, 0.2, 0.3, 0.927])), np.array([1.0, -2.0, 3.0])))
+    rotation = pycolmap.Rotation3d(np.array([0.1, 0.2, 0.3, 0.927]))
+    moved.transform(pycolmap.Sim3d(2.5, rotation, np.array([1.0, -2.0, 3.0])))
     errors = pose_errors(moved, truth)
     assert errors.registered == 5
     assert max(errors.rotation_deg.values()) < 1e-6

@@ -1,8 +1,14 @@
 import numpy as np
 import pytest
 
-from pmatch_sfm.sfm.pairs import (exhaustive_pairs, read_pairs, retrieval_pairs, sequential_pairs, unique_pairs,
-                                  write_pairs)
+from pmatch_sfm.sfm.pairs import (
+    exhaustive_pairs,
+    read_pairs,
+    retrieval_pairs,
+    sequential_pairs,
+    unique_pairs,
+    write_pairs,
+)
 
 NAMES = [f"f{i}.jpg" for i in range(6)]
 

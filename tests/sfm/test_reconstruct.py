@@ -20,7 +20,8 @@ def database_contents(path):
         names = {image.image_id: image.name for image in db.read_all_images()}
         keypoints = {names[i]: db.read_keypoints(i) for i in names}
         pair_ids, matches = db.read_all_matches()
-        pairs = {tuple(sorted(names[i] for i in pycolmap.pair_id_to_image_pair(p))): m for p, m in zip(pair_ids, matches)}
+        pairs = {tuple(sorted(names[i] for i in pycolmap.pair_id_to_image_pair(p))): m
+                 for p, m in zip(pair_ids, matches, strict=True)}
         configs = [g.config for g in db.read_two_view_geometries()[1]]
     return keypoints, pairs, configs
 
@@ -111,8 +112,8 @@ def test_changed_merge_setting_reruns_only_what_depends_on_it(scene_dir, tmp_pat
     image_dir, _, oracle = scene_dir
     first = reconstruct(image_dir, tmp_path / "out", matcher=oracle)
     calls = oracle.calls
-    second = reconstruct(image_dir, tmp_path / "out", dataclasses.replace(ReconstructConfig(), merge=MergeConfig(cell_size=4, radius=4)),
-                         matcher=oracle)
+    coarser = dataclasses.replace(ReconstructConfig(), merge=MergeConfig(cell_size=4, radius=4))
+    second = reconstruct(image_dir, tmp_path / "out", coarser, matcher=oracle)
     assert oracle.calls == calls  # matches reused
     assert second["seconds"]["merging"] > 0 and second["seconds"]["matching"] == 0
     assert second["mean_track_length"] != first["mean_track_length"]
@@ -138,7 +139,8 @@ def test_images_that_do_not_overlap_end_with_a_message(tmp_path, capsys):
         from pmatch_sfm.sfm.tracks import PairMatches
         rng = np.random.default_rng(0)
         return [PairMatches(a, b, rng.uniform(0, 96, (300, 2)).astype(np.float32),
-                            rng.uniform(0, 96, (300, 2)).astype(np.float32), np.ones(300, np.float32)) for a, b in pairs]
+                            rng.uniform(0, 96, (300, 2)).astype(np.float32), np.ones(300, np.float32))
+                for a, b in pairs]
     with pytest.raises(ReconstructionError, match="geometric verification|no model"):
         reconstruct(tmp_path / "images", tmp_path / "out", matcher=random_matcher)
 

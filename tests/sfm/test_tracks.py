@@ -35,7 +35,8 @@ def test_observation_far_from_its_cells_average_is_dropped():
 
 def test_observation_goes_to_the_nearer_keypoint_of_a_neighbouring_cell():
     points = np.array([[3.9, 1.0], [4.1, 1.0], [4.2, 1.0], [7.9, 1.0]])
-    kpts, _, assignment = cluster_observations(points, np.array([5.0, 1.0, 1.0, 1.0]), MergeConfig(cell_size=4, radius=4))
+    config = MergeConfig(cell_size=4, radius=4)
+    kpts, _, assignment = cluster_observations(points, np.array([5.0, 1.0, 1.0, 1.0]), config)
     # Cell 0 keeps its point at 3.9; cell 1 averages (4.1 + 4.2 + 7.9) / 3 = 5.4: 4.1 and 4.2 are nearer 3.9.
     np.testing.assert_allclose(kpts[:, 0], [3.9, 5.4], atol=1e-5)
     assert assignment.tolist() == [0, 0, 0, 1]
