@@ -1,5 +1,6 @@
 """End to end on a rendered scene with a ground-truth matcher; resume, shards and failures."""
 
+import dataclasses
 import json
 import shutil
 
@@ -10,8 +11,10 @@ import pytest
 
 from pmatch_sfm.cli import main
 from pmatch_sfm.matching.dense import match_pairs, merge_match_files, shard_of
+from pmatch_sfm.sfm.mapping import MappingConfig
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
+from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches
 
 
 def database_contents(path):
@@ -106,9 +109,6 @@ def test_sharded_matching_gives_the_same_database(scene_dir, tmp_path):
 
 
 def test_changed_merge_setting_reruns_only_what_depends_on_it(scene_dir, tmp_path):
-    import dataclasses
-
-    from pmatch_sfm.sfm.tracks import MergeConfig
     image_dir, _, oracle = scene_dir
     first = reconstruct(image_dir, tmp_path / "out", matcher=oracle)
     calls = oracle.calls
@@ -136,7 +136,6 @@ def test_images_that_do_not_overlap_end_with_a_message(tmp_path, capsys):
         cv2.imwrite(str(tmp_path / "images" / f"{seed}.png"), textured_image(96, 128, seed=seed))
 
     def random_matcher(pairs):
-        from pmatch_sfm.sfm.tracks import PairMatches
         rng = np.random.default_rng(0)
         return [PairMatches(a, b, rng.uniform(0, 96, (300, 2)).astype(np.float32),
                             rng.uniform(0, 96, (300, 2)).astype(np.float32), np.ones(300, np.float32))
@@ -157,3 +156,12 @@ def test_sift_baseline_runs_through_the_same_stages(scene_dir, tmp_path):
     assert summary["matcher"] == "sift"
     assert summary["registered_images"] >= 2
     assert summary["seconds"]["database"] > 0
+
+
+@pytest.mark.parametrize("mapper", ["global", "hierarchical"])
+def test_global_and_hierarchical_mappers_register_the_oracle_scene(scene_dir, tmp_path, mapper):
+    image_dir, truth, oracle = scene_dir
+    config = dataclasses.replace(ReconstructConfig(), mapping=MappingConfig(mapper=mapper))
+    summary = reconstruct(image_dir, tmp_path / "out", config, ground_truth=truth, matcher=oracle)
+    assert summary["registered_images"] == 6
+    assert summary["ground_truth"]["median_rotation_error_deg"] < 0.2
