@@ -21,3 +21,119 @@ def precision_at(errors: np.ndarray, thresholds: tuple[float, ...] = (1.0, 3.0, 
     if errors.size == 0:
         return {f"@{t:g}px": 0.0 for t in thresholds}
     return {f"@{t:g}px": float(100.0 * np.mean(errors <= t)) for t in thresholds}
+
+
+def auc(errors: np.ndarray, thresholds: tuple[float, ...]) -> dict[str, float]:
+    """Area under the recall-versus-error curve up to each threshold, in percent, keyed ``"auc@T"``.
+
+    Infinite or NaN errors are failures. A perfect method scores 100, one that always fails 0
+    (the protocol of LoFTR / DKM for homography corner errors and relative poses).
+    """
+    errors = np.sort(np.nan_to_num(np.asarray(errors, float), nan=np.inf))
+    out = {}
+    for threshold in thresholds:
+        if len(errors) == 0:
+            out[f"auc@{threshold:g}"] = 0.0
+            continue
+        inside = errors[errors < threshold]
+        recall = np.arange(1, len(inside) + 1) / len(errors)
+        x = np.concatenate([[0.0], inside, [threshold]])
+        y = np.concatenate([[0.0], recall, [recall[-1] if len(recall) else 0.0]])
+        out[f"auc@{threshold:g}"] = float(100 * np.sum((x[1:] - x[:-1]) * y[:-1]) / threshold)
+    return out
+
+
+def corner_error(true_homography: np.ndarray, estimate: np.ndarray | None, size_hw: tuple[int, int]) -> float:
+    """Mean distance in image-1 pixels between image 0's corners mapped by both homographies.
+
+    ``inf`` when there is no estimate (a failure).
+    """
+    if estimate is None:
+        return float("inf")
+    h, w = size_hw
+    corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+    return float(np.linalg.norm(apply_homography(true_homography, corners) - apply_homography(estimate, corners),
+                                axis=1).mean())
+
+
+def estimate_homography(keypoints0: np.ndarray, keypoints1: np.ndarray, threshold: float = 3.0) -> np.ndarray | None:
+    """OpenCV RANSAC homography from matches (``None`` with fewer than 4 matches or on failure).
+
+    The homography maps COLMAP pixels to COLMAP pixels (a shift of both by 0.5 changes nothing
+    for RANSAC, so OpenCV's convention needs no correction here).
+    """
+    import cv2
+
+    if len(keypoints0) < 4:
+        return None
+    homography, _ = cv2.findHomography(keypoints0.astype(np.float64), keypoints1.astype(np.float64), cv2.RANSAC,
+                                       threshold, maxIters=10000, confidence=0.99999)
+    return homography
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two vectors in degrees (``inf`` if either is zero)."""
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-12 or nb < 1e-12:
+        return float("inf")
+    return float(np.rad2deg(np.arccos(np.clip(np.dot(a, b) / (na * nb), -1.0, 1.0))))
+
+
+def rotation_angle_deg(rotation: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    return float(np.rad2deg(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1.0, 1.0))))
+
+
+def relative_pose_error(keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+                        R: np.ndarray, t: np.ndarray, threshold_px: float = 0.5) -> float:
+    """``max(rotation error, translation-direction error)`` in degrees of the pose from matches.
+
+    The essential matrix is estimated with OpenCV's RANSAC on calibrated coordinates (threshold
+    ``threshold_px`` divided by the mean focal length, confidence 0.99999) and decomposed with the
+    cheirality check; ``R, t`` is the true pose of camera 1 relative to camera 0
+    (``x1 = R x0 + t``). The sign of ``t`` is not observable: the smaller angle to ``+-t`` counts.
+    ``inf`` with fewer than 5 matches or when estimation fails.
+    """
+    import cv2
+
+    if len(keypoints0) < 5:
+        return float("inf")
+
+    def calibrated(points: np.ndarray, k: np.ndarray) -> np.ndarray:
+        # COLMAP pixels -> normalised camera coordinates (the principal point is in COLMAP pixels too).
+        return (points - k[[0, 1], [2, 2]]) / k[[0, 1], [0, 1]]
+    p0, p1 = calibrated(keypoints0.astype(np.float64), K0), calibrated(keypoints1.astype(np.float64), K1)
+    focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
+    essential, mask = cv2.findEssentialMat(p0, p1, np.eye(3), cv2.RANSAC, 0.99999, threshold_px / focal)
+    if essential is None:
+        return float("inf")
+    best = float("inf")
+    for candidate in essential.reshape(-1, 3, 3)[:10]:  # OpenCV may return several solutions
+        _, rotation, translation, _ = cv2.recoverPose(candidate, p0, p1, np.eye(3), 1e9, mask=mask.copy())[:4]
+        t_error = angle_deg(translation.ravel(), t)
+        error = max(rotation_angle_deg(rotation @ R.T), min(t_error, 180.0 - t_error))
+        best = min(best, error)
+    return best
+
+
+def disparity_errors(disparity: np.ndarray, keypoints0: np.ndarray,
+                     keypoints1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """End-point errors of matches in a rectified stereo pair with left-image disparity.
+
+    The true match of a left point ``(x, y)`` is ``(x - d, y)`` with ``d`` the disparity of the
+    left pixel containing it (nearest pixel; non-finite disparities are invalid).
+
+    Returns:
+        ``errors (N,)`` in pixels and ``valid (N,)`` (points with a finite disparity inside the
+        image); errors of invalid points are ``nan``.
+    """
+    h, w = disparity.shape
+    cols = np.floor(keypoints0[:, 0]).astype(int)
+    rows = np.floor(keypoints0[:, 1]).astype(int)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    d = np.full(len(keypoints0), np.nan)
+    d[inside] = disparity[rows[inside], cols[inside]]
+    valid = np.isfinite(d)
+    target = np.stack([keypoints0[:, 0] - d, keypoints0[:, 1]], axis=1)
+    errors = np.where(valid, np.linalg.norm(target - keypoints1, axis=1), np.nan)
+    return errors, valid

@@ -12,3 +12,55 @@ def test_perfect_matches_score_100_and_shifted_ones_0():
     assert precision_at(homography_errors(h, kpts0, kpts1))["@1px"] == 100.0
     assert precision_at(homography_errors(h, kpts0, kpts1 + [4.0, 0.0])) == {"@1px": 0.0, "@3px": 0.0, "@5px": 100.0}
     assert precision_at(np.array([]))["@3px"] == 0.0
+
+
+def test_auc_of_perfect_failing_and_known_errors():
+    from pmatch_sfm.metrics import auc
+    assert auc(np.zeros(10), (3, 5)) == {"auc@3": 100.0, "auc@5": 100.0}
+    assert auc(np.full(4, np.inf), (3,)) == {"auc@3": 0.0}
+    assert abs(auc(np.array([5.0]), (10,))["auc@10"] - 50.0) < 1e-9
+
+
+def test_corner_error_of_exact_shifted_and_missing_estimates():
+    from pmatch_sfm.metrics import corner_error, estimate_homography
+    rng = np.random.default_rng(1)
+    h = np.array([[1.1, 0.02, 5.0], [0.01, 0.9, -3.0], [1e-4, 0.0, 1.0]])
+    kpts0 = rng.uniform(0, 100, (200, 2))
+    ph = np.c_[kpts0, np.ones(200)] @ h.T
+    kpts1 = ph[:, :2] / ph[:, 2:]
+    kpts1[:40] = rng.uniform(0, 100, (40, 2))  # 20% outliers
+    assert corner_error(h, estimate_homography(kpts0, kpts1), (100, 100)) < 1e-4
+    shifted = np.array([[1, 0, 2.0], [0, 1, 0], [0, 0, 1]]) @ h
+    assert abs(corner_error(h, shifted, (100, 100)) - 2.0) < 1e-9
+    assert corner_error(h, None, (100, 100)) == np.inf
+    assert estimate_homography(kpts0[:3], kpts1[:3]) is None
+
+
+def test_relative_pose_error_of_true_and_random_matches():
+    from pmatch_sfm.metrics import relative_pose_error
+    rng = np.random.default_rng(2)
+    k = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    angle = np.deg2rad(10)
+    r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    t = np.array([-1.0, 0.1, 0.2])
+    points = rng.uniform([-2, -2, 4], [2, 2, 8], (300, 3))
+
+    def project(x):
+        p = x @ k.T
+        return p[:, :2] / p[:, 2:]
+    kpts0, kpts1 = project(points), project(points @ r.T + t)
+    assert relative_pose_error(kpts0, kpts1, k, k, r, t) < 0.1
+    random = relative_pose_error(rng.uniform(0, 320, (300, 2)), rng.uniform(0, 320, (300, 2)), k, k, r, t)
+    assert random > 5
+    assert relative_pose_error(kpts0[:4], kpts1[:4], k, k, r, t) == np.inf
+
+
+def test_disparity_errors_follow_x_right_equals_x_left_minus_d():
+    from pmatch_sfm.metrics import disparity_errors
+    disparity = np.full((10, 20), 4.0)
+    disparity[0, 0] = np.inf
+    kpts0 = np.array([[10.5, 5.5], [0.5, 0.5], [30.0, 5.0]])
+    kpts1 = np.array([[6.5, 5.5], [0.0, 0.0], [0.0, 0.0]])
+    errors, valid = disparity_errors(disparity, kpts0, kpts1)
+    assert valid.tolist() == [True, False, False]
+    assert errors[0] == 0.0 and np.isnan(errors[1:]).all()

@@ -20,41 +20,14 @@ import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.m
 import numpy as np
 import pycolmap
 
+from ..metrics import angle_deg, auc, rotation_angle_deg
+
 AUC_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
 
 
 def pose_auc(errors: np.ndarray, thresholds: tuple[float, ...] = AUC_THRESHOLDS_DEG) -> dict[str, float]:
-    """Area under the recall-versus-error curve up to each threshold, in percent.
-
-    Infinite or NaN errors are failures. A perfect method scores 100, one that always fails 0.
-    """
-    errors = np.sort(np.nan_to_num(np.asarray(errors, float), nan=np.inf))
-    n = len(errors)
-    out = {}
-    for threshold in thresholds:
-        if n == 0:
-            out[f"auc@{threshold:g}"] = 0.0
-            continue
-        inside = errors[errors < threshold]
-        recall = np.arange(1, len(inside) + 1) / n
-        x = np.concatenate([[0.0], inside, [threshold]])
-        y = np.concatenate([[0.0], recall, [recall[-1] if len(recall) else 0.0]])
-        out[f"auc@{threshold:g}"] = float(100 * np.sum((x[1:] - x[:-1]) * y[:-1]) / threshold)
-    return out
-
-
-def rotation_angle_deg(rotation: np.ndarray) -> float:
-    """Angle of a rotation matrix in degrees."""
-    cos = (np.trace(rotation) - 1) / 2
-    return float(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
-def direction_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two vectors in degrees (``inf`` if either is zero)."""
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    if na < 1e-12 or nb < 1e-12:
-        return float("inf")
-    return float(np.rad2deg(np.arccos(np.clip(a @ b / (na * nb), -1.0, 1.0))))
+    """Pose AUC in percent at 5/10/20 degrees (see :func:`pmatch_sfm.metrics.auc`)."""
+    return auc(errors, thresholds)
 
 
 @dataclass(frozen=True)
@@ -114,7 +87,7 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
             (ga, gta), (gb, gtb) = gt[a], gt[b]
             rel_est, rel_gt = rb @ ra.T, gb @ ga.T
             t_est, t_gt = tb - rel_est @ ta, gtb - rel_gt @ gta
-            relative[(a, b)] = max(rotation_angle_deg(rel_est @ rel_gt.T), direction_angle_deg(t_est, t_gt))
+            relative[(a, b)] = max(rotation_angle_deg(rel_est @ rel_gt.T), angle_deg(t_est, t_gt))
         else:
             relative[(a, b)] = float("inf")
     rotation = centre = None
