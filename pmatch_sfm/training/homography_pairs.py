@@ -84,11 +84,19 @@ def _warp_and_validity(h_src: np.ndarray, h_dst: np.ndarray, src_hw: tuple[int, 
 
 def sample_pair(photo: np.ndarray, rng: np.random.Generator, config: HomographyConfig,
                 photometric: PhotometricConfig | None = None) -> dict[str, torch.Tensor]:
-    """One training pair from a photo.
+    """One training pair from a photo (see :func:`sample_pair_and_homography`)."""
+    return sample_pair_and_homography(photo, rng, config, photometric)[0]
+
+
+def sample_pair_and_homography(photo: np.ndarray, rng: np.random.Generator, config: HomographyConfig,
+                               photometric: PhotometricConfig | None = None
+                               ) -> tuple[dict[str, torch.Tensor], np.ndarray]:
+    """One training pair from a photo, and its homography.
 
     Returns a dict of tensors: ``image0``, ``image1`` ``(3, H, W)`` float in [0, 1];
     ``warp0to1``/``warp1to0`` ``(H, W, 2)`` normalised; ``valid0``/``valid1`` ``(H, W)`` bool;
-    ``plane0``/``plane1`` ``(H, W)`` int64 plane ids (a single plane, 0, for a homography).
+    ``plane0``/``plane1`` ``(H, W)`` int64 plane ids (a single plane, 0, for a homography);
+    and the ``(3, 3)`` homography from view-0 to view-1 pixels (COLMAP convention).
     """
     out_hw = config.image_size
     photo_hw = photo.shape[:2]
@@ -110,4 +118,4 @@ def sample_pair(photo: np.ndarray, rng: np.random.Generator, config: HomographyC
     images = [rgb_to_tensor(v) for v in views]
     zeros = torch.zeros(out_hw, dtype=torch.int64)
     return {"image0": images[0], "image1": images[1], "warp0to1": warp0to1, "warp1to0": warp1to0,
-            "valid0": valid0, "valid1": valid1, "plane0": zeros, "plane1": zeros.clone()}
+            "valid0": valid0, "valid1": valid1, "plane0": zeros, "plane1": zeros.clone()}, np.linalg.inv(h1) @ h0

@@ -91,3 +91,16 @@ def test_covisibility_rejects_occluded_pixels():
     assert hidden.sum() > 20
     assert not valid[hidden].any()
     assert valid[on_wall & ~hidden & (pixels[..., 0] > 1) & (pixels[..., 0] < 63)].mean() > 0.95
+
+
+def test_returned_homography_maps_view0_pixels_onto_their_warp():
+    from pmatch_sfm.coordinates import normalized_to_pixels
+    from pmatch_sfm.metrics import apply_homography
+    from pmatch_sfm.training.homography_pairs import sample_pair_and_homography
+    photo = (np.random.default_rng(0).random((300, 400, 3)) * 255).astype(np.uint8)
+    config = HomographyConfig(image_size=(48, 64))
+    pair, homography = sample_pair_and_homography(photo, np.random.default_rng(1), config)
+    target = normalized_to_pixels(pair["warp0to1"].double(), (48, 64)).reshape(-1, 2).numpy()
+    xs, ys = np.meshgrid(np.arange(64) + 0.5, np.arange(48) + 0.5)
+    mapped = apply_homography(homography, np.stack([xs.ravel(), ys.ravel()], 1))
+    np.testing.assert_allclose(mapped, target, atol=1e-3)

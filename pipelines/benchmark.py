@@ -1,0 +1,344 @@
+"""PMatch against the matchers users would pick instead, every method in the same run.
+
+Suites (``--suites``, all by default); metrics are explained in ``pipelines/README.md``:
+
+* ``real``: Middlebury motorcycle (scikit-image, disparity ground truth) and graf1 -> graf3
+  (Debian opencv-doc, homography ground truth): matches, precision at 1/3/5 px; for graf the
+  corner error of an OpenCV RANSAC homography; for dense methods the dense PCK over the pixels
+  with ground truth and the share of pixels above the sampling threshold.
+* ``homography``: HPatches-like pairs generated with fixed seeds from a folder of photos (strong
+  perspective, illumination and blur changes), corner-error AUC at 3/5/10 px.
+* ``pose``: pairs of rendered scenes with ground-truth cameras (benchmark textures only),
+  essential matrix with RANSAC, pose AUC at 5/10/20 degrees.
+* ``sfm``: the bundled example scene and more rendered scenes through the same reconstruction
+  code for every method: registered images, pose AUC, rotation error, track length,
+  reprojection error, points, seconds per stage.
+* ``speed``: seconds per pair at 480x640 and peak memory growth, same threads for everyone.
+
+Every method sees the same images at their native size (each resizes internally as it was
+designed to); every pose or homography comes from the same OpenCV RANSAC. A method that fails
+on a pair records the failure (infinite error) and the suite continues.
+
+    python -m pipelines.benchmark --quick                      # everything, under 10 minutes
+    python -m pipelines.benchmark --suites real pose --methods pmatch sift aliked-lightglue
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import resource
+import tempfile
+import time
+import traceback
+from datetime import datetime, timezone
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+import torch
+
+import pmatch_sfm
+from pmatch_sfm.metrics import (
+    auc,
+    corner_error,
+    disparity_errors,
+    estimate_homography,
+    homography_errors,
+    precision_at,
+    relative_pose_error,
+)
+
+from .methods import Method, MethodPairMatcher, build_methods
+
+logger = logging.getLogger("pipelines.benchmark")
+
+SUITES = ("real", "homography", "pose", "sfm", "speed")
+DEFAULT_METHODS = ("pmatch", "sift", "aliked-lightglue", "disk-lightglue", "xfeat-lighterglue")
+OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
+EXAMPLE_SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
+
+
+def _timed_match(method: Method, image0: np.ndarray, image1: np.ndarray):
+    """``(k0, k1, scores, seconds)``, or ``None`` with the error logged if the method fails."""
+    start = time.perf_counter()
+    try:
+        k0, k1, scores = method.match(image0, image1)
+    except Exception:  # a failing method is a result, not the end of the benchmark
+        logger.warning("%s failed:\n%s", method.name, traceback.format_exc())
+        return None
+    return k0, k1, scores, time.perf_counter() - start
+
+
+def _opencv_shift(homography: np.ndarray) -> np.ndarray:
+    """A homography between OpenCV pixels (integer centres) as one between COLMAP pixels."""
+    shift = np.array([[1.0, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1.0]])
+    return shift @ homography @ np.linalg.inv(shift)
+
+
+def _dense_extras(method: Method, image0: np.ndarray, image1: np.ndarray, truth_of) -> dict[str, float]:
+    """Dense PCK over ground-truth pixels of image 0 and the share of confident pixels (dense methods)."""
+    if not hasattr(method, "dense"):
+        return {}
+    result = method.dense(image0, image1)
+    source, target = result.pixels("0to1")
+    source, target = source.reshape(-1, 2).numpy(), target[0].reshape(-1, 2).numpy()
+    errors, valid = truth_of(source, target)
+    certainty = result.certainty0to1[0].reshape(-1).numpy()
+    threshold = getattr(method, "threshold", 0.05)
+    return {f"dense_pck{k[1:]}": v for k, v in precision_at(errors[valid]).items()} | {
+        "confident_share": float(100 * np.mean(certainty >= threshold))}
+
+
+def suite_real(methods: dict[str, Method], quick: bool) -> list[dict]:
+    """Motorcycle (disparity) and graf1 -> graf3 (homography)."""
+    from skimage import data
+
+    rows = []
+    left, right, disparity = data.stereo_motorcycle()
+
+    def stereo_truth(k0, k1):
+        return disparity_errors(disparity, k0, k1)
+    graf = None
+    if (OPENCV_DATA / "graf1.png").exists():
+        storage = cv2.FileStorage(str(OPENCV_DATA / "H1to3p.xml"), cv2.FILE_STORAGE_READ)
+        node = storage.getFirstTopLevelNode()
+        graf = (cv2.cvtColor(cv2.imread(str(OPENCV_DATA / "graf1.png")), cv2.COLOR_BGR2RGB),
+                cv2.cvtColor(cv2.imread(str(OPENCV_DATA / "graf3.png")), cv2.COLOR_BGR2RGB), _opencv_shift(node.mat()))
+    else:
+        logger.warning("graf1/graf3 missing: install them with `apt-get install -y opencv-doc`")
+    for name, method in methods.items():
+        out = _timed_match(method, left, right)
+        row = {"method": name, "pair": "motorcycle"}
+        if out is not None:
+            k0, k1, _, seconds = out
+            errors, valid = stereo_truth(k0, k1)
+            row |= {"matches": int(valid.sum()), **precision_at(errors[valid]), "seconds": round(seconds, 2)}
+            row |= _dense_extras(method, left, right, stereo_truth)
+        rows.append(row)
+        if graf is None:
+            continue
+        image0, image1, homography = graf
+        out = _timed_match(method, image0, image1)
+        row = {"method": name, "pair": "graf1-graf3"}
+        if out is not None:
+            k0, k1, _, seconds = out
+            row |= {"matches": len(k0), **precision_at(homography_errors(homography, k0, k1)),
+                    "corner_error_px": round(corner_error(homography, estimate_homography(k0, k1),
+                                                          image0.shape[:2]), 3), "seconds": round(seconds, 2)}
+
+            def plane_truth(k0, k1, h=homography):
+                return homography_errors(h, k0, k1), np.ones(len(k0), bool)
+            row |= _dense_extras(method, image0, image1, plane_truth)
+        rows.append(row)
+    return rows
+
+
+def _benchmark_photos() -> list[np.ndarray]:
+    from pmatch_sfm.training.photos import load_photos, photo_files
+    return load_photos(photo_files("benchmark"))
+
+
+def suite_homography(methods: dict[str, Method], quick: bool, photo_dir: Path | None = None) -> list[dict]:
+    """Corner-error AUC on generated HPatches-like pairs (fixed seeds)."""
+    from pmatch_sfm.training.homography_pairs import HomographyConfig, sample_pair_and_homography
+    from pmatch_sfm.training.photometric import PhotometricConfig
+    from pmatch_sfm.training.photos import load_photos
+
+    photos = (load_photos(sorted(p for p in photo_dir.iterdir() if p.suffix.lower() in {".jpg", ".png"}))
+              if photo_dir else _benchmark_photos())
+    # Strong perspective and scale change, illumination change and blur in every pair.
+    config = HomographyConfig(image_size=(480, 640), perspective=0.2, max_scale_ratio=2.5)
+    photometric = PhotometricConfig(brightness=0.25, contrast=1.6, gamma=1.6, blur_probability=0.5)
+    count = 6 if quick else 30
+    pairs = [sample_pair_and_homography(photos[i % len(photos)], np.random.default_rng(1000 + i), config, photometric)
+             for i in range(count)]
+    rows = []
+    for name, method in methods.items():
+        errors, seconds = [], []
+        for sample, homography in pairs:
+            image0, image1 = (_to_uint8(sample[k]) for k in ("image0", "image1"))
+            out = _timed_match(method, image0, image1)
+            if out is None:
+                errors.append(np.inf)
+                continue
+            errors.append(corner_error(homography, estimate_homography(out[0], out[1]), image0.shape[:2]))
+            seconds.append(out[3])
+        rows.append({"method": name, "pairs": count, **auc(np.array(errors), (3.0, 5.0, 10.0)),
+                     "failures": int(np.isinf(errors).sum()), "seconds_per_pair": _mean(seconds)})
+    return rows
+
+
+def _to_uint8(image: torch.Tensor) -> np.ndarray:
+    return (image.permute(1, 2, 0).numpy() * 255).round().clip(0, 255).astype(np.uint8)
+
+
+def _mean(values: list[float]) -> float | None:
+    return round(float(np.mean(values)), 3) if values else None
+
+
+def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
+    """Relative pose AUC on rendered-scene pairs with ground-truth cameras."""
+    from pmatch_sfm.training.planar_scenes import correspondence, render, sample_cameras, sample_scene
+
+    photos = _benchmark_photos()
+    count = 6 if quick else 40
+    pairs = []
+    rng = np.random.default_rng(2024)
+    while len(pairs) < count:
+        scene = sample_scene(photos, rng)
+        cam0, cam1 = sample_cameras(rng, scene, (480, 640), max_angle_deg=40)
+        view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
+        if correspondence(view0, view1)[1].mean() >= 0.2:
+            pairs.append((view0, view1))
+    rows = []
+    for name, method in methods.items():
+        errors, seconds = [], []
+        for view0, view1 in pairs:
+            out = _timed_match(method, view0.image, view1.image)
+            if out is None:
+                errors.append(np.inf)
+                continue
+            c0, c1 = view0.camera, view1.camera
+            rotation = c1.R @ c0.R.T
+            errors.append(relative_pose_error(out[0], out[1], c0.K, c1.K, rotation, c1.t - rotation @ c0.t))
+            seconds.append(out[3])
+        rows.append({"method": name, "pairs": count, **auc(np.array(errors), (5.0, 10.0, 20.0)),
+                     "failures": int(np.isinf(errors).sum()), "seconds_per_pair": _mean(seconds)})
+    return rows
+
+
+def suite_sfm(methods: dict[str, Method], quick: bool) -> list[dict]:
+    """The bundled example and rendered scenes through :func:`pmatch_sfm.sfm.reconstruct.reconstruct`."""
+    import dataclasses
+
+    from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
+    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.training.planar_scenes import sample_scene
+
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        scenes = [("example", EXAMPLE_SCENE / "images", EXAMPLE_SCENE / "ground_truth")]
+        photos = _benchmark_photos()
+        for index, kind in enumerate([] if quick else ["room", "planes"]):
+            scene = sample_scene(photos, np.random.default_rng(50 + index), kind)
+            cameras = orbit_cameras(8, (480, 640), target=(0.0, 0.0, 2.0), distance=4.0, arc_deg=50,
+                                    elevation_wobble_deg=6, elevation_deg=10)
+            image_dir, truth = write_scene(render_views(scene, cameras), Path(scratch) / kind)
+            scenes.append((kind, image_dir, truth))
+        for scene_name, image_dir, truth in scenes:
+            for name, method in methods.items():
+                output = Path(scratch) / f"{scene_name}-{name.replace(':', '_')}"
+                config = dataclasses.replace(ReconstructConfig(), matcher="sift" if name == "sift" else "pmatch")
+                matcher = None if name == "sift" else MethodPairMatcher(method, image_dir)
+                row = {"scene": scene_name, "method": name}
+                try:
+                    summary = reconstruct(image_dir, output, config, ground_truth=truth, matcher=matcher)
+                except ReconstructionError as error:
+                    rows.append(row | {"registered": 0, "error": str(error)})
+                    continue
+                truth_errors = summary["ground_truth"]
+                rows.append(row | {
+                    "registered": f"{summary['registered_images']}/{summary['images']}",
+                    "median_rotation_deg": _round(truth_errors["median_rotation_error_deg"]),
+                    **{k: round(v, 1) for k, v in truth_errors.items() if k.startswith("auc@")},
+                    "track_length": summary["mean_track_length"], "reprojection_px": summary["mean_reprojection_error"],
+                    "points": summary["points"],
+                    "seconds": {k: v for k, v in summary["seconds"].items() if v}})
+    return rows
+
+
+def _round(value: float | None, digits: int = 3) -> float | None:
+    return None if value is None else round(value, digits)
+
+
+def suite_speed(methods: dict[str, Method], quick: bool) -> list[dict]:
+    """Seconds per pair (median of repeats after a warm-up) and peak memory growth at 480x640."""
+    from skimage import data
+
+    image0 = cv2.resize(data.astronaut(), (640, 480))
+    image1 = cv2.warpAffine(image0, cv2.getRotationMatrix2D((320, 240), 10, 1.1), (640, 480))
+    repeats = 2 if quick else 5
+    rows = []
+    for name, method in methods.items():
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        if _timed_match(method, image0, image1) is None:
+            rows.append({"method": name, "error": "failed"})
+            continue
+        times = [_timed_match(method, image0, image1)[3] for _ in range(repeats)]
+        grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - before
+        rows.append({"method": name, "seconds_per_pair": round(float(np.median(times)), 3),
+                     "peak_memory_growth_mib": round(grown, 1)})
+    return rows
+
+
+def markdown(results: dict[str, list[dict]]) -> str:
+    """One table per suite; nested values (per-stage seconds) are printed inline."""
+    lines = []
+    for suite, rows in results.items():
+        if not rows:
+            continue
+        header = list(dict.fromkeys(key for row in rows for key in row))
+        lines += [f"### {suite}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for row in rows:
+            cells = []
+            for key in header:
+                value = row.get(key, "")
+                if isinstance(value, float):
+                    value = f"{value:.1f}" if abs(value) >= 10 else f"{value:.3g}"
+                elif isinstance(value, dict):
+                    value = ", ".join(f"{k} {v:.1f}" for k, v in value.items())
+                cells.append(str(value))
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def environment() -> dict[str, str | int]:
+    return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "machine": platform.machine(),
+            "processor": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
+            "python": platform.python_version(), "torch": torch.__version__, "pycolmap": pycolmap.__version__,
+            "opencv": cv2.__version__, "pmatch_sfm": pmatch_sfm.__version__}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--suites", nargs="+", choices=SUITES, default=list(SUITES))
+    parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS),
+                        help="pmatch, pmatch:<weights or checkpoint>, sift, aliked-lightglue, disk-lightglue, "
+                        "xfeat-lighterglue")
+    parser.add_argument("--quick", action="store_true", help="fewer pairs and scenes (under 10 minutes)")
+    parser.add_argument("--photos", type=Path, help="homography suite: folder of photos (e.g. HPatches images)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads for every method")
+    parser.add_argument("--output", type=Path, default=Path("benchmark_results"), help="folder for JSON and markdown")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(args.threads)
+    methods = build_methods(args.methods)
+    results: dict[str, list[dict]] = {}
+    for suite in args.suites:
+        start = time.perf_counter()
+        if suite == "homography":
+            results[suite] = suite_homography(methods, args.quick, args.photos)
+        else:
+            results[suite] = {"real": suite_real, "pose": suite_pose, "sfm": suite_sfm,
+                              "speed": suite_speed}[suite](methods, args.quick)
+        logger.info("suite %s done in %.0f s", suite, time.perf_counter() - start)
+        print(markdown({suite: results[suite]}))
+    args.output.mkdir(parents=True, exist_ok=True)
+    report = {"environment": environment(), "arguments": {k: str(v) for k, v in vars(args).items()},
+              "results": results}
+    (args.output / "benchmark.json").write_text(json.dumps(report, indent=2, default=str))
+    (args.output / "benchmark.md").write_text(
+        f"Run {report['environment']['date']} on {report['environment']['processor']}, "
+        f"{args.threads} threads; versions: " + ", ".join(f"{k} {v}" for k, v in report["environment"].items()
+                                                         if k not in ("date", "machine", "processor")) +
+        "\n\n" + markdown(results))
+    print(f"results: {args.output / 'benchmark.json'}, {args.output / 'benchmark.md'}")
+
+
+if __name__ == "__main__":
+    main()

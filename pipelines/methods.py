@@ -1,0 +1,103 @@
+"""The matchers the benchmarks compare, behind one interface.
+
+Every method has a ``name`` and ``match(image0, image1) -> (keypoints0, keypoints1, scores)``:
+``(H, W, 3)`` uint8 RGB images in, ``(N, 2)`` float64 keypoints out in pixels of the given
+images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense methods also have
+``dense(image0, image1)`` returning a :class:`pmatch_sfm.model.result.MatchResult`.
+
+* ``pmatch`` / ``pmatch:<weights>``: this project, shipped weights by name or a checkpoint path;
+* ``sift``: COLMAP's SIFT extraction and matching through pycolmap, with COLMAP's defaults
+  (ratio 0.8, distance 0.7, cross-check), on the CPU;
+* the learned sparse peers of :mod:`pipelines.peers` (``aliked-lightglue``, ``disk-lightglue``,
+  ``xfeat-lighterglue``), when their weights are installed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+import cv2
+import numpy as np
+import pycolmap
+import torch
+
+from pmatch_sfm.model.pmatch import PMatch
+from pmatch_sfm.model.result import MatchResult
+from pmatch_sfm.sfm.tracks import PairMatches
+
+
+class Method(Protocol):
+    name: str
+
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+class PMatchMethod:
+    """PMatch: dense matching, then ``num`` spatially balanced samples above ``threshold``."""
+
+    def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05):
+        self.model = PMatch.from_pretrained(weights).eval()
+        self.name = "pmatch" if weights is None else f"pmatch:{weights}"
+        self.num, self.threshold = num, threshold
+
+    def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
+        with torch.inference_mode():
+            return self.model.match(image0, image1, symmetric=True)
+
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold)
+        return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
+                sparse.scores.numpy().astype(np.float64))
+
+
+class SiftMethod:
+    """COLMAP SIFT (pycolmap's extractor and matcher with COLMAP's default options), CPU."""
+
+    name = "sift"
+
+    def __init__(self, max_features: int = 8192):
+        options = pycolmap.FeatureExtractionOptions()
+        options.sift.max_num_features = max_features
+        self.extractor = pycolmap.FeatureExtractor.create(options, device=pycolmap.Device.cpu)
+        self.matcher = pycolmap.FeatureMatcher.create(pycolmap.FeatureMatchingOptions(), device=pycolmap.Device.cpu)
+
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        features = [self.extractor.extract_from_uint8_array(np.ascontiguousarray(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY)))
+                    for im in (image0, image1)]
+        matches = self.matcher.match(features[0][0], features[0][1], features[1][0], features[1][1])
+        # pycolmap's SIFT keypoints are already in COLMAP's convention (checked: a blob centred on
+        # OpenCV pixel (100, 80) is detected at (100.5, 80.5)).
+        points = [pycolmap.keypoints_to_matrix(f[0])[:, :2].astype(np.float64) for f in features]
+        matches = np.asarray(matches, np.int64).reshape(-1, 2)
+        return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
+
+
+def build_methods(names: Sequence[str]) -> dict[str, Method]:
+    """Methods by name (see the module docstring); unknown names are a ``ValueError``."""
+    methods: dict[str, Method] = {}
+    peers = [n for n in names if not (n == "sift" or n == "pmatch" or n.startswith("pmatch:"))]
+    if peers:
+        from .peers import peer_methods
+        methods.update(peer_methods(peers))
+    for name in names:
+        if name == "sift":
+            methods[name] = SiftMethod()
+        elif name == "pmatch" or name.startswith("pmatch:"):
+            methods[name] = PMatchMethod(name.partition(":")[2] or None)
+    return {name: methods[name] for name in names}
+
+
+class MethodPairMatcher:
+    """A method as a :data:`pmatch_sfm.matching.dense.PairMatcher` over images of a folder."""
+
+    def __init__(self, method: Method, image_root):
+        from pmatch_sfm.images import load_image
+        self.method, self.image_root, self.load = method, image_root, load_image
+
+    def __call__(self, pairs):
+        out = []
+        for a, b in pairs:
+            k0, k1, s = self.method.match(self.load(self.image_root / a), self.load(self.image_root / b))
+            out.append(PairMatches(a, b, k0.astype(np.float32), k1.astype(np.float32), s.astype(np.float32)))
+        return out
