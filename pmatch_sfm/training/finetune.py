@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..images import rgb_to_tensor
+from ..model.checkpoint import read_checkpoint
 from ..model.pmatch import SCALES, DenseDirection, PMatch
 from .datasets import open_dataset
 from .homography_pairs import HomographyConfig, sample_pair
@@ -194,6 +195,14 @@ def training_pairs(config: Any, needs_truth: bool = True) -> Dataset:
                       config.seed)
 
 
+def _initial_model(path: Path) -> PMatch:
+    """A model checkpoint, or the model inside a training run's ``last.pth`` / ``best.pth``."""
+    checkpoint = read_checkpoint(path)
+    if "optimizer" in checkpoint and "model" in checkpoint:  # a trainer checkpoint
+        checkpoint = checkpoint["model"]
+    return PMatch.from_checkpoint_dict(checkpoint, str(path))
+
+
 class FinetuneTask:
     """Finetuning as a :class:`pmatch_sfm.training.loop.Task`."""
 
@@ -206,7 +215,7 @@ class FinetuneTask:
     def build(self, state: dict[str, Any] | None) -> PMatch:
         if state is not None:
             return PMatch.from_checkpoint_dict(state, "last.pth")
-        return PMatch.from_checkpoint(self.init) if self.init else PMatch.from_preset(self.config.preset)
+        return _initial_model(self.init) if self.init else PMatch.from_preset(self.config.preset)
 
     def state(self, model: PMatch) -> dict[str, Any]:
         return model.checkpoint_dict()
