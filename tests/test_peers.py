@@ -42,6 +42,19 @@ def _refuse_connection(*args: object, **kwargs: object) -> None:
     raise OSError("the peer tests must not touch the network: a checkpoint has the wrong name in the hub folder")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Run the networks on one thread, and restore torch's thread count afterwards.
+
+    On a shared machine, torch's OpenMP threads fighting other jobs for the cores made these tests ten to fifty times
+    slower: one LightGlue call took 2.5 s with two threads on two busy cores, and 0.05 s with one.
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture
 def hub_dir(tmp_path: Path):
     """Point torch.hub at an empty folder for one test."""

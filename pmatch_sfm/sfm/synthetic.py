@@ -15,7 +15,7 @@ import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.m
 import numpy as np
 import pycolmap
 
-from ..training.planar_scenes import Camera, Scene, View, correspondence, look_at, render
+from ..training.planar_scenes import Camera, Scene, View, correspondence, look_at, project, render
 
 
 def orbit_cameras(count: int, size: tuple[int, int], *, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
@@ -48,8 +48,10 @@ def render_views(scene: Scene, cameras: list[Camera]) -> list[View]:
     return [render(scene.rectangles, camera) for camera in cameras]
 
 
-def ground_truth_model(cameras: list[Camera], names: list[str]) -> pycolmap.Reconstruction:
-    """A COLMAP model of the true cameras: one ``PINHOLE`` camera and one posed image per view."""
+def ground_truth_model(cameras: list[Camera], names: list[str],
+                       points2d: list[list[np.ndarray]] | None = None) -> pycolmap.Reconstruction:
+    """A COLMAP model of the true cameras: one ``PINHOLE`` camera and one posed image per view,
+    with the keypoints ``points2d[i]`` of image ``i`` when given (no 3-D points)."""
     if len(cameras) != len(names):
         raise ValueError(f"{len(cameras)} cameras but {len(names)} names")
     model = pycolmap.Reconstruction()
@@ -59,7 +61,11 @@ def ground_truth_model(cameras: list[Camera], names: list[str]) -> pycolmap.Reco
         model.add_camera_with_trivial_rig(pycolmap.Camera(
             camera_id=index, model="PINHOLE", width=w, height=h, params=[k[0, 0], k[1, 1], k[0, 2], k[1, 2]]))
         pose = pycolmap.Rigid3d(pycolmap.Rotation3d(camera.R), camera.t)
-        model.add_image_with_trivial_frame(pycolmap.Image(name=name, camera_id=index, image_id=index), pose)
+        image = pycolmap.Image(name=name, camera_id=index, image_id=index)
+        if points2d is not None:
+            keypoints = [pycolmap.Point2D(np.asarray(xy, float)) for xy in points2d[index - 1]]
+            image.points2D = pycolmap.Point2DList(keypoints)
+        model.add_image_with_trivial_frame(image, pose)
     return model
 
 
@@ -90,6 +96,43 @@ def focal_35mm(camera: Camera) -> int:
     """The camera's focal length as EXIF ``FocalLengthIn35mmFilm`` (rounded to whole millimetres)."""
     h, w = camera.size
     return max(1, round(camera.K[0, 0] / np.hypot(w, h) * np.hypot(36.0, 24.0)))
+
+
+def model_with_points(views: list[View], names: list[str], per_view: int, rng: np.random.Generator,
+                      depth_tolerance: float = 0.01) -> pycolmap.Reconstruction:
+    """The ground-truth model of ``views`` with exact 3-D points and their observations.
+
+    ``per_view`` random surface points are taken from each view's pixel centres; each is observed
+    in every view where it projects inside the image onto the same depth (within
+    ``depth_tolerance``, relative) and kept when seen at least twice. Observations are the exact
+    projections, so the model has zero reprojection error.
+    """
+    xyz, tracks = [], []
+    points2d: list[list[np.ndarray]] = [[] for _ in views]
+    for view in views:
+        rows, cols = np.nonzero(np.isfinite(view.depth))
+        pick = rng.choice(rows.size, size=min(per_view, rows.size), replace=False)
+        for point in view.points[rows[pick], cols[pick]]:
+            seen = []
+            for index, other in enumerate(views):
+                pixel, z = project(other.camera, point)
+                h, w = other.camera.size
+                if not (z > 0 and 0 <= pixel[0] < w and 0 <= pixel[1] < h):
+                    continue
+                if abs(other.depth[int(pixel[1]), int(pixel[0])] - z) < depth_tolerance * z:
+                    seen.append((index, pixel))
+            if len(seen) >= 2:
+                xyz.append(point)
+                tracks.append([(index, len(points2d[index])) for index, _ in seen])
+                for index, pixel in seen:
+                    points2d[index].append(pixel)
+    model = ground_truth_model([v.camera for v in views], names, points2d)
+    for point, track in zip(xyz, tracks, strict=True):
+        elements = pycolmap.Track()
+        for image_index, point2d_index in track:
+            elements.add_element(image_index + 1, point2d_index)
+        model.add_point3D(point, elements, np.array([128, 128, 128], np.uint8))
+    return model
 
 
 def write_scene(views: list[View], output: Path, *, prefix: str = "view") -> tuple[Path, Path]:

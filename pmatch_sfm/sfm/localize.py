@@ -1,0 +1,364 @@
+"""Visual localization of new photos against a COLMAP model with dense matching.
+
+Per query: retrieve the ``top_k`` model images most similar by global descriptor
+(:mod:`.retrieval`), match the query with each, tie every match to the model keypoint with a 3-D
+point nearest to its database-side end (within ``match_radius`` pixels; the query end is moved
+by the same offset), and estimate the pose
+from the 2-D-3-D correspondences with pycolmap's LO-RANSAC and refinement. With covisibility
+clustering, the retrieved images are split into groups that share 3-D points, a pose is estimated
+per group and the one with most inliers kept. A query without a pose is reported with the reason;
+it never inherits a neighbour's pose.
+
+Poses are world-to-camera (``x_cam = R X + t``) as COLMAP writes them; a poses file has one line
+``name qw qx qy qz tx ty tz`` per query (the format of hloc and of visual localization benchmarks).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import numpy as np
+import pycolmap
+from tqdm import tqdm
+
+from ..matching.dense import PairMatcher
+from ..metrics import rotation_angle_deg
+
+logger = logging.getLogger(__name__)
+
+RECALL_THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+"""(metres, degrees) pairs of the localization recall, as in the Aachen / Cambridge benchmarks."""
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """Localization options.
+
+    Attributes:
+        top_k: model images retrieved per query.
+        match_radius: a match's database end must be this close (px) to a triangulated keypoint.
+        ransac_max_error: inlier reprojection threshold of the pose RANSAC (px).
+        min_inliers: fewer inliers than this is a failure.
+        covisibility_clustering: estimate one pose per group of co-visible retrieved images.
+    """
+
+    top_k: int = 10
+    match_radius: float = 3.0
+    ransac_max_error: float = 12.0
+    min_inliers: int = 12
+    covisibility_clustering: bool = False
+
+    def __post_init__(self) -> None:
+        if self.top_k < 1:
+            raise ValueError(f"top_k must be at least 1, got {self.top_k}")
+        if not self.match_radius > 0:
+            raise ValueError(f"match_radius must be positive, got {self.match_radius}")
+
+
+@dataclass
+class QueryResult:
+    """What happened to one query (also its JSON log entry)."""
+
+    name: str
+    camera: str = ""  # "MODEL WIDTH HEIGHT params..." (the intrinsics file format, without the name)
+    qvec: list[float] | None = None  # (w, x, y, z) of R
+    tvec: list[float] | None = None
+    inliers: int = 0
+    correspondences: int = 0
+    retrieved: list[str] = field(default_factory=list)
+    matches: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    failure: str | None = None
+    inlier_points3D: list[int] = field(default_factory=list)
+    inlier_points2D: list[list[float]] = field(default_factory=list)
+
+
+def read_intrinsics(path: Path) -> dict[str, pycolmap.Camera]:
+    """Query cameras from a file of ``name MODEL WIDTH HEIGHT params...`` lines (hloc's format).
+
+    Raises ``ValueError`` naming the line for an unknown model or a wrong number of parameters.
+    """
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"intrinsics file not found: {path}")
+    cameras = {}
+    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        where = f"{path}:{number}"
+        if len(fields) < 5:
+            raise ValueError(f"{where}: expected 'name MODEL WIDTH HEIGHT params...', got {line!r}")
+        cameras[fields[0]] = parse_camera(fields[1:], where)
+    return cameras
+
+
+def parse_camera(fields: Sequence[str], where: str = "camera") -> pycolmap.Camera:
+    """A camera from ``MODEL WIDTH HEIGHT params...`` fields."""
+    model, width, height, *params = fields
+    try:
+        camera = pycolmap.Camera.create_from_model_name(0, model, 1.0, int(width), int(height))
+        values = [float(p) for p in params]
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{where}: {error} (model names as COLMAP's: PINHOLE, SIMPLE_RADIAL, ...)") from error
+    if len(values) != len(camera.params):
+        raise ValueError(f"{where}: {model} takes {len(camera.params)} parameters ({camera.params_info}), "
+                         f"got {len(values)}")
+    camera.params = values
+    return camera
+
+
+def camera_fields(camera: pycolmap.Camera) -> str:
+    """``MODEL WIDTH HEIGHT params...`` of a camera (inverse of :func:`parse_camera`)."""
+    return " ".join([camera.model.name, str(camera.width), str(camera.height)] + [f"{p:.9g}" for p in camera.params])
+
+
+def query_camera(path: Path, name: str, intrinsics: dict[str, pycolmap.Camera] | None,
+                 shared: pycolmap.Camera | None) -> pycolmap.Camera:
+    """The camera of a query: from the intrinsics list, else the shared camera, else EXIF."""
+    if intrinsics is not None:
+        if name not in intrinsics:
+            raise ValueError(f"no intrinsics for query {name}; add a line '{name} MODEL W H params...'")
+        return intrinsics[name]
+    if shared is not None:
+        return shared
+    return pycolmap.infer_camera_from_image(str(path))
+
+
+def triangulated_keypoints(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per registered image name: ``xy (K, 2)`` of its keypoints with a 3-D point and their ids ``(K,)``."""
+    out = {}
+    for image in model.images.values():
+        if not image.has_pose:
+            continue
+        points = [(p.xy, p.point3D_id) for p in image.points2D if p.has_point3D()]
+        xy = np.array([p[0] for p in points], np.float64).reshape(-1, 2)
+        out[image.name] = (xy, np.array([p[1] for p in points], np.int64))
+    return out
+
+
+def tie_to_points(database_points: np.ndarray, keypoints: np.ndarray, point_ids: np.ndarray,
+                  radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The keypoint nearest each of ``database_points (N, 2)`` within ``radius``.
+
+    Returns:
+        ``ids (N,)``: its 3-D point id, -1 when none is within the radius; ``offsets (N, 2)``:
+        keypoint minus database point (zero where untied).
+    """
+    ids = np.full(len(database_points), -1, np.int64)
+    offsets = np.zeros_like(database_points, dtype=np.float64)
+    if len(keypoints) == 0 or len(database_points) == 0:
+        return ids, offsets
+    for start in range(0, len(database_points), 2048):
+        chunk = database_points[start:start + 2048]
+        distance = np.linalg.norm(chunk[:, None] - keypoints[None], axis=-1)
+        nearest = distance.argmin(1)
+        close = distance[np.arange(len(chunk)), nearest] <= radius
+        rows = np.arange(start, start + len(chunk))[close]
+        ids[rows] = point_ids[nearest[close]]
+        offsets[rows] = keypoints[nearest[close]] - chunk[close]
+    return ids, offsets
+
+
+def covisible_groups(names: Sequence[str], observed: dict[str, np.ndarray]) -> list[list[str]]:
+    """Connected groups of ``names`` where two images are joined when they see a common 3-D point."""
+    parent = {n: n for n in names}
+
+    def root(n: str) -> str:
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+    sets = {n: set(observed[n].tolist()) for n in names}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if sets[a] & sets[b]:
+                parent[root(a)] = root(b)
+    groups: dict[str, list[str]] = {}
+    for n in names:
+        groups.setdefault(root(n), []).append(n)
+    return list(groups.values())
+
+
+def _estimate(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.Camera,
+              config: LocalizeConfig) -> dict | None:
+    options = pycolmap.AbsolutePoseEstimationOptions()
+    options.ransac.max_error = config.ransac_max_error
+    return pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, options)
+
+
+def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retrieved: list[str],
+                   database_paths: dict[str, Path], matcher: PairMatcher, model: pycolmap.Reconstruction,
+                   keypoints: dict[str, tuple[np.ndarray, np.ndarray]], config: LocalizeConfig) -> QueryResult:
+    """Localize one query against its retrieved model images (see the module docstring)."""
+    start = time.perf_counter()
+    result = QueryResult(name=name, camera=camera_fields(camera), retrieved=list(retrieved))
+    matches = matcher([(str(query_path), str(database_paths[r])) for r in retrieved])
+    per_image: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for db_name, pair in zip(retrieved, matches, strict=True):
+        xy, ids = keypoints.get(db_name, (np.zeros((0, 2)), np.zeros(0, np.int64)))
+        point_ids, offsets = tie_to_points(pair.keypoints1.astype(np.float64), xy, ids, config.match_radius)
+        tied = point_ids >= 0
+        # Moving the database end onto the keypoint moves the query end by about the same offset
+        # (first order, the local warp being close to a translation at this scale).
+        query_points = pair.keypoints0.astype(np.float64) + offsets
+        per_image[db_name] = (query_points[tied], point_ids[tied], pair.scores[tied])
+        result.matches[db_name] = int(tied.sum())
+    groups = (covisible_groups(retrieved, {n: per_image[n][1] for n in retrieved})
+              if config.covisibility_clustering else [list(retrieved)])
+    best = None
+    for group in groups:
+        q = np.concatenate([per_image[n][0] for n in group])
+        ids = np.concatenate([per_image[n][1] for n in group])
+        scores = np.concatenate([per_image[n][2] for n in group])
+        if len(ids) == 0:
+            continue
+        # One correspondence per 3-D point: the most confident match.
+        order = np.argsort(-scores, kind="stable")
+        _, first = np.unique(ids[order], return_index=True)
+        keep = order[first]
+        q, ids = q[keep], ids[keep]
+        xyz = np.array([model.point3D(int(i)).xyz for i in ids], np.float64)
+        estimate = _estimate(q, xyz, camera, config) if len(ids) >= 4 else None
+        if estimate is not None and (best is None or estimate["num_inliers"] > best[0]["num_inliers"]):
+            best = (estimate, q, ids)
+        result.correspondences = max(result.correspondences, len(ids))
+    result.seconds = round(time.perf_counter() - start, 3)
+    if best is None:
+        result.failure = ("no match reached a triangulated model point" if result.correspondences == 0
+                          else "pose estimation failed")
+        return result
+    estimate, q, ids = best
+    result.inliers = int(estimate["num_inliers"])
+    if result.inliers < config.min_inliers:
+        result.failure = f"only {result.inliers} inliers (at least {config.min_inliers} needed)"
+        return result
+    pose = estimate["cam_from_world"]
+    x, y, z, w = np.asarray(pose.rotation.quat, float)  # pycolmap stores (x, y, z, w)
+    result.qvec, result.tvec = [w, x, y, z], np.asarray(pose.translation, float).tolist()
+    mask = np.asarray(estimate["inlier_mask"], bool)
+    result.inlier_points3D, result.inlier_points2D = ids[mask].tolist(), q[mask].tolist()
+    return result
+
+
+def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output: Path, matcher: PairMatcher,
+             descriptors: Callable[[Sequence[Path]], np.ndarray], config: LocalizeConfig = LocalizeConfig(),
+             intrinsics: dict[str, pycolmap.Camera] | None = None, shared_camera: pycolmap.Camera | None = None,
+             query_root: Path | None = None) -> list[QueryResult]:
+    """Localize every query; writes ``output`` (poses) and ``output`` with ``.json`` (per-query log).
+
+    Args:
+        model_dir: a COLMAP model; image_root: its images (names as in the model).
+        queries: query image files; their names are relative to ``query_root`` when given.
+        matcher: matches pairs of image file paths (query first).
+        descriptors: global descriptors ``(n, D)`` of image files, e.g.
+            :func:`.retrieval.global_descriptors`.
+    """
+    if not (Path(model_dir) / "images.bin").exists() and not (Path(model_dir) / "images.txt").exists():
+        raise FileNotFoundError(f"{model_dir} is not a COLMAP model (no images.bin / images.txt)")
+    model = pycolmap.Reconstruction(str(model_dir))
+    keypoints = triangulated_keypoints(model)
+    names = sorted(keypoints)
+    if not names:
+        raise ValueError(f"{model_dir} has no registered image with 3-D points")
+    database_paths = {n: Path(image_root) / n for n in names}
+    missing = [n for n in names if not database_paths[n].is_file()]
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
+    database_descriptors = descriptors([database_paths[n] for n in names])
+    query_names = [str(q.relative_to(query_root)) if query_root else q.name for q in queries]
+    query_descriptors = descriptors(list(queries))
+    similarity = query_descriptors @ database_descriptors.T
+    results = []
+    for index, (path, name) in enumerate(tqdm(list(zip(queries, query_names, strict=True)), desc="localizing",
+                                              unit="query")):
+        retrieved = [names[i] for i in np.argsort(-similarity[index], kind="stable")[:config.top_k]]
+        camera = query_camera(path, name, intrinsics, shared_camera)
+        result = localize_query(path, name, camera, retrieved, database_paths, matcher, model, keypoints, config)
+        if result.failure:
+            logger.warning("%s: not localized: %s", name, result.failure)
+        results.append(result)
+    write_poses(output, results)
+    log = [{k: v for k, v in asdict(r).items() if not k.startswith("inlier_points")} for r in results]
+    output.with_suffix(".json").write_text(json.dumps(log, indent=2))
+    return results
+
+
+def write_poses(path: Path, results: Sequence[QueryResult]) -> Path:
+    """The localized queries as ``name qw qx qy qz tx ty tz`` lines (failed queries are left out)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [" ".join([r.name] + [f"{v:.9g}" for v in r.qvec + r.tvec]) for r in results if r.qvec is not None]
+    path.write_text("".join(line + "\n" for line in lines))
+    return path
+
+
+def read_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Name -> world-to-camera ``(R, t)`` of a poses file."""
+    poses = {}
+    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if len(fields) != 8:
+            raise ValueError(f"{path}:{number}: expected 'name qw qx qy qz tx ty tz'")
+        w, x, y, z, *t = (float(v) for v in fields[1:])
+        rotation = pycolmap.Rotation3d(np.array([x, y, z, w]) / np.linalg.norm([x, y, z, w])).matrix()
+        poses[fields[0]] = (rotation, np.array(t))
+    return poses
+
+
+Pose = tuple[np.ndarray, np.ndarray]
+
+
+def evaluate_poses(estimated: dict[str, Pose], truth: dict[str, Pose],
+                   thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict[str, float]:
+    """Recall (%) of queries within each (distance, degrees) threshold, and median errors.
+
+    Queries of ``truth`` without an estimate count as failures (infinite error).
+    """
+    if not truth:
+        raise ValueError("no ground-truth poses to evaluate against")
+    position, angle = [], []
+    for name, (r_true, t_true) in truth.items():
+        if name not in estimated:
+            position.append(np.inf)
+            angle.append(np.inf)
+            continue
+        r, t = estimated[name]
+        position.append(float(np.linalg.norm(-r.T @ t + r_true.T @ t_true)))
+        angle.append(rotation_angle_deg(r @ r_true.T))
+    position, angle = np.array(position), np.array(angle)
+    out = {f"recall@{d:g}m,{a:g}deg": float(100 * np.mean((position <= d) & (angle <= a))) for d, a in thresholds}
+    return out | {"median_position_error": float(np.median(position)),
+                  "median_rotation_error_deg": float(np.median(angle)),
+                  "queries": len(truth), "localized": int(np.isfinite(position).sum())}
+
+
+def register_queries(model_dir: Path, results: Sequence[QueryResult], output: Path) -> pycolmap.Reconstruction:
+    """A copy of the model with the localized queries added, with their inlier observations."""
+    model = pycolmap.Reconstruction(str(model_dir))
+    next_camera = max(model.cameras, default=0) + 1
+    next_image = max(model.images, default=0) + 1
+    for result in results:
+        if result.qvec is None:
+            continue
+        camera = parse_camera(result.camera.split(), result.name)
+        camera.camera_id = next_camera
+        model.add_camera_with_trivial_rig(camera)
+        w, x, y, z = result.qvec
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([x, y, z, w])), np.array(result.tvec))
+        image = pycolmap.Image(name=result.name, camera_id=next_camera, image_id=next_image)
+        image.points2D = pycolmap.Point2DList([pycolmap.Point2D(np.array(xy)) for xy in result.inlier_points2D])
+        model.add_image_with_trivial_frame(image, pose)
+        for index, point_id in enumerate(result.inlier_points3D):
+            model.add_observation(point_id, pycolmap.TrackElement(next_image, index))
+        next_camera += 1
+        next_image += 1
+    output.mkdir(parents=True, exist_ok=True)
+    model.write(str(output))
+    return model

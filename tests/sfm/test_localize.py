@@ -1,0 +1,113 @@
+"""Localization of held-out views of a rendered scene against a ground-truth model."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+
+from pmatch_sfm.sfm.localize import (
+    LocalizeConfig,
+    evaluate_poses,
+    localize,
+    read_intrinsics,
+    read_poses,
+    register_queries,
+    write_poses,
+)
+from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
+from tests.sfm.conftest import Oracle
+
+
+@pytest.fixture
+def localization_setup(tmp_path, scene_views):
+    """Model of views 0, 2, 4 (exact points); queries 1, 3, 5 with their true poses."""
+    model_views, query_views = scene_views[0::2], scene_views[1::2]
+    image_dir, _ = write_scene(model_views, tmp_path / "model_scene", prefix="db")
+    query_dir, query_truth = write_scene(query_views, tmp_path / "query_scene", prefix="query")
+    names = sorted(p.name for p in image_dir.iterdir())
+    model = model_with_points(model_views, names, 400, np.random.default_rng(0))
+    (tmp_path / "model").mkdir()
+    model.write(str(tmp_path / "model"))
+    views = {str(image_dir / n): v for n, v in zip(names, model_views, strict=True)}
+    queries = sorted(query_dir.iterdir())
+    views |= {str(q): v for q, v in zip(queries, query_views, strict=True)}
+    intrinsics = tmp_path / "intrinsics.txt"
+    intrinsics.write_text("".join(f"{q.name} PINHOLE 320 240 {v.camera.K[0, 0]} {v.camera.K[1, 1]} 160 120\n"
+                                  for q, v in zip(queries, query_views, strict=True)))
+    truth = {q.name: (v.camera.R, v.camera.t) for q, v in zip(queries, query_views, strict=True)}
+    return tmp_path / "model", image_dir, queries, Oracle(views), read_intrinsics(intrinsics), truth
+
+
+def constant_descriptors(paths):
+    return np.ones((len(paths), 4))
+
+
+def test_held_out_views_are_localized_at_their_true_poses(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, intrinsics, truth = localization_setup
+    results = localize(model_dir, image_dir, queries, tmp_path / "poses.txt", oracle, constant_descriptors,
+                       LocalizeConfig(top_k=3), intrinsics=intrinsics)
+    assert all(r.failure is None for r in results)
+    metrics = evaluate_poses(read_poses(tmp_path / "poses.txt"), truth, thresholds=((0.05, 0.5),))
+    assert metrics["recall@0.05m,0.5deg"] == 100.0
+    assert metrics["median_rotation_error_deg"] < 0.1
+    log = json.loads((tmp_path / "poses.json").read_text())
+    assert [entry["name"] for entry in log] == [q.name for q in queries]
+    assert all(entry["inliers"] >= 12 and len(entry["retrieved"]) == 3 for entry in log)
+    # --register: the queries join a copy of the model with their observations.
+    grown = register_queries(model_dir, results, tmp_path / "registered")
+    assert grown.num_reg_images() == 6
+    query_image = grown.find_image_with_name(queries[0].name)
+    assert query_image.num_points3D > 12
+
+
+def test_covisibility_clustering_gives_the_same_poses(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, intrinsics, truth = localization_setup
+    localize(model_dir, image_dir, queries, tmp_path / "poses.txt", oracle, constant_descriptors,
+             LocalizeConfig(top_k=3, covisibility_clustering=True), intrinsics=intrinsics)
+    metrics = evaluate_poses(read_poses(tmp_path / "poses.txt"), truth, thresholds=((0.05, 0.5),))
+    assert metrics["recall@0.05m,0.5deg"] == 100.0
+
+
+def test_query_without_overlap_is_reported_never_given_a_pose(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, intrinsics, truth = localization_setup
+
+    def nothing_matches(pairs):
+        from pmatch_sfm.sfm.tracks import PairMatches
+        empty = np.zeros((0, 2), np.float32)
+        return [PairMatches(a, b, empty, empty, np.zeros(0, np.float32)) for a, b in pairs]
+    results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", nothing_matches,
+                       constant_descriptors, intrinsics=intrinsics)
+    assert results[0].qvec is None and "no match" in results[0].failure
+    assert (tmp_path / "poses.txt").read_text() == ""
+    metrics = evaluate_poses({}, truth)
+    assert metrics["localized"] == 0 and metrics["recall@5m,10deg"] == 0.0
+
+
+def test_bad_inputs_are_explained(tmp_path, localization_setup):
+    model_dir, image_dir, queries, oracle, intrinsics, _ = localization_setup
+    with pytest.raises(FileNotFoundError, match="not a COLMAP model"):
+        localize(tmp_path, image_dir, queries, tmp_path / "p.txt", oracle, constant_descriptors)
+    with pytest.raises(FileNotFoundError, match="model images are not under"):
+        localize(model_dir, tmp_path, queries, tmp_path / "p.txt", oracle, constant_descriptors)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("q.jpg PINHOLE 320 240 300 300 160\n")
+    with pytest.raises(ValueError, match="bad.txt:1: PINHOLE takes 4 parameters"):
+        read_intrinsics(bad)
+    bad.write_text("q.jpg FANCY 320 240 300\n")
+    with pytest.raises(ValueError, match="bad.txt:1"):
+        read_intrinsics(bad)
+    with pytest.raises(ValueError, match="no intrinsics for query"):
+        localize(model_dir, image_dir, queries, tmp_path / "p.txt", oracle, constant_descriptors,
+                 intrinsics={"other.jpg": pycolmap.Camera()})
+
+
+def test_poses_file_round_trip(tmp_path):
+    from pmatch_sfm.sfm.localize import QueryResult
+    result = QueryResult("a.jpg", qvec=[0.9238795, 0.0, 0.3826834, 0.0], tvec=[1.0, 2.0, 3.0])
+    poses = read_poses(write_poses(tmp_path / "p.txt", [result, QueryResult("failed.jpg")]))
+    assert list(poses) == ["a.jpg"]
+    rotation, t = poses["a.jpg"]
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+    assert abs(np.rad2deg(np.arccos((np.trace(rotation) - 1) / 2)) - 45.0) < 1e-4
+    np.testing.assert_allclose(t, [1, 2, 3])
