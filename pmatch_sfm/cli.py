@@ -117,6 +117,115 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_localize(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("localize", help="camera poses of new photos against a COLMAP model",
+                              description="Retrieve model images per query, match densely, tie the matches to "
+                              "the model's 3-D points and estimate each query's pose (LO-RANSAC + refinement).")
+    p.add_argument("--model", type=Path, required=True, help="COLMAP model folder (e.g. out/sparse/0)")
+    p.add_argument("--images", type=Path, required=True, help="folder of the model's images")
+    p.add_argument("--queries", type=Path, required=True, help="folder of query images (searched recursively)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="poses file (name qw qx qy qz tx ty tz)")
+    p.add_argument("--intrinsics", type=Path, help="query cameras: lines 'name MODEL W H params...' (hloc format)")
+    p.add_argument("--camera", help="one camera for every query: 'MODEL W H params...' (default: from EXIF)")
+    p.add_argument("--top-k", type=int, default=10, help="model images retrieved per query (default 10)")
+    p.add_argument("--radius", type=float, default=3.0, help="px between a match and a model keypoint (default 3)")
+    p.add_argument("--num-matches", type=int, default=5000, help="matches sampled per pair (default 5000)")
+    p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
+    p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
+    p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
+    p.add_argument("--thresholds", default="0.25,2 0.5,5 5,10",
+                   help="recall thresholds 'metres,degrees ...' (default '0.25,2 0.5,5 5,10')")
+    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.set_defaults(run=_run_localize)
+
+
+def _run_localize(args: argparse.Namespace) -> int:
+    from .matching.dense import DenseMatchingConfig, PMatchPairMatcher
+    from .matching.pair import load_model
+    from .sfm.image_set import discover_images
+    from .sfm.localize import (
+        LocalizeConfig,
+        evaluate_poses,
+        localize,
+        parse_camera,
+        read_intrinsics,
+        read_poses,
+        register_queries,
+    )
+    from .sfm.retrieval import global_descriptors
+
+    thresholds = []
+    for item in args.thresholds.split():
+        try:
+            metres, degrees = (float(v) for v in item.split(","))
+        except ValueError as error:
+            raise ValueError(f"--thresholds takes 'metres,degrees' items, got {item!r}") from error
+        thresholds.append((metres, degrees))
+    queries = discover_images(args.queries)
+    if not queries.names:
+        raise ValueError(f"no query images under {args.queries}")
+    model = load_model(args.weights, args.device)
+    matcher = PMatchPairMatcher(model, Path("/"), DenseMatchingConfig(num_matches=args.num_matches))
+    cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
+
+    def descriptors(paths):
+        return global_descriptors(model, Path("/"), [str(Path(p).resolve()) for p in paths], cache)
+    results = localize(args.model, args.images, [(args.queries / n).resolve() for n in queries.names], args.output,
+                       matcher, descriptors,
+                       LocalizeConfig(top_k=args.top_k, match_radius=args.radius,
+                                      covisibility_clustering=args.covisibility_clustering),
+                       intrinsics=read_intrinsics(args.intrinsics) if args.intrinsics else None,
+                       shared_camera=parse_camera(args.camera.split(), "--camera") if args.camera else None,
+                       query_root=args.queries.resolve())
+    localized = sum(r.qvec is not None for r in results)
+    print(f"{localized}/{len(results)} queries localized -> {args.output} (log: {args.output.with_suffix('.json')})")
+    if args.register:
+        register_queries(args.model, results, args.register)
+        print(f"  model with the queries: {args.register}")
+    if args.ground_truth:
+        metrics = evaluate_poses(read_poses(args.output), read_poses(args.ground_truth), thresholds)
+        print("  " + ", ".join(f"{k} {v:.3g}" for k, v in metrics.items()))
+    return 0 if localized else 1
+
+
+def _add_export(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("export-mvs", help="undistorted dense workspace, dense correspondences and a PLY",
+                              description="Write an undistorted COLMAP workspace (for patch-match stereo or "
+                              "OpenMVS), a coloured PLY of the sparse points, and PMatch's dense "
+                              "correspondences for each image's best partners.")
+    p.add_argument("source", type=Path, metavar="RUN",
+                   help="a reconstruct run folder (its sparse/0 is used) or a COLMAP model folder")
+    p.add_argument("-o", "--output", type=Path, required=True, help="workspace folder")
+    p.add_argument("--images", type=Path, help="the model's images (default: the run's images from summary.json)")
+    p.add_argument("--pairs-per-image", type=int, default=2, help="dense partners per image (default 2; 0: none)")
+    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.set_defaults(run=_run_export)
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    import json
+
+    from .matching.pair import load_model
+    from .sfm.export import PMatchDense, export_mvs
+
+    source = args.source
+    model_dir = source / "sparse" / "0" if (source / "sparse" / "0").is_dir() else source
+    images = args.images
+    if images is None:
+        summary = source / "summary.json"
+        if not summary.is_file():
+            raise ValueError(f"{source} is not a reconstruct run folder: pass --images")
+        images = Path(json.loads(summary.read_text())["image_root"])
+    dense = PMatchDense(load_model(args.weights, args.device)) if args.pairs_per_image > 0 else None
+    summary = export_mvs(model_dir, images, args.output, dense, pairs_per_image=max(args.pairs_per_image, 1))
+    print(f"workspace for {summary['images']} images -> {args.output} (PLY: {summary['ply']})")
+    if dense is not None:
+        print(f"  dense correspondences of {summary['dense_pairs']} pairs: {summary['dense_correspondences']}")
+    return 0
+
+
 def _add_schedule_arguments(p: argparse.ArgumentParser, stage: str) -> None:
     p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
     p.add_argument("--config", help=f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON "
@@ -212,6 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     subparsers = parser.add_subparsers(dest="command", required=True)
     _add_reconstruct(subparsers)
+    _add_localize(subparsers)
+    _add_export(subparsers)
     _add_match(subparsers)
     _add_train(subparsers)
     return parser

@@ -349,7 +349,8 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
     start = time.perf_counter()
     best = models[0]
     summary: dict[str, Any] = {
-        "matcher": config.matcher, "images": len(images.names), "skipped_images": images.skipped,
+        "matcher": config.matcher, "image_root": str(images.root.resolve()), "images": len(images.names),
+        "skipped_images": images.skipped,
         "pairs": len(pairs), "verified_pairs": verified,
         **_model_stats(best), "models": [_model_stats(m) for m in models],
         "unregistered": sorted(set(images.names) - {best.image(i).name for i in best.reg_image_ids()}),

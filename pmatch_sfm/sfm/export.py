@@ -1,0 +1,120 @@
+"""``pmatch-sfm export-mvs``: what downstream multi-view stereo needs from a reconstruction.
+
+Writes into the output folder:
+
+* an undistorted COLMAP dense workspace (``images/``, ``sparse/``, ``stereo/`` with patch-match
+  configs) by pycolmap, ready for COLMAP's patch-match stereo or OpenMVS's ``InterfaceCOLMAP``;
+* ``sparse_points.ply``: the model's points with their colours;
+* ``dense_correspondences.h5``: for each image, its best partners (most shared 3-D points), the
+  dense warp and certainty of the pair at full image resolution, computed on the UNDISTORTED
+  images so they agree with the workspace's cameras. Layout, one group per pair
+  (:func:`pmatch_sfm.matching.h5.pair_key`):
+
+  - ``warp0to1`` ``(H0, W0, 2)`` float32: for the centre of every pixel of image 0, its match in
+    image 1 in pixels, COLMAP convention (the centre of the top-left pixel is (0.5, 0.5));
+  - ``certainty0to1`` ``(H0, W0)`` float16 in [0, 1] (0 where the match leaves image 1);
+  - ``warp1to0``, ``certainty1to0``: the same from image 1;
+  - attributes ``name0``, ``name1``, ``size0``, ``size1`` ((H, W)) and ``shared_points``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import pycolmap
+import torch
+from tqdm import tqdm
+
+from ..images import load_image
+from ..matching.h5 import pair_key
+from ..model.pmatch import PMatch
+
+logger = logging.getLogger(__name__)
+
+DenseField = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""``(warp0to1 (H0, W0, 2), certainty0to1 (H0, W0), warp1to0 (H1, W1, 2), certainty1to0 (H1, W1))``."""
+DenseMatcher = Callable[[Path, Path], DenseField]
+
+
+class PMatchDense:
+    """PMatch as a :data:`DenseMatcher`: the symmetric dense result resized to full resolution."""
+
+    def __init__(self, model: PMatch):
+        self.model = model
+
+    def __call__(self, path0: Path, path1: Path) -> DenseField:
+        image0, image1 = load_image(path0), load_image(path1)
+        with torch.inference_mode():
+            result = self.model.match(image0, image1, symmetric=True)
+        out = []
+        for direction, certainty, size in (("0to1", result.certainty0to1, image0.shape[:2]),
+                                           ("1to0", result.certainty1to0, image1.shape[:2])):
+            target = result.pixels(direction)[1][0].numpy()
+            # Working-grid pixel centres map onto original pixel centres under cv2's resize.
+            out.append(cv2.resize(target, (size[1], size[0]), interpolation=cv2.INTER_LINEAR))
+            out.append(cv2.resize(certainty[0].numpy(), (size[1], size[0]), interpolation=cv2.INTER_LINEAR))
+        return out[0], out[1], out[2], out[3]
+
+
+def best_pairs(model: pycolmap.Reconstruction, per_image: int = 2, min_shared: int = 30) -> list[tuple[str, str, int]]:
+    """For each registered image, its ``per_image`` partners sharing the most 3-D points.
+
+    Returns ``(name0, name1, shared)`` with each pair once, most shared first; pairs sharing
+    fewer than ``min_shared`` points are left out.
+    """
+    shared: dict[tuple[int, int], int] = {}
+    for point in model.points3D.values():
+        images = sorted({element.image_id for element in point.track.elements})
+        for pair in itertools.combinations(images, 2):
+            shared[pair] = shared.get(pair, 0) + 1
+    chosen: dict[tuple[int, int], int] = {}
+    for image_id in model.reg_image_ids():
+        partners = sorted(((count, pair) for pair, count in shared.items() if image_id in pair and count >= min_shared),
+                          reverse=True)[:per_image]
+        chosen.update({pair: count for count, pair in partners})
+    ordered = sorted(chosen.items(), key=lambda item: -item[1])
+    return [(model.image(a).name, model.image(b).name, count) for (a, b), count in ordered]
+
+
+def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatcher | None, *,
+               pairs_per_image: int = 2, min_shared: int = 30) -> dict[str, object]:
+    """Write the workspace, the PLY and (with a ``dense`` matcher) the dense correspondences.
+
+    Returns a summary: image count, exported pairs and the written paths.
+    """
+    if not (Path(model_dir) / "images.bin").exists() and not (Path(model_dir) / "images.txt").exists():
+        raise FileNotFoundError(f"{model_dir} is not a COLMAP model (no images.bin / images.txt); "
+                                "pass a reconstruction's sparse/0")
+    model = pycolmap.Reconstruction(str(model_dir))
+    names = [model.image(i).name for i in model.reg_image_ids()]
+    missing = [n for n in names if not (Path(image_root) / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
+    output.mkdir(parents=True, exist_ok=True)
+    pycolmap.undistort_images(str(output), str(model_dir), str(image_root), output_type="COLMAP")
+    ply = output / "sparse_points.ply"
+    model.export_PLY(str(ply))
+    summary: dict[str, object] = {"images": len(names), "workspace": str(output), "ply": str(ply)}
+    if dense is None:
+        return summary
+    undistorted = pycolmap.Reconstruction(str(output / "sparse"))
+    pairs = best_pairs(undistorted, pairs_per_image, min_shared)
+    path = output / "dense_correspondences.h5"
+    with h5py.File(path, "w") as f:
+        for name0, name1, count in tqdm(pairs, desc="dense correspondences", unit="pair"):
+            warp01, cert01, warp10, cert10 = dense(output / "images" / name0, output / "images" / name1)
+            group = f.create_group(pair_key(name0, name1))
+            group.create_dataset("warp0to1", data=warp01.astype(np.float32), compression="gzip")
+            group.create_dataset("certainty0to1", data=cert01.astype(np.float16), compression="gzip")
+            group.create_dataset("warp1to0", data=warp10.astype(np.float32), compression="gzip")
+            group.create_dataset("certainty1to0", data=cert10.astype(np.float16), compression="gzip")
+            group.attrs.update({"name0": name0, "name1": name1, "size0": cert01.shape, "size1": cert10.shape,
+                                "shared_points": count})
+    summary |= {"dense_pairs": len(pairs), "dense_correspondences": str(path)}
+    return summary
