@@ -74,3 +74,18 @@ def test_bad_camera_settings_are_explained():
         reader_options(CameraConfig(model="PINHOLE", params="500,320,240"))
     with pytest.raises(ValueError, match="comma-separated numbers"):
         reader_options(CameraConfig(model="PINHOLE", params="a,b,c,d"))
+
+
+def test_global_descriptors_are_cached_and_rank_a_view_above_an_unrelated_image(tmp_path, small_model, monkeypatch):
+    from pmatch_sfm.sfm import retrieval
+    rgb = textured_image(96, 128, seed=0)
+    cv2.imwrite(str(tmp_path / "a.png"), rgb[..., ::-1])
+    cv2.imwrite(str(tmp_path / "b.png"), np.ascontiguousarray(rgb[..., ::-1][:, 4:]))  # a shifted crop
+    cv2.imwrite(str(tmp_path / "c.png"), textured_image(96, 128, seed=9)[..., ::-1])
+    names = ["a.png", "b.png", "c.png"]
+    first = retrieval.global_descriptors(small_model, tmp_path, names, tmp_path / "cache.h5")
+    np.testing.assert_allclose(np.linalg.norm(first, axis=1), 1.0, rtol=1e-5)
+    assert first[0] @ first[1] > first[0] @ first[2]
+    monkeypatch.setattr(retrieval, "image_descriptor", lambda *a: pytest.fail("recomputed a cached descriptor"))
+    np.testing.assert_array_equal(retrieval.global_descriptors(small_model, tmp_path, names, tmp_path / "cache.h5"),
+                                  first)

@@ -165,3 +165,14 @@ def test_global_and_hierarchical_mappers_register_the_oracle_scene(scene_dir, tm
     summary = reconstruct(image_dir, tmp_path / "out", config, ground_truth=truth, matcher=oracle)
     assert summary["registered_images"] == 6
     assert summary["ground_truth"]["median_rotation_error_deg"] < 0.2
+
+
+def test_retrieval_pairing_with_the_pmatch_encoder(scene_dir, tmp_path):
+    from pmatch_sfm.sfm.reconstruct import PairingConfig
+    image_dir, _, oracle = scene_dir
+    config = dataclasses.replace(ReconstructConfig(), pairing=PairingConfig(method="retrieval", top_k=2))
+    summary = reconstruct(image_dir, tmp_path / "out", config, matcher=oracle)
+    pairs = (tmp_path / "out" / "pairs.txt").read_text().splitlines()
+    assert 6 <= len(pairs) <= 12 and summary["pairs"] == len(pairs)
+    assert (tmp_path / "out" / "global_descriptors.h5").is_file()
+    assert summary["registered_images"] >= 4
