@@ -50,19 +50,19 @@ def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineO
     return options
 
 
-def run_mapping(database: Path, image_root: Path, output: Path, config: MappingConfig = MappingConfig(),
-                num_images: int | None = None) -> list[pycolmap.Reconstruction]:
+def run_mapping(database: Path, image_root: Path, output: Path,
+                config: MappingConfig = MappingConfig()) -> list[pycolmap.Reconstruction]:
     """Map ``database`` into ``output/<i>`` (largest first); returns the models in that order.
 
-    ``num_images`` (the number of images in the database) sizes the progress bar of incremental
-    mapping. An empty list means no model could be initialised.
+    An empty list means no model could be initialised.
     """
     if output.exists():
         shutil.rmtree(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=".mapping-") as scratch:
         if config.mapper == "incremental":
-            with tqdm(total=num_images, desc="registering", unit="image") as bar:
+            # pycolmap calls back once per attempt to register a next image (retries included).
+            with tqdm(desc="mapping: image registrations", unit="attempt") as bar:
                 models = pycolmap.incremental_mapping(str(database), str(image_root), scratch,
                                                       options=_incremental_options(config),
                                                       next_image_callback=lambda: bar.update(1))

@@ -19,6 +19,7 @@ extraction and matching on the same pairs.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -242,13 +243,10 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                                   f"({len(images.skipped)} skipped); a reconstruction needs at least 2")
     images_fp = _fingerprint(images.names, [images.sizes[n] for n in images.names])
 
-    model_holder: dict[str, Any] = {}
-
+    @functools.cache
     def model():
-        if "model" not in model_holder:
-            from ..matching.pair import load_model
-            model_holder["model"] = load_model(config.weights, config.device)
-        return model_holder["model"]
+        from ..matching.pair import load_model
+        return load_model(config.weights, config.device)
 
     pairs_path = output / "pairs.txt"
     pairs_fp = _fingerprint(images_fp, asdict(config.pairing),
@@ -274,7 +272,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     else:
         matches_path = output / "matches.h5"
         match_fp = _fingerprint(pairs_fp, config.weights, asdict(config.matching),
-                                "oracle" if matcher is not None else "pmatch")
+                                "custom matcher" if matcher is not None else "pmatch")
         pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
         if world_size > 1:
             _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size)
@@ -306,7 +304,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     models: list[pycolmap.Reconstruction] = []
 
     def mapping_stage() -> None:
-        models.extend(run_mapping(database, images.root, sparse, config.mapping, num_images=len(images.names)))
+        models.extend(run_mapping(database, images.root, sparse, config.mapping))
     if not stages.run("mapping", _fingerprint(db_fp, asdict(config.mapping)), [sparse / "0"], mapping_stage):
         models.extend(pycolmap.Reconstruction(str(p)) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
     if not models:
