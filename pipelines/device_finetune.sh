@@ -7,10 +7,13 @@
 # training photos into the ignored folder that travels:
 #   mkdir -p .photos && cp /usr/share/backgrounds/mate/nature/*.jpg /usr/share/backgrounds/mate/abstract/Elephants.jpg .photos/
 # then run (carry .photos and runs/small_gpu if it exists):
-#   bash pipelines/device_finetune.sh 9
-# and afterwards copy $OUT's last.pth, best.pth and log.jsonl into runs/small_gpu/ and commit them.
+#   bash pipelines/device_finetune.sh 9 [extra `train finetune` options]
+# The device returns files of at most 16 MiB, so last.pth comes back in two parts; join them here with
+#   python -c "import torch,sys; d=sys.argv[1]; s=torch.load(d+'/last_state.pth'); s['optimizer']=torch.load(d+'/last_optimizer.pth'); torch.save(s, 'runs/small_gpu/last.pth')" FILES_AT
+# copy best.pth and log.jsonl into runs/small_gpu/ too, and commit the three files.
 set -euo pipefail
-MINUTES=${1:?usage: device_finetune.sh MINUTES}
+MINUTES=${1:?usage: device_finetune.sh MINUTES [options]}
+shift
 export PYTHONUNBUFFERED=1 PYTHONPATH=$PWD
 OUT=${OUT:?run this through the device tool, which sets OUT}
 if [ -d .photos ]; then
@@ -18,18 +21,25 @@ if [ -d .photos ]; then
   cp .photos/Elephants.jpg /usr/share/backgrounds/mate/abstract/ 2>/dev/null || true
   find .photos -name '*.jpg' ! -name Elephants.jpg -exec cp {} /usr/share/backgrounds/mate/nature/ \;
 fi
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || echo "no nvidia-smi: running on the CPU"
 RUN=/tmp/small_gpu
 mkdir -p "$RUN"
 INIT=()
-if [ -f runs/small_gpu/last.pth ]; then
+if [ -f runs/small_gpu/last.pth ]; then  # joined from the parts of the previous lease
   cp runs/small_gpu/last.pth runs/small_gpu/log.jsonl "$RUN"/
   [ -f runs/small_gpu/best.pth ] && cp runs/small_gpu/best.pth "$RUN"/
 else
   INIT=(--init runs/small_v1/last.pth)
 fi
-python3 -m pmatch_sfm.cli train finetune --config gpu --run-dir "$RUN" "${INIT[@]}" \
-  --max-minutes "$MINUTES" --workers 12 --checkpoint-every 500 --validate-every 1000 2>&1 | tr '\r' '\n' | grep -v "it/s\]$" || true
-cp "$RUN"/last.pth "$RUN"/log.jsonl "$OUT"/
+python3 -m pmatch_sfm.cli train finetune --config gpu --run-dir "$RUN" "${INIT[@]}" --max-minutes "$MINUTES" \
+  --workers 12 --checkpoint-every 500 --validate-every 1000 "$@" > "$OUT/train.log" 2>&1 || echo "training exited with $?"
+tr '\r' '\n' < "$OUT/train.log" | grep -v "s/step" | tail -n 25
+python3 - "$RUN/last.pth" "$OUT" <<'PY'
+import sys, torch
+state = torch.load(sys.argv[1], map_location="cpu", weights_only=True)
+torch.save(state.pop("optimizer"), f"{sys.argv[2]}/last_optimizer.pth")
+torch.save(state, f"{sys.argv[2]}/last_state.pth")
+PY
+cp "$RUN"/log.jsonl "$OUT"/
 [ -f "$RUN"/best.pth ] && cp "$RUN"/best.pth "$OUT"/
 ls -la "$OUT"
