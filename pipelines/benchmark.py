@@ -49,6 +49,7 @@ from pmatch_sfm.metrics import (
     estimate_homography,
     homography_errors,
     precision_at,
+    relative_pose,
     relative_pose_error,
 )
 
@@ -203,8 +204,8 @@ def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
                 errors.append(np.inf)
                 continue
             c0, c1 = view0.camera, view1.camera
-            rotation = c1.R @ c0.R.T
-            errors.append(relative_pose_error(out[0], out[1], c0.K, c1.K, rotation, c1.t - rotation @ c0.t))
+            rotation, translation = relative_pose(c0.R, c0.t, c1.R, c1.t)
+            errors.append(relative_pose_error(out[0], out[1], c0.K, c1.K, rotation, translation))
             seconds.append(out[3])
         rows.append({"method": name, "pairs": count, **auc(np.array(errors), (5.0, 10.0, 20.0)),
                      "failures": int(np.isinf(errors).sum()), "seconds_per_pair": _mean(seconds)})

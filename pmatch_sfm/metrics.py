@@ -26,8 +26,9 @@ def precision_at(errors: np.ndarray, thresholds: tuple[float, ...] = (1.0, 3.0, 
 def auc(errors: np.ndarray, thresholds: tuple[float, ...]) -> dict[str, float]:
     """Area under the recall-versus-error curve up to each threshold, in percent, keyed ``"auc@T"``.
 
-    Infinite or NaN errors are failures. A perfect method scores 100, one that always fails 0
-    (the protocol of LoFTR / DKM for homography corner errors and relative poses).
+    The curve starts at (0, 0) and is integrated with the trapezoid rule, as LoFTR / DKM compute
+    the homography and relative-pose AUC. Infinite or NaN errors are failures. A perfect method
+    scores 100, one that always fails 0.
     """
     errors = np.sort(np.nan_to_num(np.asarray(errors, float), nan=np.inf))
     out = {}
@@ -35,11 +36,13 @@ def auc(errors: np.ndarray, thresholds: tuple[float, ...]) -> dict[str, float]:
         if len(errors) == 0:
             out[f"auc@{threshold:g}"] = 0.0
             continue
-        inside = errors[errors < threshold]
-        recall = np.arange(1, len(inside) + 1) / len(errors)
-        x = np.concatenate([[0.0], inside, [threshold]])
-        y = np.concatenate([[0.0], recall, [recall[-1] if len(recall) else 0.0]])
-        out[f"auc@{threshold:g}"] = float(100 * np.sum((x[1:] - x[:-1]) * y[:-1]) / threshold)
+        x = np.concatenate([[0.0], errors])
+        recall = np.arange(len(x)) / len(errors)
+        last = int(np.searchsorted(x, threshold))
+        xs = np.concatenate([x[:last], [threshold]])
+        ys = np.concatenate([recall[:last], [recall[last - 1]]])
+        area = np.sum((xs[1:] - xs[:-1]) * (ys[1:] + ys[:-1]) / 2)
+        out[f"auc@{threshold:g}"] = float(100 * area / threshold)
     return out
 
 
@@ -107,13 +110,26 @@ def relative_pose_error(keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.n
     essential, mask = cv2.findEssentialMat(p0, p1, np.eye(3), cv2.RANSAC, 0.99999, threshold_px / focal)
     if essential is None:
         return float("inf")
-    best = float("inf")
+    best_inliers, error = -1, float("inf")
     for candidate in essential.reshape(-1, 3, 3)[:10]:  # OpenCV may return several solutions
-        _, rotation, translation, _ = cv2.recoverPose(candidate, p0, p1, np.eye(3), 1e9, mask=mask.copy())[:4]
-        t_error = angle_deg(translation.ravel(), t)
-        error = max(rotation_angle_deg(rotation @ R.T), min(t_error, 180.0 - t_error))
-        best = min(best, error)
-    return best
+        # Keep the solution with the most points in front of both cameras (never look at the truth).
+        inliers, rotation, translation, _ = cv2.recoverPose(candidate, p0, p1, np.eye(3), 1e9, mask=mask.copy())[:4]
+        if inliers > best_inliers:
+            t_error = angle_deg(translation.ravel(), t)
+            best_inliers = inliers
+            error = max(rotation_angle_deg(rotation @ R.T), min(t_error, 180.0 - t_error))
+    return error
+
+
+def relative_pose(R0: np.ndarray, t0: np.ndarray, R1: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of camera 1 relative to camera 0 (``x1 = R x0 + t``) from world-to-camera poses."""
+    rotation = R1 @ R0.T
+    return rotation, t1 - rotation @ t0
+
+
+def camera_centre(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """World position of a camera with world-to-camera pose ``(R, t)``."""
+    return -R.T @ t
 
 
 def disparity_errors(disparity: np.ndarray, keypoints0: np.ndarray,

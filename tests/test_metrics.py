@@ -18,7 +18,9 @@ def test_auc_of_perfect_failing_and_known_errors():
     from pmatch_sfm.metrics import auc
     assert auc(np.zeros(10), (3, 5)) == {"auc@3": 100.0, "auc@5": 100.0}
     assert auc(np.full(4, np.inf), (3,)) == {"auc@3": 0.0}
-    assert abs(auc(np.array([5.0]), (10,))["auc@10"] - 50.0) < 1e-9
+    # One error of 5 at threshold 10, trapezoid from (0, 0): 0.5 * 5 * 1 + 5 * 1 = 7.5 of 10.
+    assert abs(auc(np.array([5.0]), (10,))["auc@10"] - 75.0) < 1e-9
+    assert abs(auc(np.array([0.0, np.inf]), (10,))["auc@10"] - 50.0) < 1e-9
 
 
 def test_corner_error_of_exact_shifted_and_missing_estimates():

@@ -20,7 +20,7 @@ import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.m
 import numpy as np
 import pycolmap
 
-from ..metrics import angle_deg, auc, rotation_angle_deg
+from ..metrics import angle_deg, auc, camera_centre, relative_pose, rotation_angle_deg
 
 AUC_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
 
@@ -83,10 +83,8 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
     relative = {}
     for a, b in itertools.combinations(sorted(gt), 2):
         if a in est and b in est:
-            (ra, ta), (rb, tb) = est[a], est[b]
-            (ga, gta), (gb, gtb) = gt[a], gt[b]
-            rel_est, rel_gt = rb @ ra.T, gb @ ga.T
-            t_est, t_gt = tb - rel_est @ ta, gtb - rel_gt @ gta
+            rel_est, t_est = relative_pose(*est[a], *est[b])
+            rel_gt, t_gt = relative_pose(*gt[a], *gt[b])
             relative[(a, b)] = max(rotation_angle_deg(rel_est @ rel_gt.T), angle_deg(t_est, t_gt))
         else:
             relative[(a, b)] = float("inf")
@@ -97,7 +95,7 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
         world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
         rotation = {n: rotation_angle_deg(est[n][0] @ world.T @ gt[n][0].T) for n in common}
     if len(common) >= 3:
-        centres = np.stack([-g[0].T @ g[1] for g in gt.values()])
+        centres = np.stack([camera_centre(*g) for g in gt.values()])
         spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).mean())
         threshold = max_centre_error if max_centre_error is not None else 0.05 * max(spread, 1e-9)
         aligned = pycolmap.Reconstruction(model)
@@ -107,6 +105,5 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
             est_aligned = _poses(aligned)
             centre = {}
             for name in common:
-                (r, t), (g, gt_t) = est_aligned[name], gt[name]
-                centre[name] = float(np.linalg.norm(-r.T @ t + g.T @ gt_t))
+                centre[name] = float(np.linalg.norm(camera_centre(*est_aligned[name]) - camera_centre(*gt[name])))
     return PoseErrors(len(common), len(gt), rotation, centre, relative)

@@ -28,7 +28,7 @@ import pycolmap
 from tqdm import tqdm
 
 from ..matching.dense import PairMatcher
-from ..metrics import rotation_angle_deg
+from ..metrics import camera_centre, rotation_angle_deg
 
 logger = logging.getLogger(__name__)
 
@@ -330,7 +330,7 @@ def evaluate_poses(estimated: dict[str, Pose], truth: dict[str, Pose],
             angle.append(np.inf)
             continue
         r, t = estimated[name]
-        position.append(float(np.linalg.norm(-r.T @ t + r_true.T @ t_true)))
+        position.append(float(np.linalg.norm(camera_centre(r, t) - camera_centre(r_true, t_true))))
         angle.append(rotation_angle_deg(r @ r_true.T))
     position, angle = np.array(position), np.array(angle)
     out = {f"recall@{d:g}m,{a:g}deg": float(100 * np.mean((position <= d) & (angle <= a))) for d, a in thresholds}

@@ -11,8 +11,8 @@ def test_pose_auc_of_perfect_failing_and_known_errors():
     assert pose_auc(np.full(10, np.inf))["auc@5"] == 0.0
     # Half the pairs exact, half failed: recall 0.5 everywhere.
     assert abs(pose_auc(np.array([0.0, np.inf]))["auc@10"] - 50.0) < 1e-9
-    # One pair with error 5 deg: recall 0 below 5 and 1 above -> AUC@10 = 50.
-    assert abs(pose_auc(np.array([5.0]))["auc@10"] - 50.0) < 1e-9
+    # One pair with error 5 deg: the recall rises linearly to 1 at 5 deg (trapezoid) -> AUC@10 = 75.
+    assert abs(pose_auc(np.array([5.0]))["auc@10"] - 75.0) < 1e-9
 
 
 def test_a_similarity_transformed_truth_has_zero_error_and_a_missing_image_fails():
