@@ -24,7 +24,7 @@ from tqdm import tqdm
 from ..images import load_image
 from ..model.pmatch import PMatch
 from ..sfm.tracks import PairMatches
-from .h5 import ARRAYS, pair_key, stored_pairs, write_group
+from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
 
 logger = logging.getLogger(__name__)
 
@@ -87,6 +87,11 @@ class PMatchPairMatcher:
         return image, size
 
     def __call__(self, pairs: Sequence[Pair]) -> list[PairMatches]:
+        """Matches of ``pairs``, run ``batch_size`` pairs at a time."""
+        size = self.config.batch_size
+        return [m for start in range(0, len(pairs), size) for m in self._batch(pairs[start:start + size])]
+
+    def _batch(self, pairs: Sequence[Pair]) -> list[PairMatches]:
         loaded = [(self._load(a), self._load(b)) for a, b in pairs]
         shapes = {(first[0].shape, second[0].shape) for first, second in loaded}
         with torch.inference_mode():
@@ -122,41 +127,61 @@ def shard_of(pairs: Sequence[Pair], rank: int, world_size: int) -> list[Pair]:
     return list(pairs[rank::world_size])
 
 
-def _open_cache(path: Path, overwrite: bool) -> set[str]:
-    """Keys already done in ``path``; removes partial groups; sets aside an unreadable file."""
+def _set_aside(path: Path, why: str) -> None:
+    aside = path.with_suffix(path.suffix + ".old")
+    index = 1
+    while aside.exists():
+        aside, index = path.with_suffix(f"{path.suffix}.old{index}"), index + 1
+    shutil.move(path, aside)
+    logger.warning("%s %s; kept as %s, matching from scratch", path, why, aside)
+
+
+def _open_cache(path: Path, overwrite: bool, fingerprint: str | None,
+                sizes: dict[str, tuple[int, int]] | None) -> set[str]:
+    """Keys already done in ``path`` for these settings; removes partial or outdated groups.
+
+    A file that cannot be read, or that was made with other settings (``fingerprint``), is moved
+    aside (never deleted) and matching starts again.
+    """
     if overwrite and path.exists():
         path.unlink()
     try:
-        valid, invalid = stored_pairs(path)
+        valid, invalid = stored_pairs(path, sizes)
+        if path.exists() and fingerprint is not None and file_fingerprint(path) != fingerprint:
+            _set_aside(path, "was made with other matching settings")
+            valid, invalid = set(), set()
     except OSError as error:
-        aside = path.with_suffix(path.suffix + ".corrupt")
-        shutil.move(path, aside)
-        logger.warning("%s could not be read (%s); moved to %s, matching from scratch", path, error, aside)
+        _set_aside(path, f"could not be read ({error})")
         return set()
     if invalid:
-        logger.warning("%s: %d partial or corrupt pairs will be matched again", path, len(invalid))
+        logger.warning("%s: %d partial, corrupt or outdated pairs will be matched again", path, len(invalid))
         with h5py.File(path, "a") as f:
             for key in invalid:
                 del f[key]
+    if fingerprint is not None:
+        with h5py.File(path, "a") as f:
+            f.attrs["fingerprint"] = fingerprint
     return valid
 
 
 def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
                 sizes: dict[str, tuple[int, int]], batch_size: int = 1, overwrite: bool = False,
-                progress: bool = True) -> Path:
+                fingerprint: str | None = None, progress: bool = True) -> Path:
     """Match every pair not yet in ``output`` (an HDF5 file, layout in :mod:`.h5`).
 
     Args:
         pairs: ``(name0, name1)`` image names.
         output: the HDF5 cache; valid pairs in it are skipped, partial ones redone.
         matcher: called with batches of up to ``batch_size`` pairs.
-        sizes: ``(H, W)`` of every image, stored with the pairs.
+        sizes: ``(H, W)`` of every image, stored with the pairs (a stored pair of images whose size
+            changed since is matched again).
         overwrite: discard the cache and match everything again.
+        fingerprint: the settings of the matcher; a cache made with other settings is set aside.
     Returns:
         ``output``.
     """
     output.parent.mkdir(parents=True, exist_ok=True)
-    done = _open_cache(output, overwrite)
+    done = _open_cache(output, overwrite, fingerprint, sizes)
     todo = [pair for pair in pairs if pair_key(*pair) not in done]
     if len(todo) < len(pairs):
         logger.info("%s: %d of %d pairs already matched", output.name, len(pairs) - len(todo), len(pairs))
@@ -187,9 +212,15 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
     return out
 
 
-def merge_match_files(shards: Sequence[Path], output: Path) -> Path:
-    """Copy the pairs of several shard files into ``output`` (pairs already there are kept)."""
-    done = _open_cache(output, overwrite=False)
+def merge_match_files(shards: Sequence[Path], output: Path, fingerprint: str | None = None) -> Path:
+    """Copy the pairs of several shard files into ``output`` (pairs already there are kept).
+
+    With ``fingerprint``, shards made with other settings are an error.
+    """
+    for shard in shards:
+        if fingerprint is not None and file_fingerprint(shard) != fingerprint:
+            raise ValueError(f"{shard} was made with other matching settings than {output}")
+    done = _open_cache(output, False, fingerprint, None)
     with h5py.File(output, "a") as out:
         for shard in shards:
             valid, _ = stored_pairs(shard)

@@ -75,19 +75,32 @@ def _group_is_valid(group: h5py.Group) -> bool:
             and bool(np.isfinite(k0).all() and np.isfinite(k1).all() and np.isfinite(s).all()))
 
 
-def stored_pairs(path: str | Path) -> tuple[set[str], set[str]]:
+def stored_pairs(path: str | Path, sizes: dict[str, tuple[int, int]] | None = None) -> tuple[set[str], set[str]]:
     """Keys of the valid pairs in ``path`` and of the invalid (partial or corrupt) ones.
 
-    A missing file holds nothing. Raises ``OSError`` if the file exists but cannot be opened as
-    HDF5 at all.
+    With ``sizes`` (image name -> ``(H, W)``), a pair stored for images of other sizes (an image
+    replaced since) is invalid too. A missing file holds nothing. Raises ``OSError`` if the file
+    exists but cannot be opened as HDF5 at all.
     """
     if not Path(path).exists():
         return set(), set()
     valid, invalid = set(), set()
     with h5py.File(path, "r") as f:
         for key in f:
-            (valid if isinstance(f[key], h5py.Group) and _group_is_valid(f[key]) else invalid).add(key)
+            group = f[key]
+            ok = isinstance(group, h5py.Group) and _group_is_valid(group)
+            if ok and sizes is not None:
+                ok = all(tuple(int(v) for v in group.attrs[f"size{side}"]) == sizes.get(group.attrs[f"name{side}"])
+                         for side in "01")
+            (valid if ok else invalid).add(key)
     return valid, invalid
+
+
+def file_fingerprint(path: str | Path) -> str | None:
+    """The ``fingerprint`` attribute of a match file (the settings that produced it), if any."""
+    with h5py.File(path, "r") as f:
+        value = f.attrs.get("fingerprint")
+    return None if value is None else str(value)
 
 
 def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.ndarray]:

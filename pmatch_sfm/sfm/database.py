@@ -87,6 +87,14 @@ def write_matches(database: Path, ids: dict[str, int], merged: MergedMatches) ->
             db.write_matches(ids[name0], ids[name1], np.ascontiguousarray(matches, np.uint32))
 
 
+def two_view_options(max_error: float, min_inliers: int) -> pycolmap.TwoViewGeometryOptions:
+    """pycolmap's verification options: RANSAC inlier threshold (px) and minimum inlier count."""
+    options = pycolmap.TwoViewGeometryOptions()
+    options.ransac.max_error = max_error
+    options.min_num_inliers = min_inliers
+    return options
+
+
 def verify(database: Path, *, max_error: float = 4.0, min_inliers: int = 15, num_threads: int = -1) -> int:
     """Geometric verification (RANSAC on E, F and H) of every matched pair; returns the verified count.
 
@@ -94,9 +102,7 @@ def verify(database: Path, *, max_error: float = 4.0, min_inliers: int = 15, num
         max_error: RANSAC inlier threshold in pixels.
         min_inliers: pairs with fewer inliers are not used by mapping.
     """
-    geometry = pycolmap.TwoViewGeometryOptions()
-    geometry.ransac.max_error = max_error
-    geometry.min_num_inliers = min_inliers
+    geometry = two_view_options(max_error, min_inliers)
     verifier = pycolmap.GeometricVerifierOptions()
     verifier.num_threads = num_threads
     pycolmap.geometric_verification(str(database), verifier_options=verifier, two_view_geometry_options=geometry)

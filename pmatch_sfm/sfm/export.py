@@ -34,6 +34,7 @@ from tqdm import tqdm
 from ..images import load_image
 from ..matching.h5 import pair_key
 from ..model.pmatch import PMatch
+from .mapping import read_model
 
 logger = logging.getLogger(__name__)
 
@@ -73,11 +74,14 @@ def best_pairs(model: pycolmap.Reconstruction, per_image: int = 2, min_shared: i
         images = sorted({element.image_id for element in point.track.elements})
         for pair in itertools.combinations(images, 2):
             shared[pair] = shared.get(pair, 0) + 1
+    partners: dict[int, list[tuple[int, tuple[int, int]]]] = {}
+    for pair, count in shared.items():
+        if count >= min_shared:
+            for image_id in pair:
+                partners.setdefault(image_id, []).append((count, pair))
     chosen: dict[tuple[int, int], int] = {}
-    for image_id in model.reg_image_ids():
-        partners = sorted(((count, pair) for pair, count in shared.items() if image_id in pair and count >= min_shared),
-                          reverse=True)[:per_image]
-        chosen.update({pair: count for count, pair in partners})
+    for candidates in partners.values():
+        chosen.update({pair: count for count, pair in sorted(candidates, reverse=True)[:per_image]})
     ordered = sorted(chosen.items(), key=lambda item: -item[1])
     return [(model.image(a).name, model.image(b).name, count) for (a, b), count in ordered]
 
@@ -88,10 +92,7 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
 
     Returns a summary: image count, exported pairs and the written paths.
     """
-    if not (Path(model_dir) / "images.bin").exists() and not (Path(model_dir) / "images.txt").exists():
-        raise FileNotFoundError(f"{model_dir} is not a COLMAP model (no images.bin / images.txt); "
-                                "pass a reconstruction's sparse/0")
-    model = pycolmap.Reconstruction(str(model_dir))
+    model = read_model(model_dir)
     names = [model.image(i).name for i in model.reg_image_ids()]
     missing = [n for n in names if not (Path(image_root) / n).is_file()]
     if missing:

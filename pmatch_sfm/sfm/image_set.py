@@ -70,8 +70,12 @@ def _probe(path: Path) -> tuple[int, int] | str:
     return h, w
 
 
-def discover_images(root: Path, names: list[str] | None = None, progress: bool = True) -> ImageSet:
+def discover_images(root: Path, names: list[str] | None = None, progress: bool = True,
+                    exclude: Path | None = None) -> ImageSet:
     """The images under ``root`` (recursive), or exactly ``names`` (relative to it) when given.
+
+    ``exclude``: a folder to leave out (a run's output folder inside the image folder, whose
+    pictures must not become images of the next run).
 
     Raises:
         FileNotFoundError: ``root`` is not a folder.
@@ -79,9 +83,11 @@ def discover_images(root: Path, names: list[str] | None = None, progress: bool =
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"image folder not found: {root}")
+    skip = Path(exclude).resolve() if exclude is not None else None
     if names is None:
         candidates = sorted(p.relative_to(root).as_posix() for p in root.rglob("*")
-                            if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+                            if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+                            and (skip is None or not p.resolve().is_relative_to(skip)))
     else:
         candidates = list(dict.fromkeys(names))
     found, sizes, skipped = [], {}, {}

@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from ..matching.dense import PairMatcher
 from ..metrics import camera_centre, rotation_angle_deg
+from .mapping import read_model
 
 logger = logging.getLogger(__name__)
 
@@ -154,11 +155,16 @@ def tie_to_points(database_points: np.ndarray, keypoints: np.ndarray, point_ids:
     offsets = np.zeros_like(database_points, dtype=np.float64)
     if len(keypoints) == 0 or len(database_points) == 0:
         return ids, offsets
-    for start in range(0, len(database_points), 2048):
-        chunk = database_points[start:start + 2048]
-        distance = np.linalg.norm(chunk[:, None] - keypoints[None], axis=-1)
-        nearest = distance.argmin(1)
-        close = distance[np.arange(len(chunk)), nearest] <= radius
+    # Squared distances |a|^2 + |b|^2 - 2ab in chunks of about 4M entries (16 MB), whatever K is.
+    step = max(1, 4_000_000 // len(keypoints))
+    keypoints32 = keypoints.astype(np.float32)
+    norms = (keypoints32 ** 2).sum(1)
+    for start in range(0, len(database_points), step):
+        chunk = database_points[start:start + step]
+        chunk32 = chunk.astype(np.float32)
+        squared = (chunk32 ** 2).sum(1)[:, None] + norms[None] - 2 * chunk32 @ keypoints32.T
+        nearest = squared.argmin(1)
+        close = np.linalg.norm(keypoints[nearest] - chunk, axis=1) <= radius
         rows = np.arange(start, start + len(chunk))[close]
         ids[rows] = point_ids[nearest[close]]
         offsets[rows] = keypoints[nearest[close]] - chunk[close]
@@ -259,9 +265,7 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
         descriptors: global descriptors ``(n, D)`` of image files, e.g.
             :func:`.retrieval.global_descriptors`.
     """
-    if not (Path(model_dir) / "images.bin").exists() and not (Path(model_dir) / "images.txt").exists():
-        raise FileNotFoundError(f"{model_dir} is not a COLMAP model (no images.bin / images.txt)")
-    model = pycolmap.Reconstruction(str(model_dir))
+    model = read_model(model_dir)
     keypoints = triangulated_keypoints(model)
     names = sorted(keypoints)
     if not names:
@@ -271,7 +275,11 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
     if missing:
         raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
     database_descriptors = descriptors([database_paths[n] for n in names])
-    query_names = [str(q.relative_to(query_root)) if query_root else q.name for q in queries]
+    query_names = [Path(q).relative_to(query_root).as_posix() if query_root else Path(q).name for q in queries]
+    repeated = sorted({n for n in query_names if query_names.count(n) > 1} | (set(query_names) & set(names)))
+    if repeated:
+        raise ValueError(f"query names must be unique and differ from the model's images: {repeated[:3]} "
+                         "(pass query_root, or rename the queries)")
     query_descriptors = descriptors(list(queries))
     similarity = query_descriptors @ database_descriptors.T
     results = []

@@ -42,6 +42,14 @@ class MappingConfig:
             raise ValueError(f"mapper {self.mapper!r} is not one of {', '.join(MAPPERS)}")
 
 
+def read_model(path: Path) -> pycolmap.Reconstruction:
+    """A COLMAP model folder (binary or text); ``FileNotFoundError`` saying what is missing."""
+    if not (Path(path) / "images.bin").exists() and not (Path(path) / "images.txt").exists():
+        raise FileNotFoundError(f"{path} is not a COLMAP model (no images.bin / images.txt); "
+                                "pass a model folder such as a reconstruction's sparse/0")
+    return pycolmap.Reconstruction(str(path))
+
+
 def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineOptions:
     options = pycolmap.IncrementalPipelineOptions()
     options.min_num_matches = config.min_num_matches

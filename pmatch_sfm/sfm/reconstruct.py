@@ -47,10 +47,10 @@ from ..matching.dense import (
 )
 from ..matching.h5 import image_key, pair_key
 from . import pairs as pairing
-from .database import camera_mode, import_image_set, reader_options, verify, write_matches
+from .database import camera_mode, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
 from .image_set import CameraConfig, ImageSet, discover_images
-from .mapping import MappingConfig, run_mapping
+from .mapping import MappingConfig, read_model, run_mapping
 from .pictures import top_view_picture, track_length_picture
 from .tracks import MergeConfig, MergedMatches, merge_matches
 
@@ -197,9 +197,7 @@ def _sift_database(database: Path, images: ImageSet, camera: CameraConfig, pairs
                               reader_options(camera), device=pycolmap.Device.cpu)
     pairing_options = pycolmap.ImportedPairingOptions()
     pairing_options.match_list_path = pairs_path
-    geometry = pycolmap.TwoViewGeometryOptions()
-    geometry.ransac.max_error = config.ransac_max_error
-    geometry.min_num_inliers = config.min_inliers
+    geometry = two_view_options(config.ransac_max_error, config.min_inliers)
     pycolmap.match_image_pairs(str(database), pairing_options=pairing_options, verification_options=geometry,
                                device=pycolmap.Device.cpu)
 
@@ -236,7 +234,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     stages = _Stages(output, overwrite)
     rank, world_size = _distributed()
     start = time.perf_counter()
-    images = discover_images(image_root)
+    images = discover_images(image_root, exclude=output)
     stages.seconds["images"] = round(time.perf_counter() - start, 3)
     if len(images.names) < 2:
         raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
@@ -249,7 +247,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         return load_model(config.weights, config.device)
 
     pairs_path = output / "pairs.txt"
-    pairs_fp = _fingerprint(images_fp, asdict(config.pairing),
+    pairs_fp = _fingerprint(images_fp, asdict(config.pairing), config.weights,
                             Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
                             and Path(config.pairing.pairs_file).is_file() else None)
 
@@ -259,7 +257,10 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                               lambda: global_descriptors(model(), images.root, images.names,
                                                          output / "global_descriptors.h5"))
         pairing.write_pairs(pairs_path, chosen)
-    stages.run("pairs", pairs_fp, [pairs_path], pair_stage)
+    if rank == 0:
+        stages.run("pairs", pairs_fp, [pairs_path], pair_stage)
+    if world_size > 1:
+        _barrier()  # the other ranks read the pairs rank 0 chose
     pairs = pairing.read_pairs(pairs_path, known=images.names)
     if not pairs:
         raise ReconstructionError("no image pairs to match; check the pairs file or the pairing method")
@@ -275,12 +276,13 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                                 "custom matcher" if matcher is not None else "pmatch")
         pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
         if world_size > 1:
-            _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size)
+            _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size, match_fp, overwrite)
             if rank != 0:
                 return {"rank": rank, "matched_shard": str(output / f"matches.rank{rank}.h5")}
         stages.run("matching", match_fp, [matches_path],
                    lambda: match_pairs(pairs, matches_path, pair_matcher, sizes=images.sizes,
-                                       batch_size=config.matching.batch_size, overwrite=overwrite))
+                                       batch_size=config.matching.batch_size,
+                                       overwrite=overwrite and world_size == 1, fingerprint=match_fp))
         tracks_path = output / "tracks.h5"
         merge_fp = _fingerprint(match_fp, asdict(config.merge))
         stages.run("merging", merge_fp, [tracks_path],
@@ -306,7 +308,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     def mapping_stage() -> None:
         models.extend(run_mapping(database, images.root, sparse, config.mapping))
     if not stages.run("mapping", _fingerprint(db_fp, asdict(config.mapping)), [sparse / "0"], mapping_stage):
-        models.extend(pycolmap.Reconstruction(str(p)) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
+        models.extend(read_model(p) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
     if not models:
         raise ReconstructionError(f"mapping found no model: {verified} verified pairs, but none could "
                                   "initialise a reconstruction (too little overlap or parallax)")
@@ -327,19 +329,26 @@ class _LazyPMatch:
         return self.matcher(pairs)
 
 
-def _sharded_matching(pairs, output: Path, matcher: PairMatcher, images: ImageSet, config: ReconstructConfig,
-                      rank: int, world_size: int) -> None:
-    """Under torchrun: each rank matches its shard; rank 0 merges the shards into matches.h5."""
+def _barrier() -> None:
+    """Wait for every rank of the torchrun job (gloo process group, created on first use)."""
     import torch.distributed as dist
 
     if not dist.is_initialized():
         dist.init_process_group("gloo")
+    dist.barrier()
+
+
+def _sharded_matching(pairs, output: Path, matcher: PairMatcher, images: ImageSet, config: ReconstructConfig,
+                      rank: int, world_size: int, fingerprint: str, overwrite: bool) -> None:
+    """Under torchrun: each rank matches its shard; rank 0 merges the shards into matches.h5."""
     shard_path = output / f"matches.rank{rank}.h5"
     match_pairs(shard_of(pairs, rank, world_size), shard_path, matcher, sizes=images.sizes,
-                batch_size=config.matching.batch_size, progress=rank == 0)
-    dist.barrier()
+                batch_size=config.matching.batch_size, overwrite=overwrite, fingerprint=fingerprint,
+                progress=rank == 0)
+    _barrier()
     if rank == 0:
-        merge_match_files([output / f"matches.rank{r}.h5" for r in range(world_size)], output / "matches.h5")
+        merge_match_files([output / f"matches.rank{r}.h5" for r in range(world_size)], output / "matches.h5",
+                          fingerprint)
 
 
 def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[pycolmap.Reconstruction],

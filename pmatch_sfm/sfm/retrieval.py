@@ -11,6 +11,7 @@ localization reuses those of the model's images.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -44,13 +45,32 @@ def image_descriptor(model: PMatch, image: np.ndarray) -> np.ndarray:
     return F.normalize(torch.cat(parts, dim=1), dim=1)[0].cpu().numpy().astype(np.float32)
 
 
+def model_signature(model: PMatch) -> str:
+    """A hash of the model's weights: descriptors cached for other weights are not reused."""
+    digest = hashlib.sha1()
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
 def global_descriptors(model: PMatch, image_root: Path, names: Sequence[str], cache: Path | None = None,
                        progress: bool = True) -> np.ndarray:
-    """Descriptors ``(n, D)`` of ``names`` (relative to ``image_root``), computed once into ``cache``."""
+    """Descriptors ``(n, D)`` of ``names`` (relative to ``image_root``), computed once into ``cache``.
+
+    A cache written with other weights is replaced.
+    """
     stored: dict[str, np.ndarray] = {}
+    signature = model_signature(model)
     if cache is not None and cache.exists():
         with h5py.File(cache, "r") as f:
-            stored = {key: f[key][()] for key in f}
+            if f.attrs.get("model") == signature:
+                stored = {key: f[key][()] for key in f}
+        if not stored:
+            cache.unlink()
+    if cache is not None and not cache.exists():
+        with h5py.File(cache, "w") as f:
+            f.attrs["model"] = signature
     todo = [name for name in names if image_key(name) not in stored]
     for name in tqdm(todo, desc="global descriptors", unit="image", disable=not progress or not todo):
         stored[image_key(name)] = image_descriptor(model, load_image(image_root / name))

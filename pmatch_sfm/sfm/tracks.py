@@ -138,9 +138,11 @@ def cluster_observations(points: np.ndarray, scores: np.ndarray,
 def one_to_one(index0: np.ndarray, index1: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index matches ``(M, 2)`` uint32 and scores ``(M,)`` with every keypoint used at most once.
 
-    Matches between the same two keypoints are fused (their scores add up); then, by decreasing
-    score, a match is kept when neither of its keypoints is already taken (ties: the earlier
-    match wins).
+    Matches between the same two keypoints are fused (their scores add up); then the greedy
+    assignment by decreasing score: a match is kept when neither of its keypoints is taken by a
+    better one (ties: the earlier match wins). Computed in rounds: every match that is the best
+    remaining one of both its keypoints is kept (greedy would keep it too), the matches it
+    conflicts with are dropped, and the rest goes to the next round.
     """
     valid = (index0 >= 0) & (index1 >= 0)
     index0, index1, scores = index0[valid], index1[valid], scores[valid]
@@ -150,12 +152,20 @@ def one_to_one(index0: np.ndarray, index1: np.ndarray, scores: np.ndarray) -> tu
     fused = np.bincount(inverse.ravel(), weights=scores, minlength=len(pairs))
     order = np.argsort(-fused, kind="stable")
     pairs, fused = pairs[order], fused[order]
-    first0 = np.zeros(len(pairs), bool)
-    first0[np.unique(pairs[:, 0], return_index=True)[1]] = True
-    pairs, fused = pairs[first0], fused[first0]
-    first1 = np.zeros(len(pairs), bool)
-    first1[np.unique(pairs[:, 1], return_index=True)[1]] = True
-    return pairs[first1].astype(np.uint32), fused[first1].astype(np.float32)
+    kept = []
+    while len(pairs):
+        best0 = np.zeros(len(pairs), bool)
+        best0[np.unique(pairs[:, 0], return_index=True)[1]] = True
+        best1 = np.zeros(len(pairs), bool)
+        best1[np.unique(pairs[:, 1], return_index=True)[1]] = True
+        chosen = best0 & best1  # the first (best) remaining match of both keypoints
+        kept.append((pairs[chosen], fused[chosen]))
+        free = ~np.isin(pairs[:, 0], pairs[chosen, 0]) & ~np.isin(pairs[:, 1], pairs[chosen, 1])
+        pairs, fused = pairs[free], fused[free]
+    matches = np.concatenate([k[0] for k in kept])
+    match_scores = np.concatenate([k[1] for k in kept])
+    order = np.argsort(-match_scores, kind="stable")
+    return matches[order].astype(np.uint32), match_scores[order].astype(np.float32)
 
 
 def merge_matches(pairs: Iterable[PairMatches], config: MergeConfig = MergeConfig()) -> MergedMatches:

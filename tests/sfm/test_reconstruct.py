@@ -88,7 +88,7 @@ def test_corrupt_match_file_is_set_aside_and_recomputed(scene_dir, tmp_path):
     (out / "matches.h5").write_bytes(b"not hdf5 at all")
     summary = reconstruct(image_dir, out, matcher=oracle)
     assert summary["registered_images"] == 6
-    assert (out / "matches.h5.corrupt").read_bytes() == b"not hdf5 at all"
+    assert (out / "matches.h5.old").read_bytes() == b"not hdf5 at all"
 
 
 def test_sharded_matching_gives_the_same_database(scene_dir, tmp_path):
@@ -176,3 +176,21 @@ def test_retrieval_pairing_with_the_pmatch_encoder(scene_dir, tmp_path):
     assert 6 <= len(pairs) <= 12 and summary["pairs"] == len(pairs)
     assert (tmp_path / "out" / "global_descriptors.h5").is_file()
     assert summary["registered_images"] >= 4
+
+
+def test_changed_matching_settings_set_the_old_matches_aside_and_rematch(scene_dir, tmp_path):
+    from pmatch_sfm.matching.dense import DenseMatchingConfig
+    image_dir, _, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "out", matcher=oracle)
+    calls = oracle.calls
+    changed = dataclasses.replace(ReconstructConfig(), matching=DenseMatchingConfig(num_matches=1000))
+    reconstruct(image_dir, tmp_path / "out", changed, matcher=oracle)
+    assert oracle.calls - calls == 15  # every pair again
+    assert (tmp_path / "out" / "matches.h5.old").is_file()  # nothing lost
+
+
+def test_output_folder_inside_the_image_folder_is_not_read_as_images(scene_dir, tmp_path):
+    image_dir, _, oracle = scene_dir
+    reconstruct(image_dir, image_dir / "run", matcher=oracle)  # writes pictures/*.jpg inside
+    summary = reconstruct(image_dir, image_dir / "run", matcher=oracle)
+    assert summary["images"] == 6

@@ -59,6 +59,27 @@ def test_one_to_one_fuses_duplicates_then_keeps_best():
     assert sorted(scores.tolist()) == pytest.approx([0.6, 0.9])
 
 
+def test_one_to_one_is_the_greedy_assignment():
+    # (0,0) 10 beats (1,0) 9 for keypoint 0 of image 1; keypoint 1 of image 0 then keeps (1,1) 8.
+    matches, scores = one_to_one(np.array([0, 1, 1]), np.array([0, 0, 1]), np.array([10.0, 9.0, 8.0]))
+    assert matches.tolist() == [[0, 0], [1, 1]] and scores.tolist() == [10.0, 8.0]
+    rng = np.random.default_rng(0)
+    index0, index1, weights = rng.integers(0, 30, 400), rng.integers(0, 30, 400), rng.random(400)
+    matches, _ = one_to_one(index0, index1, weights)
+    assert len(set(matches[:, 0])) == len(matches) == len(set(matches[:, 1]))
+    # Reference: the plain greedy loop over fused matches.
+    fused = {}
+    for a, b, w in zip(index0, index1, weights, strict=True):
+        fused[(a, b)] = fused.get((a, b), 0.0) + w
+    taken0, taken1, greedy = set(), set(), set()
+    for (a, b), _ in sorted(fused.items(), key=lambda item: -item[1]):
+        if a not in taken0 and b not in taken1:
+            greedy.add((a, b))
+            taken0.add(a)
+            taken1.add(b)
+    assert set(map(tuple, matches.tolist())) == greedy
+
+
 def test_pair_given_twice_is_an_error():
     with pytest.raises(ValueError, match="given twice"):
         merge_matches([pair("A", "B", [[1, 1]], [[2, 2]]), pair("B", "A", [[2, 2]], [[1, 1]])])
