@@ -5,7 +5,7 @@ on the run (steps, wall time from the log, hardware, data sources, validation) a
 ``pmatch_sfm/weights/<stem>_curves.png`` (needs matplotlib). The model card is written by hand
 from these numbers.
 
-    python -m pipelines.ship_weights runs/small_v1 --name small-v0
+    python -m pipelines.ship_weights runs/small_v1 --name small-v0.2
 """
 
 from __future__ import annotations
