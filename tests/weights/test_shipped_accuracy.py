@@ -12,7 +12,7 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-MIN_PRECISION_3PX = 1.5  # shipped small-v0 (step 1,250) measures 1.67 %
+MIN_PRECISION_3PX = 1.8  # shipped small-v0.2 (step 2,000) measures 1.98 % (benchmark, real suite)
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
