@@ -181,6 +181,26 @@ def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 3) if values else None
 
 
+def _pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image: image) -> list[dict]:
+    """Pose AUC@5/10/20 of every method over ``(image0, image1, K0, K1, R, t)`` pairs.
+
+    ``load`` turns a pair's image entry into an RGB array (identity for arrays, a reader for paths).
+    """
+    rows = []
+    for name, method in methods.items():
+        errors, seconds = [], []
+        for image0, image1, k0, k1, rotation, translation in pairs:
+            out = _timed_match(method, load(image0), load(image1))
+            if out is None:
+                errors.append(np.inf)
+                continue
+            errors.append(relative_pose_error(out[0], out[1], k0, k1, rotation, translation))
+            seconds.append(out[3])
+        rows.append({"method": name, "pairs": len(pairs), **auc(np.array(errors), (5.0, 10.0, 20.0)),
+                     "failures": int(np.isinf(errors).sum()), "seconds_per_pair": _mean(seconds)})
+    return rows
+
+
 def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
     """Relative pose AUC on rendered-scene pairs with ground-truth cameras."""
     from pmatch_sfm.training.planar_scenes import correspondence, render, sample_cameras, sample_scene
@@ -194,22 +214,15 @@ def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
         cam0, cam1 = sample_cameras(rng, scene, (480, 640), max_angle_deg=40)
         view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
         if correspondence(view0, view1)[1].mean() >= 0.2:
-            pairs.append((view0, view1))
-    rows = []
-    for name, method in methods.items():
-        errors, seconds = [], []
-        for view0, view1 in pairs:
-            out = _timed_match(method, view0.image, view1.image)
-            if out is None:
-                errors.append(np.inf)
-                continue
-            c0, c1 = view0.camera, view1.camera
-            rotation, translation = relative_pose(c0.R, c0.t, c1.R, c1.t)
-            errors.append(relative_pose_error(out[0], out[1], c0.K, c1.K, rotation, translation))
-            seconds.append(out[3])
-        rows.append({"method": name, "pairs": count, **auc(np.array(errors), (5.0, 10.0, 20.0)),
-                     "failures": int(np.isinf(errors).sum()), "seconds_per_pair": _mean(seconds)})
-    return rows
+            pairs.append((view0.image, view1.image, cam0.K, cam1.K, *relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)))
+    return _pose_rows(methods, pairs)
+
+
+def suite_dataset_pose(methods: dict[str, Method], pairs: list[tuple], quick: bool) -> list[dict]:
+    """Pose AUC on a real dataset's pairs (MegaDepth-1500 / ScanNet-1500 protocol), images read from disk."""
+    from pmatch_sfm.images import load_image
+
+    return _pose_rows(methods, pairs[:20] if quick else pairs, load_image)
 
 
 def suite_sfm(methods: dict[str, Method], quick: bool) -> list[dict]:
@@ -313,6 +326,12 @@ def main() -> None:
                         "xfeat-lighterglue")
     parser.add_argument("--quick", action="store_true", help="fewer pairs and scenes (under 10 minutes)")
     parser.add_argument("--photos", type=Path, help="homography suite: folder of photos (e.g. HPatches images)")
+    parser.add_argument("--megadepth", nargs="+", metavar=("ROOT", "SCENE_INFO"),
+                        help="also run MegaDepth pose: dataset root and scene-info files (e.g. LoFTR's "
+                        "megadepth_test_1500_scene_info/*.npz)")
+    parser.add_argument("--scannet", nargs=3, metavar=("ROOT", "INDEX", "INTRINSICS"),
+                        help="also run ScanNet pose: root, LoFTR index .npz (e.g. scannet_test_1500/test.npz), "
+                        "intrinsics .npz")
     parser.add_argument("--threads", type=int, default=2, help="torch threads for every method")
     parser.add_argument("--output", type=Path, default=Path("benchmark_results"), help="folder for JSON and markdown")
     args = parser.parse_args()
@@ -329,6 +348,19 @@ def main() -> None:
                               "speed": suite_speed}[suite](methods, args.quick)
         logger.info("suite %s done in %.0f s", suite, time.perf_counter() - start)
         print(markdown({suite: results[suite]}))
+    if args.megadepth:
+        from pmatch_sfm.training.datasets import megadepth_pose_pairs
+        if len(args.megadepth) < 2:
+            parser.error("--megadepth takes a dataset root and at least one scene-info file")
+        root, *infos = args.megadepth
+        results["megadepth"] = suite_dataset_pose(methods, megadepth_pose_pairs(Path(root), [Path(i) for i in infos]),
+                                                  args.quick)
+        print(markdown({"megadepth": results["megadepth"]}))
+    if args.scannet:
+        from pmatch_sfm.training.datasets import scannet_pose_pairs
+        results["scannet"] = suite_dataset_pose(methods, scannet_pose_pairs(*(Path(a) for a in args.scannet)),
+                                                args.quick)
+        print(markdown({"scannet": results["scannet"]}))
     args.output.mkdir(parents=True, exist_ok=True)
     report = {"environment": environment(), "arguments": {k: str(v) for k, v in vars(args).items()},
               "results": results}

@@ -144,7 +144,9 @@ class MegaDepthPairs(Dataset):
         return pair_sample(self._view(info, i), self._view(info, j), T_0to1)
 
 
-def _read_scene_info(path: Path) -> dict:
+def _read_scene_info(path: Path, need_depth: bool = True) -> dict:
+    """A LoFTR ``.npz`` / DKM ``.npy`` scene info: image and depth paths, intrinsics, world-to-camera
+    4x4 poses and ``pairs`` ``((i, j), overlap)``; ``need_depth=False`` accepts files without depth."""
     if not path.is_file():
         raise FileNotFoundError(f"scene info not found: {path}")
     if path.suffix == ".npz":
@@ -155,11 +157,51 @@ def _read_scene_info(path: Path) -> dict:
         pairs = [((int(a), int(b)), float(o)) for (a, b), o in zip(data["pairs"], data["overlaps"], strict=True)]
     else:
         raise ValueError(f"{path}: expected a LoFTR .npz or DKM .npy scene info file")
-    missing = [k for k in ("image_paths", "depth_paths", "intrinsics", "poses") if k not in data]
+    required = ("image_paths", "depth_paths", "intrinsics", "poses") if need_depth else ("image_paths", "intrinsics",
+                                                                                         "poses")
+    missing = [k for k in required if k not in data]
     if missing:
         raise ValueError(f"{path} lacks {missing}")
-    return {"image_paths": data["image_paths"], "depth_paths": data["depth_paths"],
+    return {"image_paths": data["image_paths"], "depth_paths": data["depth_paths"] if "depth_paths" in data else None,
             "intrinsics": data["intrinsics"], "poses": data["poses"], "pairs": pairs}
+
+
+def megadepth_pose_pairs(root: Path, scene_infos: list[Path]) -> list[tuple[Path, Path, np.ndarray, np.ndarray,
+                                                                             np.ndarray, np.ndarray]]:
+    """Evaluation pairs of MegaDepth scene infos (e.g. LoFTR's MegaDepth-1500 test set).
+
+    Returns ``(image0, image1, K0, K1, R, t)`` per pair with ``x1 = R x0 + t`` (camera 0 to 1).
+    """
+    out = []
+    for path in scene_infos:
+        info = _read_scene_info(Path(path), need_depth=False)
+        for (i, j), _ in info["pairs"]:
+            relative = np.asarray(info["poses"][j], float) @ np.linalg.inv(np.asarray(info["poses"][i], float))
+            out.append((Path(root) / str(info["image_paths"][i]), Path(root) / str(info["image_paths"][j]),
+                        np.asarray(info["intrinsics"][i], float), np.asarray(info["intrinsics"][j], float),
+                        relative[:3, :3], relative[:3, 3]))
+    return out
+
+
+def scannet_pose_pairs(root: Path, index: Path, intrinsics: Path) -> list[tuple[Path, Path, np.ndarray, np.ndarray,
+                                                                               np.ndarray, np.ndarray]]:
+    """Evaluation pairs of a LoFTR ScanNet index (e.g. ScanNet-1500), as :func:`megadepth_pose_pairs`.
+
+    Intrinsics refer to the stored colour images; poses are camera-to-world ``pose/{frame}.txt``.
+    """
+    for path in (index, intrinsics):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"ScanNet index file not found: {path}")
+    names, calibration = np.load(index)["name"], dict(np.load(intrinsics))
+    out = []
+    for scene_id, sub, f0, f1 in (tuple(int(v) for v in row) for row in names):
+        scene = Path(root) / f"scene{scene_id:04d}_{sub:02d}"
+        pose0, pose1 = (np.loadtxt(scene / "pose" / f"{f}.txt") for f in (f0, f1))
+        relative = np.linalg.inv(pose1) @ pose0
+        k = np.asarray(calibration[scene.name], float)
+        out.append((scene / "color" / f"{f0}.jpg", scene / "color" / f"{f1}.jpg", k, k, relative[:3, :3],
+                    relative[:3, 3]))
+    return out
 
 
 # ----------------------------------------------------------------------------------- ScanNet

@@ -201,3 +201,38 @@ def test_pair_list_and_dataset_specs(tmp_path):
         open_dataset("imagenet:/data", SIZE)
     with pytest.raises(FileNotFoundError):
         open_dataset(f"scannet:{tmp_path}:{tmp_path / 'no.npz'}:{tmp_path / 'no2.npz'}", SIZE)
+
+
+def test_pose_pairs_of_megadepth_and_scannet_layouts(tmp_path):
+    from pmatch_sfm.training.datasets import megadepth_pose_pairs, scannet_pose_pairs
+
+    def pose(angle, shift):
+        c, s = np.cos(angle), np.sin(angle)
+        m = np.eye(4)
+        m[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        m[:3, 3] = shift
+        return m
+    world_to_cam = [pose(0.0, [0, 0, 0]), pose(0.3, [1.0, 0, 0.5])]
+    k = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    info = tmp_path / "scene.npz"
+    pair_infos = np.empty(1, dtype=object)
+    pair_infos[0] = ((0, 1), 0.5, None)
+    np.savez(info, image_paths=np.array(["a.jpg", "b.jpg"], dtype=object), intrinsics=np.stack([k, k]),
+             poses=np.stack(world_to_cam), pair_infos=pair_infos)
+    (image0, image1, k0, k1, rotation, translation), = megadepth_pose_pairs(tmp_path, [info])
+    assert image0 == tmp_path / "a.jpg" and image1 == tmp_path / "b.jpg"
+    expected = world_to_cam[1] @ np.linalg.inv(world_to_cam[0])
+    np.testing.assert_allclose(rotation, expected[:3, :3])
+    np.testing.assert_allclose(translation, expected[:3, 3])
+    np.testing.assert_allclose(k0, k)
+    # ScanNet stores camera-to-world poses: the same relative pose must come out.
+    scene = tmp_path / "scans" / "scene0001_00" / "pose"
+    scene.mkdir(parents=True)
+    for frame, m in zip((10, 20), world_to_cam, strict=True):
+        np.savetxt(scene / f"{frame}.txt", np.linalg.inv(m))
+    np.savez(tmp_path / "test.npz", name=np.array([[1, 0, 10, 20]]))
+    np.savez(tmp_path / "intrinsics.npz", scene0001_00=k)
+    (_, _, _, _, rotation, translation), = scannet_pose_pairs(tmp_path / "scans", tmp_path / "test.npz",
+                                                             tmp_path / "intrinsics.npz")
+    np.testing.assert_allclose(rotation, expected[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(translation, expected[:3, 3], atol=1e-9)
