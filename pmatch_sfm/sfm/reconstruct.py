@@ -46,6 +46,7 @@ from ..matching.dense import (
     shard_of,
 )
 from ..matching.h5 import image_key, pair_key
+from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from . import pairs as pairing
 from .database import camera_mode, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
@@ -246,8 +247,10 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         from ..matching.pair import load_model
         return load_model(config.weights, config.device)
 
+    # The shipped default by its versioned name, so a new default invalidates cached matches.
+    weights_id = config.weights or DEFAULT_WEIGHTS
     pairs_path = output / "pairs.txt"
-    pairs_fp = _fingerprint(images_fp, asdict(config.pairing), config.weights,
+    pairs_fp = _fingerprint(images_fp, asdict(config.pairing), weights_id,
                             Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
                             and Path(config.pairing.pairs_file).is_file() else None)
 
@@ -272,7 +275,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                    lambda: _sift_database(database, images, config.camera, pairs_path, config))
     else:
         matches_path = output / "matches.h5"
-        match_fp = _fingerprint(pairs_fp, config.weights, asdict(config.matching),
+        match_fp = _fingerprint(pairs_fp, weights_id, asdict(config.matching),
                                 "custom matcher" if matcher is not None else "pmatch")
         pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
         if world_size > 1:
