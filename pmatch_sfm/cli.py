@@ -11,6 +11,12 @@ from . import __version__
 from .model.checkpoint import CheckpointMismatchError
 
 
+def _add_model_arguments(p: argparse.ArgumentParser) -> None:
+    """``--weights`` and ``--device``, shared by every command that runs PMatch."""
+    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+
+
 def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("match", help="dense matching of one image pair, with pictures",
                               description="Match IMAGE0 with IMAGE1: writes matches.h5, "
@@ -18,12 +24,11 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("image0", type=Path)
     p.add_argument("image1", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
     p.add_argument("--num", type=int, default=5000, help="number of sampled matches (default 5000)")
     p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty (default 0.05)")
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
     p.add_argument("--upsample-size", type=int, help="long side of an extra stride-1 refinement pass")
-    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    _add_model_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--homography", type=Path,
                    help="ground-truth 3x3 homography (text) from IMAGE0 to IMAGE1 pixels, to report accuracy")
@@ -56,8 +61,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
     p.add_argument("--matcher", choices=("pmatch", "sift"), default="pmatch",
                    help="pmatch (default) or COLMAP's SIFT as a baseline through the same stages")
-    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
-    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    _add_model_arguments(p)
     p.add_argument("--pairs", default="auto",
                    help="auto (default: exhaustive up to 60 images, else retrieval), exhaustive, sequential, "
                    "retrieval, or a pairs file (one 'name0 name1' per line)")
@@ -135,8 +139,7 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
     p.add_argument("--thresholds", default="0.25,2 0.5,5 5,10",
                    help="recall thresholds 'metres,degrees ...' (default '0.25,2 0.5,5 5,10')")
-    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
-    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    _add_model_arguments(p)
     p.set_defaults(run=_run_localize)
 
 
@@ -199,8 +202,7 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="workspace folder")
     p.add_argument("--images", type=Path, help="the model's images (default: the run's images from summary.json)")
     p.add_argument("--pairs-per-image", type=int, default=2, help="dense partners per image (default 2; 0: none)")
-    p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
-    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    _add_model_arguments(p)
     p.set_defaults(run=_run_export)
 
 

@@ -23,12 +23,11 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..model.pmatch import PMatch
-from ..sfm.tracks import PairMatches
+from ..sfm.tracks import Pair, PairMatches
 from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
 
 logger = logging.getLogger(__name__)
 
-Pair = tuple[str, str]
 PairMatcher = Callable[[Sequence[Pair]], list[PairMatches]]
 """Matches a batch of pairs of image names; one :class:`PairMatches` per pair, in order."""
 

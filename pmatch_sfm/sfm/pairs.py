@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-Pair = tuple[str, str]
+from .tracks import Pair
 
 
 def unique_pairs(pairs: Iterable[Pair]) -> list[Pair]:
