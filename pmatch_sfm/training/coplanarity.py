@@ -13,6 +13,11 @@ to know which anchor/candidate pairs lie on one plane. A pair (p, q) is co-plana
 
 With k1 = 0.002, k2 = 0.02, k3 = 1 px as in the paper. Rendered scenes carry plane ids, which
 give an exact check of this rule (see the tests).
+
+The homography loss takes co-planarity as per-pixel plane ids (pixels sharing an id >= 0 are
+co-planar), the form rendered scenes give exactly. :func:`plane_segments` turns the pairwise rule
+into such ids for depth data: seeds drawn from the pixels not yet assigned each claim every
+unassigned pixel that is co-planar with them by the rule above.
 """
 
 from __future__ import annotations
@@ -64,3 +69,60 @@ def coplanar_matrix(pixels_p: np.ndarray, points_p: np.ndarray, normals_p: np.nd
         mapped = mapped[..., :2] / mapped[..., 2:]
     consistent = np.linalg.norm(mapped - targets_q[None], axis=-1) < k3
     return same_normal & near_plane & consistent
+
+
+def _smooth_normals(normals: np.ndarray, k1: float) -> np.ndarray:
+    """``(H, W)`` bool: the normal agrees within ``k1`` (cosine distance) with all 8 neighbours'."""
+    h, w = normals.shape[:2]
+    padded = np.pad(normals, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
+    smooth = np.isfinite(normals).all(-1)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            neighbour = padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+            with np.errstate(invalid="ignore"):
+                smooth &= 1.0 - np.abs((normals * neighbour).sum(-1)) < k1  # NaN compares False
+    return smooth
+
+
+def plane_segments(points: np.ndarray, targets: np.ndarray, valid: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+                   R: np.ndarray, t: np.ndarray, attempts: int = 48, min_pixels: int = 64, seed: int = 0,
+                   k1: float = 0.002, k2: float = 0.02, k3: float = 1.0) -> np.ndarray:
+    """Planar segments of view 0 from its depth, as plane ids ``(H, W)`` int64 (-1: on no segment).
+
+    Up to ``attempts`` times, a seed pixel is drawn among the valid, still unassigned pixels whose
+    normal agrees (criterion 1) with those of all 8 neighbours (so never at a crease or a depth
+    edge, where finite-difference normals mix two surfaces); the unassigned pixels co-planar with
+    it (:func:`coplanar_matrix`) form a new segment if they are at least ``min_pixels``.
+    Deterministic for a given ``seed``.
+
+    Args:
+        points: ``(H, W, 3)`` view-0 camera coordinates of the pixel centres (NaN where unknown).
+        targets: ``(H, W, 2)`` ground-truth view-1 pixels of view 0's pixel centres.
+        valid: ``(H, W)`` bool, pixels whose ``targets`` are known (co-visible).
+        K0, K1, R, t: intrinsics and the relative pose view 0 -> view 1 (``x1 = R x0 + t``).
+    """
+    h, w = valid.shape
+    normals = normals_from_points(points)
+    rows, cols = np.nonzero(valid & np.isfinite(normals).all(-1) & np.isfinite(points).all(-1))
+    pixels = np.stack([cols + 0.5, rows + 0.5], 1)
+    flat_points, flat_normals, flat_targets = points[rows, cols], normals[rows, cols], targets[rows, cols]
+    labels = np.full(len(rows), -1, np.int64)
+    untried = _smooth_normals(normals, k1)[rows, cols]
+    rng = np.random.default_rng(seed)
+    segments = 0
+    for _ in range(attempts):
+        pool = np.nonzero((labels < 0) & untried)[0]
+        if len(pool) < min_pixels:
+            break
+        anchor = pool[rng.integers(len(pool))]
+        untried[anchor] = False
+        free = np.nonzero(labels < 0)[0]
+        member = coplanar_matrix(pixels[anchor:anchor + 1], flat_points[anchor:anchor + 1],
+                                 flat_normals[anchor:anchor + 1], pixels[free], flat_points[free], flat_normals[free],
+                                 flat_targets[free], K0, K1, R, t, k1, k2, k3)[0]
+        if member.sum() >= min_pixels:
+            labels[free[member]] = segments
+            segments += 1
+    ids = np.full((h, w), -1, np.int64)
+    ids[rows, cols] = labels
+    return ids

@@ -4,9 +4,10 @@ Every reader returns training pairs in the layout of the synthetic data engine (
 ``image1``, ``warp0to1``, ``warp1to0``, ``valid0``, ``valid1``, ``plane0``, ``plane1``) at one
 fixed ``size``: images are scaled to cover it and centre-cropped (never stretched) and the
 intrinsics follow. Dense ground truth comes from depth maps (a pixel is valid when its depth,
-moved into the other view, agrees with the depth there within 5%). Real data carries no plane
-labels: its plane id is -1 (unknown), so the homography loss sees no co-planar pairs there (the
-depth-based rule of :mod:`coplanarity` is not wired into the loss yet).
+moved into the other view, agrees with the depth there within 5%), computed at the pixel centres
+of every model stride (keys with an ``@{s}`` suffix) so that no coarse warp is interpolated across
+a depth edge. Real data carries no plane labels: plane ids come from the depth-based co-planarity
+rule of the supplement (:func:`coplanarity.plane_segments`), for the homography loss.
 
 Conventions: ``T_0to1`` maps view-0 camera coordinates to view-1's (4x4); pixel coordinates have
 the top-left pixel centre at (0.5, 0.5).
@@ -25,6 +26,18 @@ from torch.utils.data import Dataset
 
 from ..coordinates import pixels_to_normalized
 from ..images import load_image, rgb_to_tensor
+from .coplanarity import plane_segments
+
+
+def camera_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera coordinates ``(H, W, 3)`` of the pixel centres of a depth map ``(H, W)``; NaN where
+    the depth is missing (0 or not finite)."""
+    h, w = depth.shape
+    xs, ys = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(K).T
+    with np.errstate(invalid="ignore"):
+        known = np.isfinite(depth) & (depth > 0)
+    return np.where(known[..., None], rays * np.where(known, depth, 0.0)[..., None], np.nan)
 
 
 def warp_from_depth(depth0: np.ndarray, depth1: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray,
@@ -34,16 +47,13 @@ def warp_from_depth(depth0: np.ndarray, depth1: np.ndarray, K0: np.ndarray, K1: 
     Depth 0 (or non-finite) marks missing depth. Valid: depth in both views, in front of view 1,
     inside it, and ``|depth1(x1) - z1| < tolerance * z1`` (nearest sample).
     """
-    h0, w0 = depth0.shape
     h1, w1 = depth1.shape
-    xs, ys = np.meshgrid(np.arange(w0) + 0.5, np.arange(h0) + 0.5)
-    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(K0).T
-    points = rays * depth0[..., None]
-    cam1 = points @ T_0to1[:3, :3].T + T_0to1[:3, 3]
+    cam1 = camera_points(depth0, K0) @ T_0to1[:3, :3].T + T_0to1[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
         pixels = (cam1 @ K1.T)[..., :2] / cam1[..., 2:3]
     z1 = cam1[..., 2]
-    ok = np.isfinite(depth0) & (depth0 > 0) & np.isfinite(pixels).all(-1) & (z1 > 0)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(pixels).all(-1) & (z1 > 0)
     ok &= (pixels[..., 0] >= 0) & (pixels[..., 0] < w1) & (pixels[..., 1] >= 0) & (pixels[..., 1] < h1)
     col = np.clip(np.nan_to_num(pixels[..., 0]).astype(np.int64), 0, w1 - 1)
     row = np.clip(np.nan_to_num(pixels[..., 1]).astype(np.int64), 0, h1 - 1)
@@ -81,21 +91,55 @@ def cover_and_crop(image: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tu
     return View(image[y0:y0 + h, x0:x0 + w], depth[y0:y0 + h, x0:x0 + w], to_view @ K, to_view, (old_h, old_w))
 
 
+STRIDES = (1, 2, 4, 8)
+
+
+def depth_at_cell_centres(depth: np.ndarray, stride: int, tolerance: float = 0.05) -> np.ndarray:
+    """Depth ``(H // s, W // s)`` at the centres of the cells of an even ``stride`` s.
+
+    A cell centre is the corner shared by four pixels; its depth interpolates theirs in inverse
+    depth (exact on a plane) when all four are known and agree within ``tolerance``, else it is 0
+    (missing): a centre on a depth edge belongs to neither surface.
+    """
+    hs, ws = depth.shape[0] // stride, depth.shape[1] // stride
+    half = stride // 2
+    corners = np.stack([depth[half - 1 + dy::stride, half - 1 + dx::stride][:hs, :ws]
+                        for dy in (0, 1) for dx in (0, 1)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        known = (np.isfinite(corners) & (corners > 0)).all(0)
+        low, high = corners.min(0), corners.max(0)
+        known &= high < (1 + tolerance) * low
+        centre = 1.0 / (1.0 / corners).mean(0)
+    return np.where(known, centre, 0.0).astype(np.float32)
+
+
 def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch.Tensor]:
-    """The training dict of two views with known relative pose."""
+    """The training dict of two views with known relative pose, with truth at every stride.
+
+    At stride ``s`` the truth of cell ``(i, j)`` comes from the depth at its centre
+    (:func:`depth_at_cell_centres`) and takes the plane id of the full-resolution pixel
+    ``(s i + s // 2, s j + s // 2)``, one of the four that meet there; targets are checked
+    against the other view's full-resolution depth map.
+    """
     size = view0.image.shape[:2]
-    pix01, valid0 = warp_from_depth(view0.depth, view1.depth, view0.K, view1.K, T_0to1)
-    pix10, valid1 = warp_from_depth(view1.depth, view0.depth, view1.K, view0.K, np.linalg.inv(T_0to1))
-
-    def image(v: View) -> torch.Tensor:
-        return rgb_to_tensor(v.image)
-
-    unknown_plane = torch.full(size, -1, dtype=torch.int64)
-    return {"image0": image(view0), "image1": image(view1),
-            "warp0to1": pixels_to_normalized(torch.from_numpy(pix01), size).float(),
-            "warp1to0": pixels_to_normalized(torch.from_numpy(pix10), size).float(),
-            "valid0": torch.from_numpy(valid0), "valid1": torch.from_numpy(valid1),
-            "plane0": unknown_plane, "plane1": unknown_plane.clone()}
+    sample = {"image0": rgb_to_tensor(view0.image), "image1": rgb_to_tensor(view1.image)}
+    for side, (source, target, T) in enumerate(((view0, view1, T_0to1), (view1, view0, np.linalg.inv(T_0to1)))):
+        direction = "0to1" if side == 0 else "1to0"
+        pixels, valid = warp_from_depth(source.depth, target.depth, source.K, target.K, T)
+        planes = plane_segments(camera_points(source.depth, source.K), pixels, valid, source.K, target.K, T[:3, :3],
+                                T[:3, 3])
+        for stride in STRIDES:
+            rows = slice(stride // 2, None, stride), slice(stride // 2, None, stride)
+            hs, ws = size[0] // stride, size[1] // stride
+            if stride > 1:
+                K = np.diag([1.0 / stride, 1.0 / stride, 1.0]) @ source.K
+                pixels, valid = warp_from_depth(depth_at_cell_centres(source.depth, stride), target.depth, K,
+                                                target.K, T)
+            suffix = "" if stride == 1 else f"@{stride}"
+            sample[f"warp{direction}{suffix}"] = pixels_to_normalized(torch.from_numpy(pixels), size).float()
+            sample[f"valid{side}{suffix}"] = torch.from_numpy(valid)
+            sample[f"plane{side}{suffix}"] = torch.from_numpy(np.ascontiguousarray(planes[rows][:hs, :ws]))
+    return sample
 
 
 # ---------------------------------------------------------------------------------- MegaDepth

@@ -11,8 +11,10 @@ The batch of step ``k`` holds dataset items ``k * B ... (k + 1) * B - 1``; datas
 
 Several GPUs or machines: launch with ``torchrun`` (``WORLD_SIZE`` > 1 in the environment). Each
 rank then takes its ``B`` items of a global batch of ``B * WORLD_SIZE``, gradients are averaged
-by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoints. BatchNorm
-statistics are per rank (not synchronised); a run resumes only with the same number of ranks.
+by DistributedDataParallel, and rank 0 alone validates, logs and writes checkpoints. On GPUs the
+BatchNorm statistics are synchronised across ranks (SyncBatchNorm, so that they are those of the
+global batch); on CPUs (gloo), where PyTorch has no SyncBatchNorm, they are per rank. A run
+resumes only with the same number of ranks.
 """
 
 from __future__ import annotations
@@ -196,6 +198,14 @@ def _distributed(device: str) -> tuple[int, int, str]:
     return dist.get_rank(), world, device
 
 
+def synchronised_batchnorm(model: nn.Module, device: str) -> nn.Module:
+    """``model`` with every BatchNorm a SyncBatchNorm on CUDA devices (unchanged elsewhere).
+
+    The state dict keeps its keys, so checkpoints load into the plain model.
+    """
+    return nn.SyncBatchNorm.convert_sync_batchnorm(model) if device.startswith("cuda") else model
+
+
 def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: float | None = None) -> Path:
     """Run (or resume) the optimisation of ``task`` in ``run_dir``; returns ``best.pth``.
 
@@ -214,6 +224,8 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             raise ValueError(f"{last} was trained on {saved.get('world_size', 1)} process(es), this launch has "
                              f"{world}: the global batch and data order would change; relaunch with as many")
     model = task.build(saved["model"] if saved else None).to(device).train()
+    if world > 1:
+        model = synchronised_batchnorm(model, device)
     core = model  # the bare model: validated and saved; `model` may be its DDP wrapper
     if world > 1:
         model = DistributedDataParallel(model, device_ids=[torch.device(device).index] if device.startswith("cuda")

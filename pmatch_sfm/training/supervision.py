@@ -91,7 +91,7 @@ def with_scales(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
             out[f"warp{side}to{other}@{scale}"] = truth.warp[0]
             out[f"valid{side}@{scale}"] = truth.valid[0]
             out[f"plane{side}@{scale}"] = truth.plane[0]
-            out[f"known{side}@{scale}"] = truth.known[0]
+            out[f"known{side}@{scale}"] = (torch.ones_like(truth.valid) if truth.known is None else truth.known)[0]
     return out
 
 

@@ -172,17 +172,46 @@ def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
         ColmapPairs(model, images, SIZE, min_shared=100)
 
 
-def test_depth_data_without_plane_labels_keeps_coarse_supervision(rendered, tmp_path):
-    """Unknown planes (-1) must not invalidate coarse cells (regression: unique ids per pixel did)."""
+def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
+    """Depth data: plane ids from the co-planarity rule follow the renderer's planes, and the truth
+    at each stride (from depth at the cells' centres) is the renderer's at those centres."""
     from pmatch_sfm.training.datasets import View, pair_sample
+    from pmatch_sfm.training.planar_scenes import _downscaled
     from pmatch_sfm.training.supervision import truths_from_sample
 
     views, depth, poses = rendered
+    rectangles, _ = scene_and_cameras()
     pair = pair_sample(*(View(v.image, d, v.camera.K, np.eye(3), SIZE) for v, d in zip(views, depth, strict=True)),
                        poses[1] @ np.linalg.inv(poses[0]))
-    truths = truths_from_sample({k: v[None] for k, v in pair.items()}, "0", SIZE)
-    assert truths[8].valid.float().mean() > 0.5 * truths[1].valid.float().mean()
-    assert (truths[8].plane == -1).all()
+    batch = {k: v[None] for k, v in pair.items()}
+    truths = truths_from_sample(batch, "0", SIZE)
+    plane = pair["plane0"].numpy()
+    assert (plane[pair["valid0"].numpy()] >= 0).mean() > 0.7
+    for segment in range(plane.max() + 1):
+        true_ids = views[0].plane[plane == segment]
+        assert np.mean(true_ids == np.bincount(true_ids).argmax()) > 0.9
+    pixel = torch.tensor([SIZE[1] / 2, SIZE[0] / 2])
+    for stride in (2, 4, 8):
+        truth = truths[stride]
+        assert truth.warp.shape == (1, SIZE[0] // stride, SIZE[1] // stride, 2)
+        assert truth.valid.float().mean() > 0.7 * truths[1].valid.float().mean()
+        assert (truth.plane[truth.valid] >= 0).float().mean() > 0.7
+        exact, exact_valid = correspondence(render(rectangles, _downscaled(views[0].camera, stride)), views[1])
+        exact = pixels_to_normalized(torch.from_numpy(exact), SIZE).float()
+        both = truth.valid[0] & torch.from_numpy(exact_valid)
+        assert both.sum() > 0.9 * truth.valid.sum()
+        error = ((truth.warp[0] - exact)[both] * pixel).norm(dim=-1)
+        assert error.median() < 0.01 and error.max() < 0.5
+    # The homography loss sees those segments: a shift constant on each true plane costs (almost)
+    # nothing, the same shift drawn per pixel costs a lot.
+    from pmatch_sfm.training.losses import homography_loss
+
+    truth = truths[1]
+    per_plane = torch.from_numpy(views[0].plane).float()[None, ..., None] * torch.tensor([0.01, -0.02])
+    per_pixel = per_plane.flatten(1, 2)[:, torch.randperm(per_plane[0, ..., 0].numel())].view_as(per_plane)
+    losses = [homography_loss(truth.warp + shift, truth.warp, truth.valid, truth.plane, 600,
+                              torch.Generator().manual_seed(0)) for shift in (per_plane, per_pixel)]
+    assert losses[1] > 0 and losses[0] < 0.05 * losses[1]
 
 
 def test_pair_list_and_dataset_specs(tmp_path):

@@ -40,3 +40,19 @@ def test_two_ranks_train_and_rank_zero_saves(tmp_path):
     assert saved["step"] == 2
     lines = (tmp_path / "log.jsonl").read_text().splitlines()
     assert len([line for line in lines if '"total"' in line]) == 2  # rank 0 logs alone
+
+
+def test_batchnorm_is_synchronised_on_gpus_only_and_checkpoints_keep_their_keys(small_model):
+    from torch import nn
+
+    from pmatch_sfm.model.pmatch import PMatch
+    from pmatch_sfm.training.loop import synchronised_batchnorm
+
+    keys = set(small_model.state_dict())
+    assert synchronised_batchnorm(small_model, "cpu") is small_model
+    synced = synchronised_batchnorm(PMatch.from_checkpoint_dict(small_model.checkpoint_dict(), "test"), "cuda:0")
+    kinds = {type(m) for m in synced.modules()}
+    assert nn.SyncBatchNorm in kinds and nn.BatchNorm2d not in kinds
+    assert set(synced.state_dict()) == keys
+    reloaded = PMatch.from_checkpoint_dict(synced.checkpoint_dict(), "synced")
+    assert {type(m) for m in reloaded.modules()} >= {nn.BatchNorm2d}
