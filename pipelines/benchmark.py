@@ -181,7 +181,7 @@ def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 3) if values else None
 
 
-def _pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image: image) -> list[dict]:
+def pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image: image) -> list[dict]:
     """Pose AUC@5/10/20 of every method over ``(image0, image1, K0, K1, R, t)`` pairs.
 
     ``load`` turns a pair's image entry into an RGB array (identity for arrays, a reader for paths).
@@ -201,12 +201,12 @@ def _pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image
     return rows
 
 
-def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
-    """Relative pose AUC on rendered-scene pairs with ground-truth cameras."""
+def rendered_pose_pairs(count: int) -> list[tuple]:
+    """``count`` fixed rendered-scene pairs ``(image0, image1, K0, K1, R, t)``, 480x640, at least
+    20% co-visible, textured with the benchmark photos."""
     from pmatch_sfm.training.planar_scenes import correspondence, render, sample_cameras, sample_scene
 
     photos = _benchmark_photos()
-    count = 6 if quick else 40
     pairs = []
     rng = np.random.default_rng(2024)
     while len(pairs) < count:
@@ -215,14 +215,19 @@ def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
         view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
         if correspondence(view0, view1)[1].mean() >= 0.2:
             pairs.append((view0.image, view1.image, cam0.K, cam1.K, *relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)))
-    return _pose_rows(methods, pairs)
+    return pairs
+
+
+def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
+    """Relative pose AUC on rendered-scene pairs with ground-truth cameras."""
+    return pose_rows(methods, rendered_pose_pairs(6 if quick else 40))
 
 
 def suite_dataset_pose(methods: dict[str, Method], pairs: list[tuple], quick: bool) -> list[dict]:
     """Pose AUC on a real dataset's pairs (MegaDepth-1500 / ScanNet-1500 protocol), images read from disk."""
     from pmatch_sfm.images import load_image
 
-    return _pose_rows(methods, pairs[:20] if quick else pairs, load_image)
+    return pose_rows(methods, pairs[:20] if quick else pairs, load_image)
 
 
 def suite_sfm(methods: dict[str, Method], quick: bool) -> list[dict]:

@@ -34,16 +34,21 @@ class Method(Protocol):
 
 
 class PMatchMethod:
-    """PMatch: dense matching, then ``num`` spatially balanced samples above ``threshold``."""
+    """PMatch: dense matching, then ``num`` spatially balanced samples above ``threshold``.
 
-    def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05):
+    ``working_size``: long side of the matching resolution (default: the weights' own).
+    """
+
+    def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
+                 working_size: int | None = None):
         self.model = PMatch.from_pretrained(weights).eval()
-        self.name = "pmatch" if weights is None else f"pmatch:{weights}"
-        self.num, self.threshold = num, threshold
+        self.name = ("pmatch" if weights is None else f"pmatch:{weights}") + (f"@{working_size}" if working_size
+                                                                               else "")
+        self.num, self.threshold, self.working_size = num, threshold, working_size
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
-            return self.model.match(image0, image1, symmetric=True)
+            return self.model.match(image0, image1, symmetric=True, working_size=self.working_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold)

@@ -5,12 +5,18 @@ on the run (steps, wall time from the log, hardware, data sources, validation) a
 ``pmatch_sfm/weights/<stem>_curves.png`` (needs matplotlib). The model card is written by hand
 from these numbers.
 
-    python -m pipelines.ship_weights runs/small_v1 --name small-v0.2
+The weights' default matching resolution (``working_size``, the long side) is the long side they
+were trained at unless ``--working-size`` says otherwise: a model trained at 256x320 and run at
+640 sees objects at twice the scale it learned and a coarse grid four times larger, and its
+matches fall apart (``python -m pipelines.benchmark_working_size`` measures it).
+
+    python -m pipelines.ship_weights runs/small_v1 --name small-v0.3
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 from pathlib import Path
@@ -23,11 +29,16 @@ from pmatch_sfm import weights as shipped
 from pmatch_sfm.training.photos import photo_files
 
 
-def ship(run_dir: Path, name: str, checkpoint: str = "best.pth") -> Path:
-    """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path."""
+def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None) -> Path:
+    """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
+
+    ``working_size``: default long side of their matching resolution (default: the training one).
+    """
     if name not in shipped.SHIPPED:
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
     model = PMatch.from_checkpoint(run_dir / checkpoint)
+    trained_size = model.metadata["train_config"]["homography"]["image_size"]
+    model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size))
     train, validation = read_log(run_dir / "log.jsonl")
     metadata = {
         "name": name,
@@ -35,6 +46,7 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth") -> Path:
         "step": model.metadata.get("step"),
         "validation": model.metadata.get("validation"),
         "train_config": model.metadata.get("train_config"),
+        "working_size": model.config.working_size,
         "logged_steps": train[-1]["step"] if train else 0,
         "train_wall_hours": sum(r["seconds_per_step"] * (r["step"] - prev["step"])
                                 for prev, r in zip([{"step": 0}] + train, train, strict=False)) / 3600,
@@ -54,8 +66,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--name", required=True)
     parser.add_argument("--checkpoint", default="best.pth")
+    parser.add_argument("--working-size", type=int, help="default matching long side (default: the training one)")
     args = parser.parse_args(argv)
-    print(ship(args.run_dir, args.name, args.checkpoint))
+    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size))
 
 
 if __name__ == "__main__":

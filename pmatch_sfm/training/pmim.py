@@ -183,6 +183,12 @@ class PretrainConfig(Schedule):
     homography: HomographyConfig = field(default_factory=lambda: HomographyConfig(image_size=(192, 256)))
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
 
+    def __post_init__(self) -> None:
+        height, width = self.homography.image_size
+        if height % self.mask_patch or width % self.mask_patch:
+            raise ValueError(f"pMIM needs homography.image_size ({height}, {width}) to be a multiple of mask_patch "
+                             f"({self.mask_patch}) in both dimensions")
+
 
 def support_ratio(step: int, config: PretrainConfig) -> float:
     """r2 at ``step``: linear from ``support_ratio`` to 0 over ``anneal_fraction`` of the run."""

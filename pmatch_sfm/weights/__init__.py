@@ -9,8 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
-SHIPPED = {"small-v0.2": "pmatch_small_v0_2.pth"}
-DEFAULT = "small-v0.2"
+SHIPPED = {"small-v0.3": "pmatch_small_v0_3.pth"}
+DEFAULT = "small-v0.3"
 
 
 def resolve_weights(name_or_path: str | Path | None = None) -> Path:

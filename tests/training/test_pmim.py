@@ -104,3 +104,9 @@ def test_pretrain_runs_anneals_and_saves(tmp_path, monkeypatch):
     assert "masked_l1" in saved["metadata"]["validation"]
     assert pmim.support_ratio(0, config) == 0.75 and pmim.support_ratio(2, config) == 0.0
     pmim.transfer_to_matcher(pmim.load_pmim(saved))
+
+
+def test_pretrain_config_refuses_an_image_size_the_masks_cannot_tile():
+    with pytest.raises(ValueError, match=r"multiple of mask_patch \(32\)"):
+        pmim.PretrainConfig(homography=HomographyConfig(image_size=(64, 80)))
+    assert pmim.PretrainConfig(homography=HomographyConfig(image_size=(64, 96))).mask_patch == 32

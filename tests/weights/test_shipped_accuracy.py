@@ -12,7 +12,7 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-MIN_PRECISION_3PX = 1.8  # shipped small-v0.2 (step 2,000) measures 1.98 % (benchmark, real suite)
+MIN_PRECISION_3PX = 12.0  # shipped small-v0.3 (step 2,500, working size 320) measures 13.0 % (benchmark, real suite)
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
@@ -26,3 +26,10 @@ def test_motorcycle_precision_of_the_shipped_weights():
                                      matches.keypoints1.numpy().astype(np.float64))
     assert valid.sum() >= MIN_MATCHES
     assert precision_at(errors[valid])["@3px"] >= MIN_PRECISION_3PX
+
+
+def test_the_shipped_weights_match_at_the_resolution_they_were_trained_at():
+    """Run at twice its training long side the model loses most of its accuracy
+    (``python -m pipelines.benchmark_working_size``): the default must be the training one."""
+    model = PMatch.from_pretrained()
+    assert model.config.working_size == max(model.metadata["train_config"]["homography"]["image_size"])
