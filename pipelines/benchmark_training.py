@@ -2,8 +2,9 @@
 
 For each stage (pMIM pretraining and finetuning, ``small`` preset at the shipped cpu-small
 settings) one fixed batch is optimised ``--steps`` times after a warm-up step: pairs per second
-of the model alone. Data generation (homography pairs and rendered scenes) is timed in the same
-process, single-threaded, as it runs in a data-loading worker.
+of the model alone. Data generation (homography pairs, rendered scenes, and the ground truth of
+depth pairs as the real-data readers make it) is timed in the same process, single-threaded, as
+it runs in a data-loading worker.
 
     python -m pipelines.benchmark_training --steps 5
 """
@@ -18,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pmatch_sfm.training.datasets import View, pair_sample
 from pmatch_sfm.training.finetune import FinetuneConfig, FinetuneTask, SyntheticPairs
 from pmatch_sfm.training.homography_pairs import sample_pair
 from pmatch_sfm.training.loop import load_stage_config
-from pmatch_sfm.training.planar_scenes import sample_scene_pair
+from pmatch_sfm.training.planar_scenes import render, sample_cameras, sample_scene, sample_scene_pair
 from pmatch_sfm.training.pmim import PretrainConfig, PretrainTask
 
 
@@ -55,7 +57,27 @@ def time_data(data: SyntheticPairs, count: int) -> dict[str, float]:
     for _ in range(count):
         sample_scene_pair(data.textures, rng, size)
     scene = (time.perf_counter() - start) / count
-    return {"homography_pair_s": homography, "scene_pair_s": scene}
+    return {"homography_pair_s": homography, "scene_pair_s": scene,
+            "depth_pair_s": time_depth_pairs(data.textures, size, count, rng)}
+
+
+def time_depth_pairs(photos: list[np.ndarray], size: tuple[int, int], count: int, rng: np.random.Generator) -> float:
+    """Seconds per pair of :func:`datasets.pair_sample` (truth at 4 strides, plane segments) on
+    rendered depth maps: what a MegaDepth / ScanNet / COLMAP item costs beyond reading its files."""
+    total = 0.0
+    for _ in range(count):
+        scene = sample_scene(photos, rng)
+        cameras = sample_cameras(rng, scene, size)
+        views = []
+        for camera in cameras:
+            view = render(scene.rectangles, camera)
+            depth = np.where(np.isfinite(view.depth), view.depth, 0.0).astype(np.float32)
+            views.append(View(view.image, depth, camera.K, np.eye(3), size))
+        pose0, pose1 = (np.vstack([np.hstack([c.R, c.t[:, None]]), [0, 0, 0, 1]]) for c in cameras)
+        start = time.perf_counter()
+        pair_sample(*views, pose1 @ np.linalg.inv(pose0))
+        total += time.perf_counter() - start
+    return total / count
 
 
 def main(argv: list[str] | None = None) -> dict:
