@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 import torch
 
@@ -56,5 +58,6 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
 
 def test_the_shipped_default_weights_load_offline():
     model = PMatch.from_pretrained()
-    assert model.config == PMatch.from_preset("small").config
+    # The shipped small weights differ from the preset only in their default matching resolution.
+    assert dataclasses.replace(model.config, working_size=640) == PMatch.from_preset("small").config
     assert model.metadata["name"] == shipped.DEFAULT and "validation_history" in model.metadata
