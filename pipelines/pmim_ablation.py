@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import torch
@@ -134,7 +135,7 @@ def main(argv: list[str] | None = None) -> None:
         pose = pose_rows({arm: method}, pose_pairs)[0]
         rows.append({"arm": arm, **curves[arm][-1], **{k: pose[k] for k in ("auc@5", "auc@10", "auc@20")}})
         print(json.dumps(rows[-1]))
-    settings = {"command": "python -m pipelines.pmim_ablation " + " ".join(argv or __import__("sys").argv[1:]),
+    settings = {"command": "python -m pipelines.pmim_ablation " + " ".join(argv or sys.argv[1:]),
                 "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
                 "batch_size": args.batch_size, "image_size": size, "pose_pairs": args.pose_pairs}
     (args.out / "table6.json").write_text(json.dumps({"settings": settings, "rows": rows, "curves": curves}, indent=1))

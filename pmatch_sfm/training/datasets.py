@@ -27,6 +27,7 @@ from torch.utils.data import Dataset
 from ..coordinates import pixels_to_normalized
 from ..images import load_image, rgb_to_tensor
 from .coplanarity import plane_segments
+from .supervision import SCALES
 
 
 def camera_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -91,9 +92,6 @@ def cover_and_crop(image: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tu
     return View(image[y0:y0 + h, x0:x0 + w], depth[y0:y0 + h, x0:x0 + w], to_view @ K, to_view, (old_h, old_w))
 
 
-STRIDES = (1, 2, 4, 8)
-
-
 def depth_at_cell_centres(depth: np.ndarray, stride: int, tolerance: float = 0.05) -> np.ndarray:
     """Depth ``(H // s, W // s)`` at the centres of the cells of an even ``stride`` s.
 
@@ -125,20 +123,21 @@ def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch
     sample = {"image0": rgb_to_tensor(view0.image), "image1": rgb_to_tensor(view1.image)}
     for side, (source, target, T) in enumerate(((view0, view1, T_0to1), (view1, view0, np.linalg.inv(T_0to1)))):
         direction = "0to1" if side == 0 else "1to0"
-        pixels, valid = warp_from_depth(source.depth, target.depth, source.K, target.K, T)
-        planes = plane_segments(camera_points(source.depth, source.K), pixels, valid, source.K, target.K, T[:3, :3],
-                                T[:3, 3])
-        for stride in STRIDES:
-            rows = slice(stride // 2, None, stride), slice(stride // 2, None, stride)
-            hs, ws = size[0] // stride, size[1] // stride
-            if stride > 1:
+        full_pixels, full_valid = warp_from_depth(source.depth, target.depth, source.K, target.K, T)
+        planes = plane_segments(camera_points(source.depth, source.K), full_pixels, full_valid, source.K, target.K,
+                                T[:3, :3], T[:3, 3])
+        for stride in SCALES:
+            if stride == 1:
+                pixels, valid, suffix = full_pixels, full_valid, ""
+            else:
                 K = np.diag([1.0 / stride, 1.0 / stride, 1.0]) @ source.K
                 pixels, valid = warp_from_depth(depth_at_cell_centres(source.depth, stride), target.depth, K,
                                                 target.K, T)
-            suffix = "" if stride == 1 else f"@{stride}"
+                suffix = f"@{stride}"
+            centres = planes[stride // 2::stride, stride // 2::stride][:size[0] // stride, :size[1] // stride]
             sample[f"warp{direction}{suffix}"] = pixels_to_normalized(torch.from_numpy(pixels), size).float()
             sample[f"valid{side}{suffix}"] = torch.from_numpy(valid)
-            sample[f"plane{side}{suffix}"] = torch.from_numpy(np.ascontiguousarray(planes[rows][:hs, :ws]))
+            sample[f"plane{side}{suffix}"] = torch.from_numpy(np.ascontiguousarray(centres))
     return sample
 
 
