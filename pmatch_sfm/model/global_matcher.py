@@ -27,26 +27,6 @@ def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature:
     return flush_tiny_gradients(logits)
 
 
-def _floored(logits: torch.Tensor, dim: int, depth: float) -> torch.Tensor:
-    """Logits floored at ``max - depth`` along ``dim``.
-
-    With gamma = 0.1 most terms of a softmax over correlation logits underflow into denormal
-    floats, which make every later pass over the matrix (exp, matmul, backward) 10-100x slower
-    on CPUs. A floor at depth <= 80 keeps ``exp(logit - max)`` a normal float; it changes each
-    probability by less than ``exp(-depth)``.
-    """
-    return torch.maximum(logits, logits.amax(dim=dim, keepdim=True).detach() - depth)
-
-
-def log_dual_softmax(logits: torch.Tensor) -> torch.Tensor:
-    """Log of the dual-softmax matrix ``softmax_rows(C) * softmax_cols(C)``, shape ``(B, N0, N1)``.
-
-    Computed in log space for a stable binary cross-entropy in the global matching loss; each
-    softmax has its logits floored 80 below the maximum (see :func:`_floored`).
-    """
-    return F.log_softmax(_floored(logits, 2, 80.0), dim=2) + F.log_softmax(_floored(logits, 1, 80.0), dim=1)
-
-
 class _FlushTinyGradients(torch.autograd.Function):
     """Identity whose backward zeroes gradient entries below 1e-30 in magnitude.
 
@@ -145,7 +125,7 @@ def _softmax_weighted_sum(logits: torch.Tensor, values: torch.Tensor, dim: int) 
     terms of a plain softmax underflow into denormal floats, which make the matrix product 100x
     slower on CPUs; the floor changes each weight by less than 1e-26.
     """
-    weights = logits.sub(logits.amax(dim=dim, keepdim=True)).clamp_(min=-60.0).exp_()
+    weights = logits.sub(logits.amax(dim=dim, keepdim=True).detach()).clamp_(min=-60.0).exp_()
     values = torch.cat([values, values.new_ones(values.shape[0], 1, values.shape[2])], dim=1)
     if dim == 2:
         summed = torch.bmm(weights, values.transpose(1, 2)).transpose(1, 2)

@@ -55,7 +55,7 @@ class PMatchOutput:
         forward: image 0 -> image 1 predictions.
         backward: image 1 -> image 0 predictions, or ``None`` when not symmetric.
         similarity: ``(B, N0, N1)`` correlation logits at stride 8 (N = (H/8)*(W/8), row-major);
-            ``global_matcher.log_dual_softmax`` of it is the matrix of the global matching loss.
+            its dual softmax is the matrix of ``training.losses.global_matching_loss``.
     """
 
     forward: DenseDirection

@@ -84,7 +84,7 @@ def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.T
             x, y = u0 + dx, v0 + dy
             valid = (x >= 0) & (x < ws) & (y >= 0) & (y < hs)
             index = first_row + torch.where(valid, y * ws + x, hs * ws)
-            lattice.append(_rowwise_dot(F.embedding(index.flatten(), table), queries).view(b, h * w))
+            lattice.append(_rowwise_dot(table.index_select(0, index.flatten()), queries).view(b, h * w))
     dots = torch.stack(lattice, dim=1).view(b, side, side, h * w)
     fu, fv = fu[:, None, None], fv[:, None, None]
     top = dots[:, :-1, :-1] * (1 - fu) + dots[:, :-1, 1:] * fu

@@ -123,9 +123,8 @@ def compute_loss(model: PMatch, batch: dict[str, torch.Tensor], config: Finetune
     out = model(batch["image0"], batch["image1"], symmetric=True)
     truths0, truths1 = truths_from_sample(batch, "0", size_hw), truths_from_sample(batch, "1", size_hw)
     coarse_hw = tuple(truths0[8].warp.shape[1:3])
-    global_loss = 0.5 * (
-        global_matching_loss(out.similarity, coarse_match_targets(truths0[8], coarse_hw))
-        + global_matching_loss(out.similarity.transpose(1, 2), coarse_match_targets(truths1[8], coarse_hw)))
+    global_loss = global_matching_loss(out.similarity, coarse_match_targets(truths0[8], coarse_hw),
+                                       coarse_match_targets(truths1[8], coarse_hw))
     totals, logs = [], {"global": float(global_loss.detach())}
     for name, direction, truths in (("0to1", out.forward, truths0), ("1to0", out.backward, truths1)):
         parts = direction_losses(direction, truths, config, generator)

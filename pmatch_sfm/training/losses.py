@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from ..model.global_matcher import log_dual_softmax
 from .supervision import DenseTruth
 
 
@@ -20,23 +19,95 @@ def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (values * mask).sum() / count.clamp(min=1)
 
 
-def global_matching_loss(similarity: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """BCE on the dual-softmax matrix with ground-truth coarse matches.
+def global_matching_loss(similarity: torch.Tensor, targets0: torch.Tensor,
+                         targets1: torch.Tensor | None = None) -> torch.Tensor:
+    """BCE on the dual-softmax matrix with ground-truth coarse matches, averaged over directions.
+
+    ``P = softmax_rows(C) * softmax_cols(C)`` is the matrix of both matching directions (that of
+    image 1 -> image 0 is its transpose), so one pass over it serves both.
 
     Args:
-        similarity: ``(B, N0, N1)`` correlation logits.
-        targets: ``(B, N0)`` index of the matched support cell, or -1 for no match.
+        similarity: ``(B, N0, N1)`` correlation logits ``C``.
+        targets0: ``(B, N0)`` index of the support cell matched by each cell of image 0, or -1
+            for no match.
+        targets1: optional ``(B, N1)``, the same for the cells of image 1 (indices into N0).
     Returns:
-        ``-mean_{M+} log P - mean_{M-} log(1 - P)`` with ``P`` the dual-softmax matrix, ``M+`` the
-        ground-truth matches and ``M-`` every other entry.
+        For each direction ``-mean_{M+} log P - mean_{M-} log(1 - P)``, with ``M+`` its ground-truth
+        matches and ``M-`` every other entry; the mean over the directions given.
     """
-    log_p = log_dual_softmax(similarity)
-    positive = torch.zeros_like(log_p, dtype=torch.bool)
-    b, n0 = torch.nonzero(targets >= 0, as_tuple=True)
-    positive[b, n0, targets[b, n0]] = True
-    # exp of a log-probability below -80 is a denormal float (slow) and log(1 - p) ~ 0 there.
-    log_not_p = torch.log1p(-log_p.clamp(min=-80.0).exp().clamp(max=1 - 1e-6))
-    return -_masked_mean(log_p, positive) - _masked_mean(log_not_p, ~positive)
+    b, n0, n1 = similarity.shape
+    positives = [_flat_matches(targets0, n1, n0 * n1, transposed=False)]
+    if targets1 is not None:
+        positives.append(_flat_matches(targets1, n1, n0 * n1, transposed=True))
+    return _DualSoftmaxBCE.apply(similarity, *positives)
+
+
+def _flat_matches(targets: torch.Tensor, n1: int, per_item: int, transposed: bool) -> torch.Tensor:
+    """Flat indices into ``(B, N0, N1)`` of the matches ``targets`` lists (``-1``: none)."""
+    item, cell = torch.nonzero(targets >= 0, as_tuple=True)
+    other = targets[item, cell]
+    row, col = (other, cell) if transposed else (cell, other)
+    return item * per_item + row * n1 + col
+
+
+class _DualSoftmaxBCE(torch.autograd.Function):
+    """:func:`global_matching_loss` with a hand-written backward.
+
+    Autograd through ``log_softmax`` twice, ``exp`` and ``log1p`` keeps a dozen ``(B, N0, N1)``
+    temporaries and runs once per direction; here the forward makes the two softmaxes and ``P``
+    once, and the backward is ``dC = 2G - p_row * sum_row(G) - p_col * sum_col(G)`` with ``G`` the
+    gradient with respect to ``log P``. Exponents are floored (softmaxes at -60, ``log P`` at -80,
+    changing any term by less than 1e-26) so that no denormal float, 10-100x slower on CPUs,
+    is ever made.
+    """
+
+    @staticmethod
+    def forward(ctx, logits: torch.Tensor, *positives: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        logits = logits.detach().float()
+        row_max, col_max = logits.amax(2, keepdim=True), logits.amax(1, keepdim=True)
+        p_row = (logits - row_max).clamp_(min=-60.0).exp_()
+        row_norm = p_row.sum(2, keepdim=True)
+        p_row /= row_norm
+        p_col = (logits - col_max).clamp_(min=-60.0).exp_()
+        col_norm = p_col.sum(1, keepdim=True)
+        p_col /= col_norm
+        row_log_norm, col_log_norm = row_max + row_norm.log(), col_max + col_norm.log()
+        # log P = 2C - log Z_row - log Z_col, exact where it is read at the matches.
+        log_p = (2 * logits - row_log_norm - col_log_norm).flatten()
+        p = log_p.clamp(min=-80.0).exp_().clamp_(max=1 - 1e-6)
+        log_not_p = torch.log1p(-p)
+        total_log_not_p = log_not_p.sum()
+        loss = logits.new_zeros(())
+        for matches in positives:
+            negatives = p.numel() - matches.numel()
+            loss -= _mean(log_p[matches]) + (total_log_not_p - log_not_p[matches].sum()) / max(negatives, 1)
+        ctx.save_for_backward(p_row, p_col, p, *positives)
+        return loss / len(positives)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # noqa: D102
+        p_row, p_col, p, *positives = ctx.saved_tensors
+        # G / s with s = sum_d 1 / (D n-_d): every entry is a negative of every direction but
+        # those that match it; dividing by s keeps G's entries (>= P >= e^-80) normal floats.
+        inverse_negatives = [1.0 / max(p.numel() - m.numel(), 1) for m in positives]
+        scale = sum(inverse_negatives) / len(positives)
+        odds = p / (1 - p)
+        g = odds.clone()
+        for matches, inverse in zip(positives, inverse_negatives, strict=True):
+            correction = -odds[matches] * inverse - 1.0 / max(matches.numel(), 1)
+            g.index_add_(0, matches, correction / (len(positives) * scale))
+        g = g.view_as(p_row)
+        d_logits = 2 * g
+        d_logits.addcmul_(p_row, g.sum(2, keepdim=True), value=-1.0)
+        d_logits.addcmul_(p_col, g.sum(1, keepdim=True), value=-1.0)
+        factor = float(grad) * scale
+        # Entries that the factor would make denormal are far below anything that moves a weight.
+        d_logits.masked_fill_(d_logits.abs() < 1e-30 / max(abs(factor), 1e-300), 0.0).mul_(factor)
+        return (d_logits, *([None] * len(positives)))
+
+
+def _mean(values: torch.Tensor) -> torch.Tensor:
+    return values.sum() / max(values.numel(), 1)
 
 
 def refinement_loss(warp: torch.Tensor, truth_warp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -2,7 +2,6 @@ import torch
 import torch.nn.functional as F
 
 from pmatch_sfm import PMatch
-from pmatch_sfm.model.global_matcher import log_dual_softmax
 from pmatch_sfm.model.refiner import local_correlation
 
 
@@ -33,19 +32,13 @@ def test_every_parameter_receives_a_gradient():
     model = PMatch.from_preset("small").train()
     image0, image1 = torch.rand(2, 3, 64, 80), torch.rand(2, 3, 64, 80)
     out = model(image0, image1, symmetric=True)
-    loss = log_dual_softmax(out.similarity).exp().mean()
+    loss = out.similarity.softmax(2).square().mean()
     for direction in (out.forward, out.backward):
         for scale in (8, 4, 2, 1):
             loss = loss + direction.warps[scale].square().mean() + direction.certainty_logits[scale].mean()
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert missing == []
-
-
-def test_log_dual_softmax_is_the_product_of_both_softmaxes():
-    logits = torch.randn(2, 5, 7)
-    expected = logits.softmax(dim=2) * logits.softmax(dim=1)
-    torch.testing.assert_close(log_dual_softmax(logits).exp(), expected)
 
 
 def test_local_correlation_equals_sampling_every_offset():

@@ -25,6 +25,55 @@ def test_global_matching_loss_matches_the_definition():
     assert global_matching_loss(logits, targets).item() == pytest.approx(expected.item(), rel=1e-5)
 
 
+def _reference_global_loss(logits: torch.Tensor, targets0: torch.Tensor, targets1: torch.Tensor) -> torch.Tensor:
+    """The definition, by autograd in float64: mean over both directions (the second on C^T)."""
+    losses = []
+    for matrix, targets in ((logits, targets0), (logits.transpose(1, 2), targets1)):
+        log_p = matrix.log_softmax(2) + matrix.log_softmax(1)
+        positive = torch.zeros_like(log_p, dtype=torch.bool)
+        item, cell = torch.nonzero(targets >= 0, as_tuple=True)
+        positive[item, cell, targets[item, cell]] = True
+        losses.append(-log_p[positive].mean() - torch.log(-torch.expm1(log_p[~positive])).mean())
+    return sum(losses) / 2
+
+
+@pytest.mark.parametrize("spread", [3.0, 8.0])
+def test_global_matching_loss_of_both_directions_and_its_gradient_match_autograd(spread):
+    torch.manual_seed(0)
+    logits = (torch.randn(2, 12, 15, dtype=torch.float64) * spread).requires_grad_()
+    targets0 = torch.randint(-1, 15, (2, 12))
+    targets1 = torch.randint(-1, 12, (2, 15))
+    expected = _reference_global_loss(logits, targets0, targets1)
+    (expected_grad,) = torch.autograd.grad(expected, logits)
+    fast = logits.detach().float().requires_grad_()
+    loss = global_matching_loss(fast, targets0, targets1)
+    (3.0 * loss).backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-4)
+    torch.testing.assert_close(fast.grad.double(), 3.0 * expected_grad, rtol=1e-3, atol=1e-6)
+
+
+def test_global_matching_loss_descends_on_logits_of_gamma_0_1_scale():
+    # With gamma = 0.1 logits span hundreds: the softmax terms underflow and P reaches 1 - 1e-6.
+    torch.manual_seed(0)
+    logits = (torch.randn(2, 40, 50) * 150).requires_grad_()
+    targets0, targets1 = torch.randint(-1, 50, (2, 40)), torch.randint(-1, 40, (2, 50))
+    loss = global_matching_loss(logits, targets0, targets1)
+    loss.backward()
+    assert torch.isfinite(loss) and torch.isfinite(logits.grad).all()
+    with torch.no_grad():
+        stepped = global_matching_loss(logits - 0.1 * logits.grad / logits.grad.norm(), targets0, targets1)
+    assert stepped < loss
+
+
+def test_global_matching_loss_of_two_directions_is_the_mean_of_each():
+    torch.manual_seed(1)
+    logits = torch.randn(1, 6, 4) * 4
+    targets0, targets1 = torch.tensor([[0, 1, -1, 3, 2, -1]]), torch.tensor([[5, -1, 0, 1]])
+    both = global_matching_loss(logits, targets0, targets1)
+    each = (global_matching_loss(logits, targets0) + global_matching_loss(logits.transpose(1, 2), targets1)) / 2
+    assert both.item() == pytest.approx(each.item(), rel=1e-5)
+
+
 def test_global_matching_loss_is_small_for_a_confident_correct_matrix():
     logits = torch.eye(6)[None] * 50
     good = global_matching_loss(logits, torch.arange(6)[None])
