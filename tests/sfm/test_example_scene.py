@@ -19,7 +19,8 @@ def test_readme_command_runs_on_the_bundled_example(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 7 target, not yet met reliably by small-v0.4: its matches are not accurate yet", strict=False)
+@pytest.mark.xfail(reason="issue 7 target, not yet met reliably by small-v0.4: its matches are not accurate yet",
+                   strict=False)
 def test_shipped_weights_register_the_example_within_half_a_degree(tmp_path):
     assert main(["reconstruct", str(EXAMPLE / "images"), "-o", str(tmp_path / "out"),
                  "--ground-truth", str(EXAMPLE / "ground_truth")]) == 0
