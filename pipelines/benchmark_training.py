@@ -4,7 +4,10 @@ For each stage (pMIM pretraining and finetuning, ``small`` preset at the shipped
 settings) one fixed batch is optimised ``--steps`` times after a warm-up step: pairs per second
 of the model alone. Data generation (homography pairs, rendered scenes, and the ground truth of
 depth pairs as the real-data readers make it) is timed in the same process, single-threaded, as
-it runs in a data-loading worker.
+it runs in a data-loading worker. ``--bfloat16`` also times each stage under CPU bfloat16
+autocast; the trainer autocasts on CUDA only, because on this project's 2-core AMX CPU it saved
+just 4% of a finetuning step and 16% of a pMIM step
+(``benchmark_results/training_throughput_fused_loss_2026-12-14.json``).
 
     python -m pipelines.benchmark_training --steps 5
 """
@@ -27,8 +30,9 @@ from pmatch_sfm.training.planar_scenes import render, sample_cameras, sample_sce
 from pmatch_sfm.training.pmim import PretrainConfig, PretrainTask
 
 
-def time_steps(task, config, steps: int) -> float:
-    """Seconds per optimisation step on one fixed batch (after one warm-up step)."""
+def time_steps(task, config, steps: int, bfloat16: bool = False) -> float:
+    """Seconds per optimisation step on one fixed batch (after one warm-up step), optionally
+    with the forward pass under CPU bfloat16 autocast."""
     torch.manual_seed(0)
     model = task.build(None).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -36,7 +40,8 @@ def time_steps(task, config, steps: int) -> float:
     times = []
     for step in range(steps + 1):
         start = time.perf_counter()
-        loss, _ = task.loss(model, batch, step, torch.Generator().manual_seed(step))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bfloat16):
+            loss, _ = task.loss(model, batch, step, torch.Generator().manual_seed(step))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -84,6 +89,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--data-pairs", type=int, default=10)
+    parser.add_argument("--bfloat16", action="store_true", help="also time CPU bfloat16 autocast")
     parser.add_argument("--output", type=Path)
     args = parser.parse_args(argv)
     threads = torch.get_num_threads()
@@ -95,6 +101,8 @@ def main(argv: list[str] | None = None) -> dict:
         seconds = time_steps(task, config, args.steps)
         results[name] = {"image_size": list(config.homography.image_size), "batch_size": config.batch_size,
                          "seconds_per_step": seconds, "pairs_per_second": config.batch_size / seconds}
+        if args.bfloat16:
+            results[name]["bfloat16_seconds_per_step"] = time_steps(task, config, args.steps, bfloat16=True)
     results["data"] = time_data(SyntheticPairs.for_training(finetune), args.data_pairs)
     torch.set_num_threads(threads)
     print(json.dumps(results, indent=2))
