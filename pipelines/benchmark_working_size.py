@@ -1,33 +1,38 @@
-"""Accuracy of PMatch weights versus the matching resolution (long side), in one run.
+"""Accuracy of PMatch weights versus the inference settings, in one run: the matching
+resolution (long side) and the sampling's forward-backward check.
 
-For each ``--sizes`` value the weights match the real pairs (Middlebury motorcycle, graf1 ->
-graf3) and ``--pose-pairs`` rendered-scene pairs at that long side: precision within 1/3 px,
-homography corner error, relative-pose AUC and seconds per pair. This is how the shipped
-weights' default ``working_size`` is chosen.
+For each ``--sizes`` x ``--max-cycle-errors`` setting the weights match the real pairs
+(Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs: precision
+within 1/3 px, homography corner error, relative-pose AUC and seconds per pair. This is how the
+shipped weights' default ``working_size`` and the sampling's default ``max_cycle_error`` are chosen.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
+    python -m pipelines.benchmark_working_size --sizes 320 --max-cycle-errors off 4 2 1
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
 import torch
 
+from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
+
 from .benchmark import pose_rows, rendered_pose_pairs, suite_real
 from .methods import PMatchMethod
 
 
-def sweep(weights: str | None, sizes: list[int], pose_pairs: int) -> list[dict]:
-    """One row per size: motorcycle and graf numbers, rendered-scene pose AUC."""
+def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int) -> list[dict]:
+    """One row per (size, forward-backward threshold): motorcycle and graf numbers, rendered-scene pose AUC."""
     pairs = rendered_pose_pairs(pose_pairs)
     rows = []
-    for size in sizes:
-        method = PMatchMethod(weights, working_size=size)
+    for size, cycle in itertools.product(sizes, cycle_errors):
+        method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle)
         torch.manual_seed(0)
-        row = {"working_size": size}
+        row = {"working_size": size, "max_cycle_error": cycle}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -44,10 +49,11 @@ def sweep(weights: str | None, sizes: list[int], pose_pairs: int) -> list[dict]:
 
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
-             "| long side | motorcycle % <1 px | % <3 px | graf % <3 px | graf corner err px | "
-             "pose AUC@5 | @10 | @20 | s/pair (pose) |", "|---|---|---|---|---|---|---|---|---|"]
+             "| long side | max cycle error | motorcycle % <1 px | % <3 px | graf % <3 px | graf corner err px | "
+             "pose AUC@5 | @10 | @20 | s/pair (pose) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['working_size']} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
+        cycle = "off" if r["max_cycle_error"] is None else r["max_cycle_error"]
+        lines.append(f"| {r['working_size']} | {cycle} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
                      f"{r.get('graf_@3px')} | {r.get('graf_corner_error_px')} | {r['auc@5']} | "
                      f"{r['auc@10']} | {r['auc@20']} | {r['pose_seconds_per_pair']} |")
     return "\n".join(lines) + "\n"
@@ -59,13 +65,21 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", help="shipped name or checkpoint (default: the default weights)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 320, 384, 480, 640])
+    parser.add_argument("--max-cycle-errors", nargs="+", default=[str(DEFAULT_MAX_CYCLE_ERROR)],
+                        help="forward-backward thresholds of the sampling (working pixels), 'off' for none")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--output", type=Path, help="write the table (markdown) and rows (.json next to it)")
     args = parser.parse_args(argv)
     bad = [s for s in args.sizes if s <= 0 or s % 8]
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
-    rows = sweep(args.weights, args.sizes, args.pose_pairs)
+    try:
+        cycles = [None if c == "off" else float(c) for c in args.max_cycle_errors]
+    except ValueError:
+        parser.error(f"--max-cycle-errors takes positive numbers or 'off', got {args.max_cycle_errors}")
+    if any(c is not None and not c > 0 for c in cycles):
+        parser.error(f"--max-cycle-errors must be positive or 'off', got {args.max_cycle_errors}")
+    rows = sweep(args.weights, args.sizes, cycles, args.pose_pairs)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

@@ -24,6 +24,7 @@ import torch
 
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
+from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 from pmatch_sfm.sfm.tracks import PairMatches
 
 
@@ -36,22 +37,28 @@ class Method(Protocol):
 class PMatchMethod:
     """PMatch: dense matching, then ``num`` spatially balanced samples above ``threshold``.
 
-    ``working_size``: long side of the matching resolution (default: the weights' own).
+    ``working_size``: long side of the matching resolution (default: the weights' own);
+    ``max_cycle_error``: forward-backward check of the sampling (``None``: off).
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
-                 working_size: int | None = None):
+                 working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR):
         self.model = PMatch.from_pretrained(weights).eval()
-        self.name = ("pmatch" if weights is None else f"pmatch:{weights}") + (f"@{working_size}" if working_size
-                                                                               else "")
+        self.name = "pmatch" if weights is None else f"pmatch:{weights}"
+        if working_size:
+            self.name += f"@{working_size}"
+        if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
+            self.name += f"-cycle:{max_cycle_error}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
+        self.max_cycle_error = max_cycle_error
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
             return self.model.match(image0, image1, symmetric=True, working_size=self.working_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold)
+        sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold,
+                                   max_cycle_error=self.max_cycle_error)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
 

@@ -9,12 +9,31 @@ from pathlib import Path
 
 from . import __version__
 from .model.checkpoint import CheckpointMismatchError
+from .model.sampling import DEFAULT_MAX_CYCLE_ERROR
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     """``--weights`` and ``--device``, shared by every command that runs PMatch."""
     p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
     p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+
+
+def _cycle_error(text: str) -> float | None:
+    if text == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of pixels or 'off', got {text!r}")
+    return value
+
+
+def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-cycle-error", type=_cycle_error, default=DEFAULT_MAX_CYCLE_ERROR,
+                   help="forward-backward check: drop matches whose round trip through both warps misses by more "
+                   f"than this many working-resolution pixels, or 'off' (default {DEFAULT_MAX_CYCLE_ERROR})")
 
 
 def _add_match(subparsers: argparse._SubParsersAction) -> None:
@@ -26,6 +45,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     p.add_argument("--num", type=int, default=5000, help="number of sampled matches (default 5000)")
     p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty (default 0.05)")
+    _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
     p.add_argument("--upsample-size", type=int, help="long side of an extra stride-1 refinement pass")
     _add_model_arguments(p)
@@ -40,7 +60,8 @@ def _run_match(args: argparse.Namespace) -> int:
 
     model = load_model(args.weights, args.device)
     summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
-                         threshold=args.threshold, working_size=args.working_size,
+                         threshold=args.threshold, max_cycle_error=args.max_cycle_error,
+                         working_size=args.working_size,
                          upsample_size=args.upsample_size, seed=args.seed, homography=args.homography)
     print(f"{summary.num_matches} matches (mean certainty {summary.mean_certainty:.2f}) "
           f"in {summary.seconds:.2f} s -> {summary.matches}")
@@ -70,6 +91,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--top-k", type=int, default=20, help="retrieval pairing: neighbours per image (default 20)")
     p.add_argument("--num-matches", type=int, default=5000, help="matches sampled per pair (default 5000)")
     p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty of a match (default 0.05)")
+    _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
     p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (default 1)")
     p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
@@ -98,7 +120,8 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         matcher=args.matcher, weights=args.weights, device=args.device,
         camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
         matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
-                                     working_size=args.working_size, batch_size=args.batch_size),
+                                     max_cycle_error=args.max_cycle_error, working_size=args.working_size,
+                                     batch_size=args.batch_size),
         merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints),
         ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
     try:

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..model.pmatch import PMatch
+from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
 from ..sfm.tracks import Pair, PairMatches
 from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
 
@@ -39,6 +40,8 @@ class DenseMatchingConfig:
     Attributes:
         num_matches: matches sampled per pair (from both directions).
         threshold: minimum certainty of a sampled match.
+        max_cycle_error: forward-backward check of the sampled matches, in pixels of the working
+            resolution (``None``: off); see :func:`pmatch_sfm.model.sampling.sample_matches`.
         working_size: long side of the working resolution (``None``: the model's).
         upsample_size: long side of an extra stride-1 refinement pass (``None``: none).
         max_load_side: images with a longer side are downscaled right after decoding, so memory
@@ -48,6 +51,7 @@ class DenseMatchingConfig:
 
     num_matches: int = 5000
     threshold: float = 0.05
+    max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR
     working_size: int | None = None
     upsample_size: int | None = None
     max_load_side: int = 1600
@@ -58,6 +62,8 @@ class DenseMatchingConfig:
             raise ValueError(f"num_matches must be at least 1, got {self.num_matches}")
         if not 0 <= self.threshold < 1:
             raise ValueError(f"threshold must be in [0, 1), got {self.threshold}")
+        if self.max_cycle_error is not None and not self.max_cycle_error > 0:
+            raise ValueError(f"max_cycle_error must be positive or None, got {self.max_cycle_error}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.max_load_side < 64:
@@ -105,7 +111,7 @@ class PMatchPairMatcher:
         out = []
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
             sparse = self.model.sample(result, self.config.num_matches, threshold=self.config.threshold,
-                                       seed=pair_seed(name0, name1))
+                                       max_cycle_error=self.config.max_cycle_error, seed=pair_seed(name0, name1))
             out.append(PairMatches(name0, name1,
                                    _to_original(sparse.keypoints0.numpy(), first[0].shape[:2], first[1]),
                                    _to_original(sparse.keypoints1.numpy(), second[0].shape[:2], second[1]),

@@ -15,6 +15,7 @@ from .. import visualize
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
+from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
 from .h5 import write_pair_matches
 
 logger = logging.getLogger(__name__)
@@ -36,8 +37,8 @@ class PairSummary:
 
 
 def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: int = 5000,
-               threshold: float = 0.05, working_size: int | None = None,
-               upsample_size: int | None = None, seed: int = 0,
+               threshold: float = 0.05, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
+               working_size: int | None = None, upsample_size: int | None = None, seed: int = 0,
                homography: Path | None = None) -> PairSummary:
     """Match ``image0`` with ``image1`` and write the results into ``output``.
 
@@ -52,7 +53,7 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: 
     start = time.perf_counter()
     result = model.match(rgb0, rgb1, symmetric=True, working_size=working_size,
                          upsample_size=upsample_size)
-    matches = model.sample(result, num, threshold=threshold, seed=seed)
+    matches = model.sample(result, num, threshold=threshold, max_cycle_error=max_cycle_error, seed=seed)
     seconds = time.perf_counter() - start
     output.mkdir(parents=True, exist_ok=True)
     h5_path = output / "matches.h5"

@@ -5,24 +5,66 @@ The official code estimates the density of candidate matches with a ``(4N)^2`` k
 4-D cell (source cell x target cell on a regular grid), computed with a hash in ``O(candidates)``
 memory; sampling without replacement with weights ``1 / density`` spreads the matches over both
 images.
+
+Before sampling, matches of a symmetric result can be checked for forward-backward consistency
+(not in the paper, which samples by certainty alone): following the other direction's warp
+from a match's target must lead back to its source.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
+from ..coordinates import normalized_grid
 from .result import MatchResult, SparseMatches
 
+# Pixels of the working resolution. With small-v0.4 it took the matches within 3 px from 13.5% to
+# 35.5% on the Middlebury motorcycle pair and from 6.9% to 28.5% on graf1 -> graf3
+# (benchmark_results/cycle_check_small-v0.4_2026-12-14.md); 1.0 was a little more precise but
+# starts to thin out the candidates.
+DEFAULT_MAX_CYCLE_ERROR = 2.0
 
-def _candidates(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """All dense correspondences of a one-pair result: pixels ``(M,2)``, ``(M,2)``, scores ``(M,)``."""
+
+def cycle_errors(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forward-backward error of every dense match of a symmetric result.
+
+    For a source pixel ``p`` with match ``q = W01(p)``, the error is ``|W10(q) - p|`` with ``W10``
+    sampled bilinearly at ``q``; likewise for image 1 -> image 0.
+
+    Returns:
+        ``(B, h0, w0)`` and ``(B, h1, w1)`` errors in pixels of the source image's dense grid
+        (the working resolution the warps were computed at).
+    """
+    if not result.symmetric:
+        raise ValueError("the forward-backward check needs a symmetric result: match with symmetric=True")
+
+    def error(forward: torch.Tensor, backward: torch.Tensor) -> torch.Tensor:
+        back = F.grid_sample(backward.permute(0, 3, 1, 2), forward, mode="bilinear", padding_mode="border",
+                             align_corners=False).permute(0, 2, 3, 1)
+        h, w = forward.shape[1:3]
+        grid = normalized_grid(h, w, device=forward.device, dtype=forward.dtype)
+        return ((back - grid) * forward.new_tensor([w / 2, h / 2])).norm(dim=-1)
+
+    warp0to1, warp1to0 = result.warp0to1.float(), result.warp1to0.float()
+    return error(warp0to1, warp1to0), error(warp1to0, warp0to1)
+
+
+def _candidates(result: MatchResult, max_cycle_error: float | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """All dense correspondences of a one-pair result: pixels ``(M,2)``, ``(M,2)``, scores ``(M,)``;
+    scores of matches that fail the forward-backward check are 0."""
+    certainties = [result.certainty0to1]
+    if result.symmetric:
+        certainties.append(result.certainty1to0)
+        if max_cycle_error is not None:
+            certainties = [c * (e <= max_cycle_error) for c, e in zip(certainties, cycle_errors(result), strict=True)]
     src, dst = result.pixels("0to1")
-    kpts0, kpts1, scores = [src.reshape(-1, 2)], [dst.reshape(-1, 2)], [result.certainty0to1.reshape(-1)]
+    kpts0, kpts1, scores = [src.reshape(-1, 2)], [dst.reshape(-1, 2)], [certainties[0].reshape(-1)]
     if result.symmetric:
         src, dst = result.pixels("1to0")
         kpts0.append(dst.reshape(-1, 2))
         kpts1.append(src.reshape(-1, 2))
-        scores.append(result.certainty1to0.reshape(-1))
+        scores.append(certainties[1].reshape(-1))
     return torch.cat(kpts0), torch.cat(kpts1), torch.cat(scores)
 
 
@@ -38,7 +80,8 @@ def _cell_density(kpts0: torch.Tensor, kpts1: torch.Tensor, size0: tuple[int, in
     return counts[inverse]
 
 
-def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05, balanced: bool = True,
+def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
+                   max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR, balanced: bool = True,
                    bins: int = 32, seed: int = 0) -> SparseMatches:
     """Sample up to ``num`` matches of one pair.
 
@@ -47,6 +90,9 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05, ba
         num: number of matches wanted; fewer are returned when fewer candidates pass the
             threshold.
         threshold: candidates with certainty below this are never sampled.
+        max_cycle_error: candidates whose forward-backward error (:func:`cycle_errors`) exceeds
+            this many pixels of the working resolution are never sampled; ``None`` turns the
+            check off. A one-direction result has no check.
         balanced: weight candidates by the inverse density of their 4-D cell (``bins`` cells per
             image side); otherwise sample uniformly among confident candidates.
         seed: seed of the sampling generator; the same seed gives the same matches.
@@ -58,7 +104,9 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05, ba
                          "use result[i] to pick one")
     if num <= 0:
         raise ValueError(f"num must be positive, got {num}")
-    kpts0, kpts1, scores = (t.float().cpu() for t in _candidates(result))
+    if max_cycle_error is not None and not max_cycle_error > 0:
+        raise ValueError(f"max_cycle_error must be positive or None, got {max_cycle_error}")
+    kpts0, kpts1, scores = (t.float().cpu() for t in _candidates(result, max_cycle_error))
     keep = (scores >= threshold) & (scores > 0)  # certainty 0: the warp leaves the other image
     kpts0, kpts1, scores = kpts0[keep], kpts1[keep], scores[keep]
     if scores.numel() > num:

@@ -1,11 +1,15 @@
 """The inference API: inputs, coordinate conventions, sampling, errors."""
 
+import functools
+
 import numpy as np
 import pytest
 import torch
 
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from pmatch_sfm.model.pmatch import DenseDirection, PMatchOutput
+from pmatch_sfm.model.result import MatchResult
+from pmatch_sfm.model.sampling import cycle_errors, sample_matches
 
 SIZE0, SIZE1 = (300, 420), (240, 360)  # original (H, W) of images 0 and 1
 H01 = np.array([[0.8, 0.05, 10.0], [-0.04, 0.75, 5.0], [1e-4, -2e-4, 1.0]])
@@ -116,16 +120,54 @@ def test_upsample_pass_returns_the_larger_grid(small_model, image_pair):
 
 def test_sampling_is_deterministic_thresholded_and_bounded(small_model, image_pair):
     result = small_model.match(*image_pair, working_size=128)
-    a = small_model.sample(result, 300, seed=1, threshold=0.0)
-    b = small_model.sample(result, 300, seed=1, threshold=0.0)
-    c = small_model.sample(result, 300, seed=2, threshold=0.0)
+    # Random weights: their two directions disagree, so the forward-backward check would leave few candidates.
+    sample = functools.partial(small_model.sample, max_cycle_error=None)
+    a = sample(result, 300, seed=1, threshold=0.0)
+    b = sample(result, 300, seed=1, threshold=0.0)
+    c = sample(result, 300, seed=2, threshold=0.0)
     assert torch.equal(a.keypoints0, b.keypoints0) and torch.equal(a.scores, b.scores)
     assert not torch.equal(a.keypoints0, c.keypoints0)
     high = float(result.certainty0to1.median())
-    assert torch.all(small_model.sample(result, 300, threshold=high).scores >= high)
-    everything = small_model.sample(result, 10**7, threshold=0.0)
+    assert torch.all(sample(result, 300, threshold=high).scores >= high)
+    everything = sample(result, 10**7, threshold=0.0)
     assert len(everything) == 96 * 128 + 88 * 128  # both directions, every working pixel
     assert torch.all(everything.keypoints0 >= 0) and torch.all(everything.keypoints0[:, 0] <= 128)
+
+
+def test_consistent_warps_have_no_cycle_error(oracle_model):
+    result = oracle_model.match(np.zeros((*SIZE0, 3), np.uint8), np.zeros((*SIZE1, 3), np.uint8),
+                                working_size=160)
+    errors0, errors1 = cycle_errors(result)
+    assert errors0.shape == (1, 112, 160) and errors1.shape == (1, 104, 160)
+    # Inside the overlap, up to the bilinear interpolation of the inverse homography's warp, and
+    # under a pixel where a match falls between image 1's last pixel centre and its edge.
+    for errors, certainty in ((errors0, result.certainty0to1), (errors1, result.certainty1to0)):
+        inside = errors[certainty > 0]
+        assert inside.quantile(0.99) < 0.05 and inside.max() < 1.0
+    assert len(oracle_model.sample(result, 10**6, threshold=0.0)) == len(
+        oracle_model.sample(result, 10**6, threshold=0.0, max_cycle_error=None))
+
+
+def test_sampling_drops_matches_that_the_other_direction_contradicts():
+    h, w = 40, 60
+    identity = normalized_grid(h, w)[None]
+    backward = identity.clone()
+    backward[:, 10:20, 20:30, 0] += 2 * 5.0 / w  # image 1 -> 0 is 5 px off in this patch
+    ones = torch.ones(1, h, w)
+    result = MatchResult(identity, ones, backward, ones, (h, w), (h, w))
+    errors0, errors1 = cycle_errors(result)
+    torch.testing.assert_close(errors1[0, 10:20, 20:30], torch.full((10, 10), 5.0), atol=1e-4, rtol=0)
+    assert errors1[0, :10].max() < 1e-4 and errors0[0, 12:18, 22:28].min() > 4.9
+    checked = sample_matches(result, 10**6, max_cycle_error=2.0)
+    unchecked = sample_matches(result, 10**6, max_cycle_error=None)
+    assert len(unchecked) == 2 * h * w
+    in_patch = ((checked.keypoints1[:, 0] > 20) & (checked.keypoints1[:, 0] < 30)
+                & (checked.keypoints1[:, 1] > 10) & (checked.keypoints1[:, 1] < 20))
+    assert not in_patch.any() and len(checked) >= 2 * h * w - 2 * 12 * 12
+    with pytest.raises(ValueError, match="positive or None"):
+        sample_matches(result, 10, max_cycle_error=0.0)
+    with pytest.raises(ValueError, match="symmetric"):
+        cycle_errors(MatchResult(identity, ones, None, None, (h, w), (h, w)))
 
 
 def test_balanced_sampling_spreads_over_the_image(oracle_model):
