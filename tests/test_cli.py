@@ -23,7 +23,8 @@ def test_match_command_writes_matches_and_pictures(small_model, pair_files, tmp_
     weights = small_model.save_checkpoint(tmp_path / "w.pth")
     out = tmp_path / "out"
     code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(out), "--weights",
-                 str(weights), "--num", "200", "--threshold", "0", "--working-size", "96"])
+                 str(weights), "--num", "200", "--threshold", "0", "--working-size", "96",
+                 "--max-cycle-error", "off"])  # random weights: their two directions disagree
     assert code == 0
     assert "200 matches" in capsys.readouterr().out
     with h5py.File(out / "matches.h5") as f:
