@@ -91,11 +91,11 @@ class _DualSoftmaxBCE(torch.autograd.Function):
         # those that match it; dividing by s keeps G's entries (>= P >= e^-80) normal floats.
         inverse_negatives = [1.0 / max(p.numel() - m.numel(), 1) for m in positives]
         scale = sum(inverse_negatives) / len(positives)
-        odds = p / (1 - p)
-        g = odds.clone()
-        for matches, inverse in zip(positives, inverse_negatives, strict=True):
-            correction = -odds[matches] * inverse - 1.0 / max(matches.numel(), 1)
-            g.index_add_(0, matches, correction / (len(positives) * scale))
+        g = p / (1 - p)  # the gradient of -log(1 - P) with respect to log P
+        corrections = [(matches, (-g[matches] * inverse - 1.0 / max(matches.numel(), 1)) / (len(positives) * scale))
+                       for matches, inverse in zip(positives, inverse_negatives, strict=True)]
+        for matches, correction in corrections:  # a direction's matches are not its negatives
+            g.index_add_(0, matches, correction)
         g = g.view_as(p_row)
         d_logits = 2 * g
         d_logits.addcmul_(p_row, g.sum(2, keepdim=True), value=-1.0)
