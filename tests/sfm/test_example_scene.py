@@ -19,9 +19,8 @@ def test_readme_command_runs_on_the_bundled_example(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 7 target, not yet met reliably by small-v0.4: its matches are not accurate yet",
-                   strict=False)
 def test_shipped_weights_register_the_example_within_half_a_degree(tmp_path):
+    """Issue 7's target; small-v0.5 measured 0.404 deg (README command) and 0.276 deg (benchmark run)."""
     assert main(["reconstruct", str(EXAMPLE / "images"), "-o", str(tmp_path / "out"),
                  "--ground-truth", str(EXAMPLE / "ground_truth")]) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
