@@ -48,7 +48,7 @@ class PMatchMethod:
         if working_size:
             self.name += f"@{working_size}"
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
-            self.name += f"-cycle:{max_cycle_error}"
+            self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error = max_cycle_error
 
