@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from pmatch_sfm.cli import parse_max_cycle_error
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 
 from .benchmark import pose_rows, rendered_pose_pairs, suite_real
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", help="shipped name or checkpoint (default: the default weights)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 320, 384, 480, 640])
-    parser.add_argument("--max-cycle-errors", nargs="+", default=[str(DEFAULT_MAX_CYCLE_ERROR)],
+    parser.add_argument("--max-cycle-errors", nargs="+", type=parse_max_cycle_error, default=[DEFAULT_MAX_CYCLE_ERROR],
                         help="forward-backward thresholds of the sampling (working pixels), 'off' for none")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--output", type=Path, help="write the table (markdown) and rows (.json next to it)")
@@ -73,13 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     bad = [s for s in args.sizes if s <= 0 or s % 8]
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
-    try:
-        cycles = [None if c == "off" else float(c) for c in args.max_cycle_errors]
-    except ValueError:
-        parser.error(f"--max-cycle-errors takes positive numbers or 'off', got {args.max_cycle_errors}")
-    if any(c is not None and not c > 0 for c in cycles):
-        parser.error(f"--max-cycle-errors must be positive or 'off', got {args.max_cycle_errors}")
-    rows = sweep(args.weights, args.sizes, cycles, args.pose_pairs)
+    rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from . import __version__
 from .model.checkpoint import CheckpointMismatchError
-from .model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,20 +18,20 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
 
 
-def _cycle_error(text: str) -> float | None:
+def parse_max_cycle_error(text: str) -> float | None:
+    """argparse type of ``--max-cycle-error``: a positive number of pixels, or ``off`` (``None``)."""
     if text == "off":
         return None
     try:
         value = float(text)
+        check_max_cycle_error(value)
     except ValueError:
-        value = -1.0
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of pixels or 'off', got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive number of pixels or 'off', got {text!r}") from None
     return value
 
 
 def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--max-cycle-error", type=_cycle_error, default=DEFAULT_MAX_CYCLE_ERROR,
+    p.add_argument("--max-cycle-error", type=parse_max_cycle_error, default=DEFAULT_MAX_CYCLE_ERROR,
                    help="forward-backward check: drop matches whose round trip through both warps misses by more "
                    f"than this many working-resolution pixels, or 'off' (default {DEFAULT_MAX_CYCLE_ERROR})")
 

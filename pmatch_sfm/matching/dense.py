@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..model.pmatch import PMatch
-from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from ..sfm.tracks import Pair, PairMatches
 from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
 
@@ -62,8 +62,7 @@ class DenseMatchingConfig:
             raise ValueError(f"num_matches must be at least 1, got {self.num_matches}")
         if not 0 <= self.threshold < 1:
             raise ValueError(f"threshold must be in [0, 1), got {self.threshold}")
-        if self.max_cycle_error is not None and not self.max_cycle_error > 0:
-            raise ValueError(f"max_cycle_error must be positive or None, got {self.max_cycle_error}")
+        check_max_cycle_error(self.max_cycle_error)
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.max_load_side < 64:

@@ -26,6 +26,12 @@ from .result import MatchResult, SparseMatches
 DEFAULT_MAX_CYCLE_ERROR = 2.0
 
 
+def check_max_cycle_error(value: float | None) -> None:
+    """Raise ``ValueError`` unless ``value`` is a positive number of pixels or ``None`` (check off)."""
+    if value is not None and not value > 0:
+        raise ValueError(f"max_cycle_error must be positive or None, got {value}")
+
+
 def cycle_errors(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor]:
     """Forward-backward error of every dense match of a symmetric result.
 
@@ -53,19 +59,17 @@ def cycle_errors(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor]:
 def _candidates(result: MatchResult, max_cycle_error: float | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All dense correspondences of a one-pair result: pixels ``(M,2)``, ``(M,2)``, scores ``(M,)``;
     scores of matches that fail the forward-backward check are 0."""
-    certainties = [result.certainty0to1]
-    if result.symmetric:
-        certainties.append(result.certainty1to0)
-        if max_cycle_error is not None:
-            certainties = [c * (e <= max_cycle_error) for c, e in zip(certainties, cycle_errors(result), strict=True)]
-    src, dst = result.pixels("0to1")
-    kpts0, kpts1, scores = [src.reshape(-1, 2)], [dst.reshape(-1, 2)], [certainties[0].reshape(-1)]
-    if result.symmetric:
-        src, dst = result.pixels("1to0")
-        kpts0.append(dst.reshape(-1, 2))
-        kpts1.append(src.reshape(-1, 2))
-        scores.append(certainties[1].reshape(-1))
-    return torch.cat(kpts0), torch.cat(kpts1), torch.cat(scores)
+    directions = ["0to1", "1to0"] if result.symmetric else ["0to1"]
+    certainties = [result.certainty0to1, result.certainty1to0][:len(directions)]
+    if result.symmetric and max_cycle_error is not None:
+        certainties = [c * (e <= max_cycle_error) for c, e in zip(certainties, cycle_errors(result), strict=True)]
+    kpts0, kpts1 = [], []
+    for direction in directions:
+        src, dst = result.pixels(direction)
+        first, second = (src, dst) if direction == "0to1" else (dst, src)
+        kpts0.append(first.reshape(-1, 2))
+        kpts1.append(second.reshape(-1, 2))
+    return torch.cat(kpts0), torch.cat(kpts1), torch.cat([c.reshape(-1) for c in certainties])
 
 
 def _cell_density(kpts0: torch.Tensor, kpts1: torch.Tensor, size0: tuple[int, int],
@@ -104,8 +108,7 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
                          "use result[i] to pick one")
     if num <= 0:
         raise ValueError(f"num must be positive, got {num}")
-    if max_cycle_error is not None and not max_cycle_error > 0:
-        raise ValueError(f"max_cycle_error must be positive or None, got {max_cycle_error}")
+    check_max_cycle_error(max_cycle_error)
     kpts0, kpts1, scores = (t.float().cpu() for t in _candidates(result, max_cycle_error))
     keep = (scores >= threshold) & (scores > 0)  # certainty 0: the warp leaves the other image
     kpts0, kpts1, scores = kpts0[keep], kpts1[keep], scores[keep]
