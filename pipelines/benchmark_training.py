@@ -10,6 +10,7 @@ just 4% of a finetuning step and 16% of a pMIM step
 (``benchmark_results/training_throughput_fused_loss_2026-12-14.json``).
 
     python -m pipelines.benchmark_training --steps 5
+    python -m pipelines.benchmark_training --steps 0 --data-pairs 40   # data generation only
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def time_depth_pairs(photos: list[np.ndarray], size: tuple[int, int], count: int
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=5, help="optimisation steps timed per stage (0: data only)")
     parser.add_argument("--data-pairs", type=int, default=10)
     parser.add_argument("--bfloat16", action="store_true", help="also time CPU bfloat16 autocast")
     parser.add_argument("--output", type=Path)
@@ -98,6 +99,8 @@ def main(argv: list[str] | None = None) -> dict:
     results = {"threads": threads}
     for name, config, task in (("pretrain", pretrain, PretrainTask(pretrain)),
                                ("finetune", finetune, FinetuneTask(finetune))):
+        if args.steps == 0:
+            continue
         seconds = time_steps(task, config, args.steps)
         results[name] = {"image_size": list(config.homography.image_size), "batch_size": config.batch_size,
                          "seconds_per_step": seconds, "pairs_per_second": config.batch_size / seconds}

@@ -12,6 +12,7 @@ pixel coordinates with the top-left pixel centre at (0.5, 0.5).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -32,9 +33,16 @@ class Rectangle:
     half_v: float
     texture: np.ndarray  # (h, w, 3) uint8 RGB, u along columns, v along rows
 
-    @property
+    @cached_property
     def normal(self) -> np.ndarray:
         return np.cross(self.axis_u, self.axis_v)
+
+    @cached_property
+    def corners(self) -> np.ndarray:
+        """The four corners ``(4, 3)`` in world coordinates."""
+        signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+        return (self.centre + signs[:, :1] * self.half_u * self.axis_u
+                + signs[:, 1:] * self.half_v * self.axis_v)
 
 
 @dataclass(frozen=True)
@@ -64,46 +72,75 @@ class View:
 
 
 def _pixel_rays(camera: Camera) -> np.ndarray:
-    """World directions ``(H*W, 3)`` of the pixel-centre rays, scaled to unit camera depth."""
+    """World directions ``(H, W, 3)`` of the pixel-centre rays, scaled to unit camera depth."""
     h, w = camera.size
     xs, ys = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    pixels = np.stack([xs.ravel(), ys.ravel(), np.ones(h * w)], axis=1)
-    return (pixels @ np.linalg.inv(camera.K).T) @ camera.R  # = R^T K^-1 x, row-wise
+    pixels = np.stack([xs, ys, np.ones((h, w))], axis=-1)
+    return (pixels @ np.linalg.inv(camera.K).T) @ camera.R  # = R^T K^-1 x, pixel-wise
+
+
+def _screen_window(rect: Rectangle, camera: Camera) -> tuple[slice, slice] | None:
+    """Rows and columns of the pixels whose centre rays can hit ``rect``.
+
+    That is the bounding box of its projected corners (one pixel wider on each side, against
+    rounding) if it lies wholly in front of the camera, the whole image if it reaches behind the
+    camera, and ``None`` if it projects outside the image.
+    """
+    h, w = camera.size
+    cam = rect.corners @ camera.R.T + camera.t
+    if (cam[:, 2] <= 1e-3).any():
+        return slice(0, h), slice(0, w)
+    pixels = (cam @ camera.K.T)[:, :2] / cam[:, 2:]
+    low, high = pixels.min(0), pixels.max(0)
+    # Pixel i's centre is i + 0.5: keep the columns (rows) whose centre lies in [low, high].
+    c0, r0 = (max(int(np.floor(v - 0.5)) - 1, 0) for v in low)
+    c1, r1 = min(int(np.ceil(high[0] - 0.5)) + 2, w), min(int(np.ceil(high[1] - 0.5)) + 2, h)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return slice(r0, r1), slice(c0, c1)
 
 
 def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -> View:
     """Ray-cast the rectangles into ``camera`` with a depth test (``textured=False``: geometry only,
-    the image stays black)."""
+    the image stays black).
+
+    Each rectangle is tested only against the pixels of its :func:`_screen_window`.
+    """
     h, w = camera.size
     rays, origin = _pixel_rays(camera), camera.centre
-    depth = np.full(h * w, np.inf)
-    plane = np.full(h * w, -1, np.int64)
-    coords = np.zeros((h * w, 2))
+    depth = np.full((h, w), np.inf)
+    plane = np.full((h, w), -1, np.int64)
+    coords = np.zeros((h, w, 2))
+    windows = {}
     for index, rect in enumerate(rectangles):
+        window = windows[index] = _screen_window(rect, camera)
+        if window is None:
+            continue
         # Ray-plane intersection in the plane's frame: depth lam, then in-plane coordinates (s, t).
-        along = rays @ np.stack([rect.normal, rect.axis_u, rect.axis_v]).T  # (HW, 3)
+        along = rays[window] @ np.stack([rect.normal, rect.axis_u, rect.axis_v]).T  # (h', w', 3)
         offset = origin - rect.centre
         with np.errstate(divide="ignore", invalid="ignore"):
-            lam = -(offset @ rect.normal) / along[:, 0]  # camera depth, as rays have z_cam = 1
-        s = offset @ rect.axis_u + lam * along[:, 1]
-        t = offset @ rect.axis_v + lam * along[:, 2]
-        inside = (lam > 1e-3) & (np.abs(s) <= rect.half_u) & (np.abs(t) <= rect.half_v) & (lam < depth)
-        depth[inside], plane[inside] = lam[inside], index
+            lam = -(offset @ rect.normal) / along[..., 0]  # camera depth, as rays have z_cam = 1
+        s = offset @ rect.axis_u + lam * along[..., 1]
+        t = offset @ rect.axis_v + lam * along[..., 2]
+        window_depth, window_plane, window_coords = depth[window], plane[window], coords[window]  # views
+        inside = (lam > 1e-3) & (np.abs(s) <= rect.half_u) & (np.abs(t) <= rect.half_v) & (lam < window_depth)
+        window_depth[inside], window_plane[inside] = lam[inside], index
         tex_h, tex_w = rect.texture.shape[:2]
-        coords[inside, 0] = (s[inside] + rect.half_u) / (2 * rect.half_u) * tex_w - 0.5
-        coords[inside, 1] = (t[inside] + rect.half_v) / (2 * rect.half_v) * tex_h - 0.5
-    image = np.zeros((h * w, 3), np.uint8)
-    maps = coords.astype(np.float32).reshape(h, w, 2)
+        window_coords[inside, 0] = (s[inside] + rect.half_u) / (2 * rect.half_u) * tex_w - 0.5
+        window_coords[inside, 1] = (t[inside] + rect.half_v) / (2 * rect.half_v) * tex_h - 0.5
+    image = np.zeros((h, w, 3), np.uint8)
+    maps = coords.astype(np.float32)
     for index, rect in enumerate(rectangles if textured else []):
-        mask = plane == index
-        if mask.any():
-            sampled = cv2.remap(rect.texture, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REFLECT)
-            image[mask] = sampled.reshape(-1, 3)[mask]
+        window = windows[index]
+        mask = None if window is None else plane[window] == index
+        if mask is not None and mask.any():
+            map_x, map_y = (np.ascontiguousarray(maps[window][..., i]) for i in range(2))
+            sampled = cv2.remap(rect.texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            image[window][mask] = sampled[mask]
     with np.errstate(invalid="ignore"):
-        points = np.where(np.isfinite(depth)[:, None], origin + depth[:, None] * rays, np.nan)
-    return View(camera, image.reshape(h, w, 3), depth.reshape(h, w), plane.reshape(h, w),
-                points.reshape(h, w, 3))
+        points = np.where(np.isfinite(depth)[..., None], origin + depth[..., None] * rays, np.nan)
+    return View(camera, image, depth, plane, points)
 
 
 def project(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

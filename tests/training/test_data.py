@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -49,6 +50,43 @@ def test_rendered_scene_ground_truth_is_exact():
     # Co-visible pixels land on the same plane at the same depth in view 1.
     col, row = pixels[valid, 0].astype(int).clip(0, 79), pixels[valid, 1].astype(int).clip(0, 63)
     assert (view1.plane[row, col] == view0.plane[valid]).all()
+
+
+def brute_force_depth_and_plane(rectangles, camera):
+    """Every pixel-centre ray against every rectangle, nearest hit: (H, W) depth (inf: none), plane (-1)."""
+    h, w = camera.size
+    xs, ys = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    cam_rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(camera.K).T  # z_cam = 1
+    world_rays = cam_rays @ camera.R
+    hits = []
+    for rect in rectangles:
+        normal = np.cross(rect.axis_u, rect.axis_v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = (rect.centre - camera.centre) @ normal / (world_rays @ normal)
+        local = camera.centre + z[..., None] * world_rays - rect.centre
+        on = (z > 1e-3) & (np.abs(local @ rect.axis_u) <= rect.half_u) & (np.abs(local @ rect.axis_v) <= rect.half_v)
+        hits.append(np.where(on, z, np.inf))
+    hits = np.stack(hits)
+    nearest = hits.argmin(0)
+    depth = hits.min(0)
+    return depth, np.where(np.isfinite(depth), nearest, -1)
+
+
+@pytest.mark.parametrize("kind", ["room", "boxes", "planes"])
+def test_render_matches_a_brute_force_ray_cast(kind):
+    # Rooms put walls behind and beside the camera; boxes leave many faces outside the view.
+    photos = [textured_image(64, 64, seed=s) for s in range(3)]
+    rng = np.random.default_rng(7)
+    scene = sample_scene(photos, rng, kind)
+    for camera in sample_cameras(rng, scene, (48, 60), count=3, max_angle_deg=60):
+        view = render(scene.rectangles, camera)
+        depth, plane = brute_force_depth_and_plane(scene.rectangles, camera)
+        hit = np.isfinite(depth)
+        assert (np.isfinite(view.depth) == hit).mean() > 0.999
+        both = hit & np.isfinite(view.depth)
+        assert (view.plane[both] == plane[both]).mean() > 0.999
+        np.testing.assert_allclose(view.depth[both & (view.plane == plane)], depth[both & (view.plane == plane)],
+                                   rtol=1e-9)
 
 
 def test_truth_at_a_coarser_resolution_drops_mixed_cells():
