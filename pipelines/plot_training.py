@@ -1,5 +1,7 @@
 """Learning curves of a training run: validation metrics and training losses versus step (PNG).
 
+Validation of the run's weight average (if it keeps one) is drawn dashed next to the trained weights'.
+
     python -m pipelines.plot_training runs/small_v1/log.jsonl -o curves.png
 
 Needs matplotlib (``pip install -e ".[train]"``).
@@ -31,9 +33,15 @@ def plot(log: Path, output: Path, title: str | None = None) -> Path:
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     if validation:
         steps = [r["step"] for r in validation]
+        averaged = [r for r in validation if "validation_average" in r]
         for key in sorted(validation[0]["validation"]):
             if key.startswith("pck@"):
-                left.plot(steps, [r["validation"][key] for r in validation], marker="o", label=key.upper() + " px")
+                line, = left.plot(steps, [r["validation"][key] for r in validation], marker="o",
+                                  label=key.upper() + " px")
+                if averaged:
+                    left.plot([r["step"] for r in averaged], [r["validation_average"][key] for r in averaged],
+                              marker="x", linestyle="--", color=line.get_color(),
+                              label=key.upper() + " px, weight average")
     left.set(xlabel="step", ylabel="% of co-visible pixels", title="validation dense PCK", ylim=(0, 100))
     left.legend()
     left.grid(alpha=0.3)

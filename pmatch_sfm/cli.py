@@ -268,6 +268,8 @@ def _add_schedule_arguments(p: argparse.ArgumentParser, stage: str) -> None:
     p.add_argument("--validate-every", type=int)
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--workers", type=int, help="data-loading processes")
+    p.add_argument("--weight-average-decay", type=float,
+                   help="also validate an exponential moving average of the weights with this decay (0: none)")
     p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
 
@@ -281,7 +283,8 @@ def _stage_config(cls: type, stage: str, args: argparse.Namespace):
     config = load_stage_config(cls, stage, args.config)
     changes = {name: getattr(args, name) for name in
                ("preset", "steps", "batch_size", "lr", "scene_fraction", "real_data", "real_fraction",
-                "validate_every", "checkpoint_every", "workers") if getattr(args, name) is not None}
+                "validate_every", "checkpoint_every", "workers", "weight_average_decay")
+               if getattr(args, name) is not None}
     if args.image_size:
         changes["homography"] = dataclasses.replace(config.homography, image_size=tuple(args.image_size))
     return dataclasses.replace(config, **changes)

@@ -2,8 +2,9 @@
 
 A run lives in one folder::
 
-    last.pth     task state (model), optimizer and step: resumed automatically
-    best.pth     the best model so far by the task's validation score
+    last.pth     task state (model), optimizer, step and weight average: resumed automatically
+    best.pth     the best model so far by the task's validation score (the trained weights or
+                 their average, whichever scores higher)
     log.jsonl    one JSON object per logged step (losses, learning rate, speed) or validation
 
 The batch of step ``k`` holds dataset items ``k * B ... (k + 1) * B - 1``; datasets draw item
@@ -38,6 +39,7 @@ from tqdm import tqdm
 
 from ..configuration import from_dict, load_json_config, to_dict
 from ..model.checkpoint import read_checkpoint
+from .averaging import WeightAverage
 
 logger = logging.getLogger(__name__)
 
@@ -58,6 +60,8 @@ class Schedule:
         checkpoint_every, log_every, validate_every: in steps.
         val_pairs: number of fixed validation pairs.
         workers: data-loading processes (0: in the training process).
+        weight_average_decay: decay of an exponential moving average of the weights
+            (:class:`averaging.WeightAverage`), validated next to them (0: none).
     """
 
     steps: int = 100_000
@@ -75,12 +79,14 @@ class Schedule:
     validate_every: int = 1000
     val_pairs: int = 24
     workers: int = 0
+    weight_average_decay: float = 0.0
 
 
-# Settings that may change when a run is resumed. All but `steps` leave what is learned unchanged;
-# a new `steps` extends (or shortens) the run and with it the learning-rate decay and the pMIM
-# masking schedule, which are fractions of it.
-RESUMABLE_CHANGES = frozenset({"steps", "workers", "checkpoint_every", "log_every", "validate_every"})
+# Settings that may change when a run is resumed. All but `steps` leave what is learned unchanged
+# (the weight average never feeds back); a new `steps` extends (or shortens) the run and with it the
+# learning-rate decay and the pMIM masking schedule, which are fractions of it.
+RESUMABLE_CHANGES = frozenset({"steps", "workers", "checkpoint_every", "log_every", "validate_every",
+                               "weight_average_decay"})
 
 
 class Task(Protocol):
@@ -235,6 +241,9 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     if saved is not None:
         optimizer.load_state_dict(saved["optimizer"])
         start, best_score = saved["step"], saved["best_score"]
+    average = None
+    if lead and schedule.weight_average_decay > 0:  # resumed, or started from the current weights
+        average = WeightAverage(core, schedule.weight_average_decay, (saved or {}).get("weight_average"))
     loader = DataLoader(task.dataset, batch_size=schedule.batch_size,
                         sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
                         num_workers=schedule.workers, persistent_workers=schedule.workers > 0,
@@ -248,7 +257,8 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
         """Write ``last.pth`` atomically (a kill mid-write leaves the previous one intact)."""
         partial = last.with_suffix(".pth.partial")
         torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
-                    "best_score": best_score, "world_size": world, "train_config": to_dict(config)}, partial)
+                    "best_score": best_score, "world_size": world, "train_config": to_dict(config),
+                    "weight_average": average.state_dict() if average else None}, partial)
         os.replace(partial, last)
 
     if lead:
@@ -269,6 +279,8 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
             optimizer.step()
+            if average:
+                average.update(core)
             done = step + 1
             progress.update(1)
             progress.set_postfix(loss=f"{logs['total']:.3f}", refresh=False)
@@ -279,13 +291,20 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
                         "seconds_per_step": seconds, **logs})
                 logger.info("step %d loss %.4f (%.2f s/step)", done, logs["total"], seconds)
             if lead and (done % schedule.validate_every == 0 or done == schedule.steps):
-                metrics = task.validate(core)
-                record({"step": done, "validation": metrics})
-                logger.info("step %d validation %s", done, metrics)
+                candidates = {"trained": (core, task.validate(core))}
+                if average:
+                    candidates["average"] = (average.model, task.validate(average.model))
+                record({"step": done, "validation": candidates["trained"][1],
+                        **({"validation_average": candidates["average"][1]} if average else {})})
+                for name, (_, metrics) in candidates.items():
+                    logger.info("step %d validation (%s weights) %s", done, name, metrics)
+                name, (model_to_keep, metrics) = max(candidates.items(), key=lambda item: task.score(item[1][1]))
                 if task.score(metrics) > best_score:
                     best_score = task.score(metrics)
-                    task.save_best(core, best, {"step": done, "validation": metrics,
-                                                "train_config": to_dict(config)})
+                    task.save_best(model_to_keep, best, {
+                        "step": done, "validation": metrics, "weights": name,
+                        "weight_average_decay": schedule.weight_average_decay if name == "average" else None,
+                        "train_config": to_dict(config)})
                     save(done)  # keep last.pth's best score in step with best.pth
             out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
             if world > 1:  # every rank stops at the same step

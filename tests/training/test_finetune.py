@@ -42,6 +42,22 @@ def test_finetune_trains_validates_checkpoints_and_resumes(tmp_path, synthetic_p
         ft.finetune(tmp_path, tiny_config(steps=5, lr=1.0), device="cpu")
 
 
+def test_weight_average_is_validated_saved_and_resumed(tmp_path, synthetic_photos):
+    ft.finetune(tmp_path, tiny_config(weight_average_decay=0.5), device="cpu")
+    validations = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()
+                   if "validation" in line]
+    assert [r["step"] for r in validations] == [2, 3]
+    assert all("pck@3" in r["validation_average"] for r in validations)
+    assert PMatch.from_pretrained(tmp_path / "best.pth").metadata["weights"] in ("trained", "average")
+    first = torch.load(tmp_path / "last.pth", weights_only=True)
+    ft.finetune(tmp_path, tiny_config(steps=4, weight_average_decay=0.5), device="cpu")
+    second = torch.load(tmp_path / "last.pth", weights_only=True)
+    trained = second["model"]["state_dict"]
+    for name, value in second["weight_average"].items():  # resumed: a_4 = (a_3 + w_4) / 2
+        if value.is_floating_point():
+            torch.testing.assert_close(value, 0.5 * (first["weight_average"][name] + trained[name]))
+
+
 def test_batches_are_a_function_of_the_step(synthetic_photos):
     data = ft.SyntheticPairs.for_training(tiny_config(scene_fraction=0.5))
     first, again = data[7], data[7]
