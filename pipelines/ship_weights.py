@@ -45,6 +45,8 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
         "source": f"{run_dir.name}/{checkpoint}",
         "step": model.metadata.get("step"),
         "validation": model.metadata.get("validation"),
+        "weights": model.metadata.get("weights", "trained"),  # or "average": the run's weight average
+        "weight_average_decay": model.metadata.get("weight_average_decay"),
         "train_config": model.metadata.get("train_config"),
         "working_size": model.config.working_size,
         "logged_steps": train[-1]["step"] if train else 0,
@@ -53,7 +55,9 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
         "hardware": f"{platform.machine()} CPU, {torch.get_num_threads()} threads",
         "training_photos": sorted(p.name for p in photo_files("train")),
         "validation_photos": sorted(p.name for p in photo_files("val")),
-        "validation_history": [{"step": r["step"], **r["validation"]} for r in validation],
+        "validation_history": [{"step": r["step"], **r["validation"],
+                                **({"average": r["validation_average"]} if "validation_average" in r else {})}
+                               for r in validation],
     }
     path = model.eval().save_checkpoint(shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
     plot(run_dir / "log.jsonl", path.with_name(path.stem + "_curves.png"), title=f"pmatch {name}: {run_dir.name}")
