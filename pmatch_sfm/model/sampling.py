@@ -95,8 +95,9 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
             threshold.
         threshold: candidates with certainty below this are never sampled.
         max_cycle_error: candidates whose forward-backward error (:func:`cycle_errors`) exceeds
-            this many pixels of the working resolution are never sampled; ``None`` turns the
-            check off. A one-direction result has no check.
+            this many pixels of the result's grid (the working resolution, or the larger one of
+            an ``upsample_size`` pass, which makes the same value stricter) are never sampled;
+            ``None`` turns the check off. A one-direction result has no check.
         balanced: weight candidates by the inverse density of their 4-D cell (``bins`` cells per
             image side); otherwise sample uniformly among confident candidates.
         seed: seed of the sampling generator; the same seed gives the same matches.
