@@ -12,7 +12,7 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-MIN_PRECISION_3PX = 36.0  # shipped small-v0.5 (step 4,000, working size 320) measures 38.7 % (benchmark, real suite)
+MIN_PRECISION_3PX = 47.0  # shipped small-v0.6 (step 6,250, working size 320) measures 49.4 % (benchmark, real suite)
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
