@@ -258,7 +258,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
         partial = last.with_suffix(".pth.partial")
         torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
                     "best_score": best_score, "world_size": world, "train_config": to_dict(config),
-                    "weight_average": average.state_dict() if average else None}, partial)
+                    "weight_average": average.state_dict() if average is not None else None}, partial)
         os.replace(partial, last)
 
     if lead:
@@ -279,7 +279,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
             optimizer.step()
-            if average:
+            if average is not None:
                 average.update(core)
             done = step + 1
             progress.update(1)
@@ -292,10 +292,10 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
                 logger.info("step %d loss %.4f (%.2f s/step)", done, logs["total"], seconds)
             if lead and (done % schedule.validate_every == 0 or done == schedule.steps):
                 candidates = {"trained": (core, task.validate(core))}
-                if average:
+                if average is not None:
                     candidates["average"] = (average.model, task.validate(average.model))
                 record({"step": done, "validation": candidates["trained"][1],
-                        **({"validation_average": candidates["average"][1]} if average else {})})
+                        **({"validation_average": candidates["average"][1]} if average is not None else {})})
                 for name, (_, metrics) in candidates.items():
                     logger.info("step %d validation (%s weights) %s", done, name, metrics)
                 name, (model_to_keep, metrics) = max(candidates.items(), key=lambda item: task.score(item[1][1]))
