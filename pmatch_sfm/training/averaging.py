@@ -1,9 +1,8 @@
 """An exponential moving average of a model's weights, validated next to the trained weights.
 
-At a constant learning rate and a small batch the weights wander around what they have learned;
-their average over the last few hundred steps matches better than any one step (on the
-finetuning run at step 4,650, the plain mean of the step-4,500 and step-4,650 weights scored
-PCK@3 34.5 where each scored 31.6 and 32.9). The average never feeds back into the
+At a constant learning rate and a small batch the weights wander around what they have learned,
+and their average over the last few hundred steps can match better than any one step (the model
+card compares the two along the shipped run). The average never feeds back into the
 optimisation, so switching it on or off leaves a run's trajectory unchanged.
 """
 

@@ -111,9 +111,8 @@ def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -
     depth = np.full((h, w), np.inf)
     plane = np.full((h, w), -1, np.int64)
     coords = np.zeros((h, w, 2))
-    windows = {}
-    for index, rect in enumerate(rectangles):
-        window = windows[index] = _screen_window(rect, camera)
+    windows = [_screen_window(rect, camera) for rect in rectangles]
+    for index, (rect, window) in enumerate(zip(rectangles, windows, strict=True)):
         if window is None:
             continue
         # Ray-plane intersection in the plane's frame: depth lam, then in-plane coordinates (s, t).
@@ -131,8 +130,7 @@ def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -
         window_coords[inside, 1] = (t[inside] + rect.half_v) / (2 * rect.half_v) * tex_h - 0.5
     image = np.zeros((h, w, 3), np.uint8)
     maps = coords.astype(np.float32)
-    for index, rect in enumerate(rectangles if textured else []):
-        window = windows[index]
+    for index, (rect, window) in enumerate(zip(rectangles, windows, strict=True) if textured else []):
         mask = None if window is None else plane[window] == index
         if mask is not None and mask.any():
             map_x, map_y = (np.ascontiguousarray(maps[window][..., i]) for i in range(2))
