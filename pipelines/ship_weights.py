@@ -6,11 +6,12 @@ on the run (steps, wall time from the log, hardware, data sources, validation) a
 from these numbers.
 
 The weights' default matching resolution (``working_size``, the long side) is the long side they
-were trained at unless ``--working-size`` says otherwise: a model trained at 256x320 and run at
-640 sees objects at twice the scale it learned and a coarse grid four times larger, and its
-matches fall apart (``python -m pipelines.benchmark_working_size`` measures it).
+were trained at unless ``--working-size`` says otherwise. Which is best changes as training goes
+on: early weights lost most of their accuracy above the training resolution, later ones gain from
+a somewhat larger one (the model card has both sweeps). Choose it with
+``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
-    python -m pipelines.ship_weights runs/small_v1 --name small-v0.3
+    python -m pipelines.ship_weights runs/small_v1 --name small-v0.7 --working-size 384
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
-SHIPPED = {"small-v0.6": "pmatch_small_v0_6.pth"}
-DEFAULT = "small-v0.6"
+SHIPPED = {"small-v0.7": "pmatch_small_v0_7.pth"}
+DEFAULT = "small-v0.7"
 
 
 def resolve_weights(name_or_path: str | Path | None = None) -> Path:
