@@ -8,7 +8,7 @@ from these numbers.
 The weights' default matching resolution (``working_size``, the long side) is the long side they
 were trained at unless ``--working-size`` says otherwise. Which is best changes as training goes
 on: early weights lost most of their accuracy above the training resolution, later ones gain from
-a somewhat larger one (the model card has both sweeps). Choose it with
+a somewhat larger one (`benchmark_results/working_size_*`, summed up in the model card). Choose it with
 ``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.7 --working-size 384
