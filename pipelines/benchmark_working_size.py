@@ -1,13 +1,15 @@
 """Accuracy of PMatch weights versus the inference settings, in one run: the matching
-resolution (long side) and the sampling's forward-backward check.
+resolution (long side), an optional stride-1 refinement pass at a larger size, and the
+sampling's forward-backward check.
 
-For each ``--sizes`` x ``--max-cycle-errors`` setting the weights match the real pairs
+For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` setting the weights match the real pairs
 (Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs: precision
 within 1/3 px, homography corner error, relative-pose AUC and seconds per pair. This is how the
 shipped weights' default ``working_size`` and the sampling's default ``max_cycle_error`` are chosen.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
     python -m pipelines.benchmark_working_size --sizes 320 --max-cycle-errors off 4 2 1
+    python -m pipelines.benchmark_working_size --sizes 384 --upsample-sizes none 512 640
 """
 
 from __future__ import annotations
@@ -26,14 +28,19 @@ from .benchmark import pose_rows, rendered_pose_pairs, suite_real
 from .methods import PMatchMethod
 
 
-def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int) -> list[dict]:
-    """One row per (size, forward-backward threshold): motorcycle and graf numbers, rendered-scene pose AUC."""
+def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int,
+          upsample_sizes: list[int] = (0,)) -> list[dict]:
+    """One row per (size, upsample size, forward-backward threshold): motorcycle and graf
+    numbers, rendered-scene pose AUC. Upsample size 0 is no pass; sizes not above the working
+    size are skipped."""
     pairs = rendered_pose_pairs(pose_pairs)
     rows = []
-    for size, cycle in itertools.product(sizes, cycle_errors):
-        method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle)
+    for size, upsample, cycle in itertools.product(sizes, upsample_sizes, cycle_errors):
+        if upsample and upsample <= size:
+            continue
+        method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle, upsample_size=upsample)
         torch.manual_seed(0)
-        row = {"working_size": size, "max_cycle_error": cycle}
+        row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -50,14 +57,20 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
 
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
-             "| long side | max cycle error | motorcycle % <1 px | % <3 px | graf % <3 px | graf corner err px | "
-             "pose AUC@5 | @10 | @20 | s/pair (pose) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| long side | upsample pass | max cycle error | motorcycle % <1 px | % <3 px | graf % <3 px | "
+             "graf corner err px | pose AUC@5 | @10 | @20 | s/pair (pose) |", "|---" * 11 + "|"]
     for r in rows:
         cycle = "off" if r["max_cycle_error"] is None else r["max_cycle_error"]
-        lines.append(f"| {r['working_size']} | {cycle} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
+        upsample = r.get("upsample_size") or "-"
+        lines.append(f"| {r['working_size']} | {upsample} | {cycle} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
                      f"{r.get('graf_@3px')} | {r.get('graf_corner_error_px')} | {r['auc@5']} | "
                      f"{r['auc@10']} | {r['auc@20']} | {r['pose_seconds_per_pair']} |")
     return "\n".join(lines) + "\n"
+
+
+def _upsample_size(text: str) -> int:
+    """``'none'`` -> 0 (no upsample pass), otherwise an integer long side."""
+    return 0 if text.lower() == "none" else int(text)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -68,13 +81,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 320, 384, 480, 640])
     parser.add_argument("--max-cycle-errors", nargs="+", type=parse_max_cycle_error, default=[DEFAULT_MAX_CYCLE_ERROR],
                         help="forward-backward thresholds of the sampling (working pixels), 'off' for none")
+    parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
+                        help="long sides of a stride-1 refinement pass after matching, 'none' for none")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--output", type=Path, help="write the table (markdown) and rows (.json next to it)")
     args = parser.parse_args(argv)
-    bad = [s for s in args.sizes if s <= 0 or s % 8]
+    bad = [s for s in args.sizes if s <= 0 or s % 8] + [s for s in args.upsample_sizes if s < 0 or s % 8]
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
-    rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs)
+    rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs, args.upsample_sizes)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

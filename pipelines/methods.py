@@ -38,23 +38,29 @@ class PMatchMethod:
     """PMatch: dense matching, then ``num`` spatially balanced samples above ``threshold``.
 
     ``working_size``: long side of the matching resolution (default: the weights' own);
+    ``upsample_size``: long side of an extra stride-1 refinement pass (``None``: the weights'
+    default, ``0``: none);
     ``max_cycle_error``: forward-backward check of the sampling (``None``: off).
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
-                 working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR):
+                 working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
+                 upsample_size: int | None = None):
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
         if working_size:
             self.name += f"@{working_size}"
+        if upsample_size is not None:
+            self.name += f"-up:{upsample_size or 'off'}"
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
             self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
-        self.max_cycle_error = max_cycle_error
+        self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
-            return self.model.match(image0, image1, symmetric=True, working_size=self.working_size)
+            return self.model.match(image0, image1, symmetric=True, working_size=self.working_size,
+                                    upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold,

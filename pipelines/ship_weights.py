@@ -8,8 +8,9 @@ from these numbers.
 The weights' default matching resolution (``working_size``, the long side) is the long side they
 were trained at unless ``--working-size`` says otherwise. Which is best changes as training goes
 on: early weights lost most of their accuracy above the training resolution, later ones gain from
-a somewhat larger one (`benchmark_results/working_size_*`, summed up in the model card). Choose it with
-``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
+a somewhat larger one (`benchmark_results/working_size_*`, summed up in the model card).
+``--upsample-size`` makes ``match`` re-run the finest refiner at a larger long side by default.
+Choose both with ``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.7 --working-size 384
 """
@@ -30,16 +31,19 @@ from pmatch_sfm import weights as shipped
 from pmatch_sfm.training.photos import photo_files
 
 
-def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None) -> Path:
+def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None,
+         upsample_size: int | None = None) -> Path:
     """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
 
-    ``working_size``: default long side of their matching resolution (default: the training one).
+    ``working_size``: default long side of their matching resolution (default: the training one);
+    ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none).
     """
     if name not in shipped.SHIPPED:
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
     model = PMatch.from_checkpoint(run_dir / checkpoint)
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
-    model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size))
+    model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size),
+                                       upsample_size=upsample_size)
     train, validation = read_log(run_dir / "log.jsonl")
     metadata = {
         "name": name,
@@ -50,6 +54,7 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
         "weight_average_decay": model.metadata.get("weight_average_decay"),
         "train_config": model.metadata.get("train_config"),
         "working_size": model.config.working_size,
+        "upsample_size": model.config.upsample_size,
         "logged_steps": train[-1]["step"] if train else 0,
         "train_wall_hours": sum(r["seconds_per_step"] * (r["step"] - prev["step"])
                                 for prev, r in zip([{"step": 0}] + train, train, strict=False)) / 3600,
@@ -72,8 +77,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--name", required=True)
     parser.add_argument("--checkpoint", default="best.pth")
     parser.add_argument("--working-size", type=int, help="default matching long side (default: the training one)")
+    parser.add_argument("--upsample-size", type=int, help="default long side of the refinement pass (default: none)")
     args = parser.parse_args(argv)
-    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size))
+    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size))
 
 
 if __name__ == "__main__":

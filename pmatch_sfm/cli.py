@@ -36,6 +36,12 @@ def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
                    f"than this many working-resolution pixels, or 'off' (default {DEFAULT_MAX_CYCLE_ERROR})")
 
 
+def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--upsample-size", type=int,
+                        help="long side of an extra stride-1 refinement pass after matching, 0 for none "
+                        "(default: the model's, when larger than the working size)")
+
+
 def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("match", help="dense matching of one image pair, with pictures",
                               description="Match IMAGE0 with IMAGE1: writes matches.h5, "
@@ -47,7 +53,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty (default 0.05)")
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
-    p.add_argument("--upsample-size", type=int, help="long side of an extra stride-1 refinement pass")
+    _add_upsample_argument(p)
     _add_model_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--homography", type=Path,
@@ -93,6 +99,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty of a match (default 0.05)")
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
+    _add_upsample_argument(p)
     p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (default 1)")
     p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
     p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
@@ -121,7 +128,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
         matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
                                      max_cycle_error=args.max_cycle_error, working_size=args.working_size,
-                                     batch_size=args.batch_size),
+                                     upsample_size=args.upsample_size, batch_size=args.batch_size),
         merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints),
         ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
     try:

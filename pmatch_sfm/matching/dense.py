@@ -43,7 +43,8 @@ class DenseMatchingConfig:
         max_cycle_error: forward-backward check of the sampled matches, in pixels of the working
             resolution (``None``: off); see :func:`pmatch_sfm.model.sampling.sample_matches`.
         working_size: long side of the working resolution (``None``: the model's).
-        upsample_size: long side of an extra stride-1 refinement pass (``None``: none).
+        upsample_size: long side of an extra stride-1 refinement pass (``None``: the model's
+            default, see :meth:`PMatch.match`; ``0``: none).
         max_load_side: images with a longer side are downscaled right after decoding, so memory
             stays bounded for huge photos; keypoints are scaled back to the original pixels.
         batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).

@@ -107,6 +107,8 @@ class PMatchConfig:
         encoder, transformer, global_matcher: see their classes.
         refiners: one entry per refined stride, coarse to fine; must be (8, 4, 2, 1).
         working_size: default long side (pixels) images are resized to in ``match``.
+        upsample_size: default long side of ``match``'s extra stride-1 refinement pass; the pass
+            runs by default only where this is larger than the working size (``None``: never).
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -114,6 +116,7 @@ class PMatchConfig:
     global_matcher: GlobalMatcherConfig = field(default_factory=GlobalMatcherConfig)
     refiners: tuple[RefinerConfig, ...] = field(default_factory=_official_refiners)
     working_size: int = 720
+    upsample_size: int | None = None
 
     def __post_init__(self) -> None:
         scales = tuple(r.scale for r in self.refiners)
@@ -133,6 +136,8 @@ class PMatchConfig:
                 raise ValueError(f"unknown transformer layer type {name!r}; use one of {LAYER_TYPES}")
         if self.working_size % 8:
             raise ValueError(f"working_size must be a multiple of 8, got {self.working_size}")
+        if self.upsample_size is not None and (self.upsample_size <= 0 or self.upsample_size % 8):
+            raise ValueError(f"upsample_size must be None or a positive multiple of 8, got {self.upsample_size}")
 
     @property
     def model_dim(self) -> int:

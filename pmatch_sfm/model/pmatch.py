@@ -317,8 +317,9 @@ class PMatch(nn.Module):
             symmetric: also compute image 1 -> image 0.
             working_size: long side (pixels) the images are resized to, keeping the aspect ratio
                 and rounding sides to multiples of 8; default ``config.working_size``.
-            upsample_size: if given, a second pass re-runs the stride-1 refiner with the images
-                resized to this long side.
+            upsample_size: long side of a second pass that re-runs the stride-1 refiner on the
+                images resized to it; ``0``: no pass. Default ``config.upsample_size``, applied only
+                where it is larger than the working size.
         Returns:
             A :class:`MatchResult`; its pixel conversions refer to the ORIGINAL images.
         """
@@ -328,6 +329,7 @@ class PMatch(nn.Module):
             raise ValueError(f"got {batch0.shape[0]} image0 but {batch1.shape[0]} image1: "
                              "pass one image1 per image0")
         long_side = self.config.working_size if working_size is None else working_size
+        upsample_size = self._resolve_upsample_size(upsample_size, long_side)
         size0, size1 = tuple(batch0.shape[-2:]), tuple(batch1.shape[-2:])
         was_training = self.training
         self.eval()
@@ -338,13 +340,22 @@ class PMatch(nn.Module):
             directions = [(out.forward.warps[1], out.forward.certainty_logits[1])]
             if symmetric:
                 directions.append((out.backward.warps[1], out.backward.certainty_logits[1]))
-            if upsample_size is not None:
+            if upsample_size:
                 directions = self._upsample_pass(batch0, batch1, directions, upsample_size)
         finally:
             self.train(was_training)
         dense = [self._to_result_layout(w, c) for w, c in directions]
         backward = dense[1] if symmetric else (None, None)
         return MatchResult(dense[0][0], dense[0][1], backward[0], backward[1], size0, size1)
+
+    def _resolve_upsample_size(self, upsample_size: int | None, long_side: int) -> int:
+        """The long side of the upsample pass to run, ``0`` for none (see :meth:`match`)."""
+        if upsample_size is None:
+            default = self.config.upsample_size
+            return default if default is not None and default > long_side else 0
+        if upsample_size < 0:
+            raise ValueError(f"upsample_size must be a positive long side or 0 for no pass, got {upsample_size}")
+        return upsample_size
 
     def _upsample_pass(self, batch0: torch.Tensor, batch1: torch.Tensor,
                        directions: list[tuple[torch.Tensor, torch.Tensor]],

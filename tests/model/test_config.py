@@ -39,6 +39,8 @@ def test_invalid_configs_are_rejected():
     with pytest.raises(ValueError, match="layer type"):
         dataclasses.replace(PMatchConfig(), transformer=dataclasses.replace(
             PMatchConfig().transformer, matching_layers=("self", "crosss")))
+    with pytest.raises(ValueError, match="upsample_size"):
+        PMatchConfig(upsample_size=100)
 
 
 def test_official_refiner_widths_match_the_release():

@@ -1,5 +1,6 @@
 """The inference API: inputs, coordinate conventions, sampling, errors."""
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -116,6 +117,15 @@ def test_upsample_pass_returns_the_larger_grid(small_model, image_pair):
     result = small_model.match(*image_pair, working_size=64, upsample_size=128)
     assert result.warp0to1.shape == (1, 96, 128, 2)
     assert result.warp1to0.shape == (1, 88, 128, 2)
+
+
+def test_the_configured_upsample_pass_runs_only_above_the_working_size(small_model, image_pair, monkeypatch):
+    monkeypatch.setattr(small_model, "config", dataclasses.replace(small_model.config, upsample_size=128))
+    assert small_model.match(*image_pair, working_size=64).warp0to1.shape == (1, 96, 128, 2)
+    assert small_model.match(*image_pair, working_size=64, upsample_size=0).warp0to1.shape == (1, 48, 64, 2)
+    assert small_model.match(*image_pair, working_size=160).warp0to1.shape == (1, 120, 160, 2)
+    with pytest.raises(ValueError, match="0 for no pass"):
+        small_model.match(*image_pair, working_size=64, upsample_size=-128)
 
 
 def test_sampling_is_deterministic_thresholded_and_bounded(small_model, image_pair):
