@@ -12,7 +12,7 @@ a somewhat larger one (`benchmark_results/working_size_*`, summed up in the mode
 ``--upsample-size`` makes ``match`` re-run the finest refiner at a larger long side by default.
 Choose both with ``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
-    python -m pipelines.ship_weights runs/small_v1 --name small-v0.7 --working-size 384
+    python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
 """
 
 from __future__ import annotations

@@ -58,6 +58,7 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
 
 def test_the_shipped_default_weights_load_offline():
     model = PMatch.from_pretrained()
-    # The shipped small weights differ from the preset only in their default matching resolution.
-    assert dataclasses.replace(model.config, working_size=640) == PMatch.from_preset("small").config
+    # The shipped small weights differ from the preset only in their default inference resolutions.
+    preset = PMatch.from_preset("small").config
+    assert dataclasses.replace(model.config, working_size=640, upsample_size=None) == preset
     assert model.metadata["name"] == shipped.DEFAULT and "validation_history" in model.metadata

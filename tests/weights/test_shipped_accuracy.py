@@ -12,17 +12,19 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-MIN_PRECISION_3PX = 62.0  # shipped small-v0.7 (step 8,750, working size 384) measures 64.4 % (benchmark, real suite)
+MIN_PRECISION_3PX = 69.0  # small-v0.8 (step 11,500; working size 384, upsample pass 640) measures 71.5 % (benchmark)
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
-def _motorcycle_precision(model: PMatch, working_size: int | None = None) -> tuple[dict[str, float], int]:
+def _motorcycle_precision(model: PMatch, working_size: int | None = None,
+                          upsample_size: int | None = None) -> tuple[dict[str, float], int]:
     """Precision within 1/3/5 px of 5,000 sampled motorcycle matches (sampled as the benchmark
     samples them) and how many of them have a ground-truth disparity."""
     data = pytest.importorskip("skimage.data")
     left, right, disparity = data.stereo_motorcycle()
     with torch.inference_mode():
-        matches = model.sample(model.match(left, right, working_size=working_size), 5000, threshold=0.05)
+        matches = model.sample(model.match(left, right, working_size=working_size,
+                                                 upsample_size=upsample_size), 5000, threshold=0.05)
     errors, valid = disparity_errors(disparity, matches.keypoints0.numpy().astype(np.float64),
                                      matches.keypoints1.numpy().astype(np.float64))
     return precision_at(errors[valid]), int(valid.sum())
@@ -34,9 +36,11 @@ def test_motorcycle_precision_of_the_shipped_weights():
     assert precision["@3px"] >= MIN_PRECISION_3PX
 
 
-def test_the_default_working_size_is_no_worse_than_the_training_one():
-    """The shipped default resolution was chosen with ``python -m pipelines.benchmark_working_size``;
-    it must not lose precision against the resolution the weights were trained at."""
+def test_the_default_inference_settings_are_no_worse_than_the_training_resolution():
+    """The shipped working size and upsample pass were chosen with ``python -m
+    pipelines.benchmark_working_size``; they must not lose precision against plain matching at
+    the resolution the weights were trained at."""
     model = PMatch.from_pretrained().eval()
     trained = max(model.metadata["train_config"]["homography"]["image_size"])
-    assert _motorcycle_precision(model)[0]["@3px"] >= _motorcycle_precision(model, trained)[0]["@3px"]
+    plain = _motorcycle_precision(model, trained, upsample_size=0)[0]["@3px"]
+    assert _motorcycle_precision(model)[0]["@3px"] >= plain
