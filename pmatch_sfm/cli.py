@@ -33,7 +33,8 @@ def parse_max_cycle_error(text: str) -> float | None:
 def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-cycle-error", type=parse_max_cycle_error, default=DEFAULT_MAX_CYCLE_ERROR,
                    help="forward-backward check: drop matches whose round trip through both warps misses by more "
-                   f"than this many working-resolution pixels, or 'off' (default {DEFAULT_MAX_CYCLE_ERROR})")
+                   f"than this many pixels of the matching grid (the upsample pass's, if any), or 'off' "
+                   f"(default {DEFAULT_MAX_CYCLE_ERROR})")
 
 
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:

@@ -40,8 +40,9 @@ class DenseMatchingConfig:
     Attributes:
         num_matches: matches sampled per pair (from both directions).
         threshold: minimum certainty of a sampled match.
-        max_cycle_error: forward-backward check of the sampled matches, in pixels of the working
-            resolution (``None``: off); see :func:`pmatch_sfm.model.sampling.sample_matches`.
+        max_cycle_error: forward-backward check of the sampled matches, in pixels of the matching
+            grid (the working resolution, or the upsample pass's; ``None``: off); see
+            :func:`pmatch_sfm.model.sampling.sample_matches`.
         working_size: long side of the working resolution (``None``: the model's).
         upsample_size: long side of an extra stride-1 refinement pass (``None``: the model's
             default, see :meth:`PMatch.match`; ``0``: none).
