@@ -2,10 +2,11 @@
 resolution (long side), an optional stride-1 refinement pass at a larger size, and the
 sampling's forward-backward check.
 
-For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` setting the weights match the real pairs
-(Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs: precision
-within 1/3 px, homography corner error, relative-pose AUC and seconds per pair. This is how the
-shipped weights' default ``working_size`` and the sampling's default ``max_cycle_error`` are chosen.
+For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` setting the weights match
+the real pairs (Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs:
+precision within 1/3 px, homography corner error, relative-pose AUC and seconds per pair. This is
+how the shipped weights' default ``working_size`` and ``upsample_size`` and the sampling's default
+``max_cycle_error`` are chosen.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
     python -m pipelines.benchmark_working_size --sizes 320 --max-cycle-errors off 4 2 1
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -29,7 +31,7 @@ from .methods import PMatchMethod
 
 
 def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int,
-          upsample_sizes: list[int] = (0,)) -> list[dict]:
+          upsample_sizes: Sequence[int] = (0,)) -> list[dict]:
     """One row per (size, upsample size, forward-backward threshold): motorcycle and graf
     numbers, rendered-scene pose AUC. Upsample size 0 is no pass; sizes not above the working
     size are skipped."""
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--weights", help="shipped name or checkpoint (default: the default weights)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 320, 384, 480, 640])
     parser.add_argument("--max-cycle-errors", nargs="+", type=parse_max_cycle_error, default=[DEFAULT_MAX_CYCLE_ERROR],
-                        help="forward-backward thresholds of the sampling (working pixels), 'off' for none")
+                        help="forward-backward thresholds of the sampling (pixels of the matching grid), 'off' for none")
     parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
                         help="long sides of a stride-1 refinement pass after matching, 'none' for none")
     parser.add_argument("--pose-pairs", type=int, default=20)
