@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--weights", help="shipped name or checkpoint (default: the default weights)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 320, 384, 480, 640])
     parser.add_argument("--max-cycle-errors", nargs="+", type=parse_max_cycle_error, default=[DEFAULT_MAX_CYCLE_ERROR],
-                        help="forward-backward thresholds of the sampling (pixels of the matching grid), 'off' for none")
+                        help="forward-backward thresholds of the sampling (matching-grid pixels), 'off' for none")
     parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
                         help="long sides of a stride-1 refinement pass after matching, 'none' for none")
     parser.add_argument("--pose-pairs", type=int, default=20)
