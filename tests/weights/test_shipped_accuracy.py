@@ -23,8 +23,8 @@ def _motorcycle_precision(model: PMatch, working_size: int | None = None,
     data = pytest.importorskip("skimage.data")
     left, right, disparity = data.stereo_motorcycle()
     with torch.inference_mode():
-        matches = model.sample(model.match(left, right, working_size=working_size,
-                                                 upsample_size=upsample_size), 5000, threshold=0.05)
+        result = model.match(left, right, working_size=working_size, upsample_size=upsample_size)
+        matches = model.sample(result, 5000, threshold=0.05)
     errors, valid = disparity_errors(disparity, matches.keypoints0.numpy().astype(np.float64),
                                      matches.keypoints1.numpy().astype(np.float64))
     return precision_at(errors[valid]), int(valid.sum())
