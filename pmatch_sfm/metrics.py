@@ -121,6 +121,26 @@ def relative_pose_error(keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.n
     return error
 
 
+def epipolar_errors(keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+                    R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Sampson distance ``(N,)`` in pixels of matches to the true epipolar geometry.
+
+    ``R, t`` is the true pose of camera 1 relative to camera 0 (``x1 = R x0 + t``); keypoints and
+    the principal points of ``K0, K1`` are in COLMAP pixels. The Sampson distance is the first-order
+    length of the smallest joint move of both keypoints that satisfies the epipolar constraint: a
+    match moved ``d`` pixels off its epipolar line in one image, with equally scaled lines in both,
+    measures ``d / sqrt(2)``. It sees no error along the epipolar lines.
+    """
+    tx, ty, tz = np.ravel(t)
+    cross = np.array([[0.0, -tz, ty], [tz, 0.0, -tx], [-ty, tx, 0.0]])
+    fundamental = np.linalg.inv(K1).T @ cross @ R @ np.linalg.inv(K0)
+    x0 = np.concatenate([keypoints0, np.ones_like(keypoints0[:, :1])], axis=1)
+    x1 = np.concatenate([keypoints1, np.ones_like(keypoints1[:, :1])], axis=1)
+    lines1, lines0 = x0 @ fundamental.T, x1 @ fundamental  # epipolar lines in image 1 and image 0
+    residual = np.sum(x1 * lines1, axis=1)
+    return np.abs(residual) / np.sqrt(np.sum(lines1[:, :2] ** 2, axis=1) + np.sum(lines0[:, :2] ** 2, axis=1))
+
+
 def relative_pose(R0: np.ndarray, t0: np.ndarray, R1: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose of camera 1 relative to camera 0 (``x1 = R x0 + t``) from world-to-camera poses."""
     rotation = R1 @ R0.T

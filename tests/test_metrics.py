@@ -57,6 +57,32 @@ def test_relative_pose_error_of_true_and_random_matches():
     assert relative_pose_error(kpts0[:4], kpts1[:4], k, k, r, t) == np.inf
 
 
+def test_epipolar_errors_are_zero_for_true_matches_and_measure_moves_off_the_line():
+    from pmatch_sfm.metrics import epipolar_errors
+    rng = np.random.default_rng(3)
+    k = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    points = rng.uniform([-2, -2, 4], [2, 2, 8], (200, 3))
+
+    def project(x):
+        p = x @ k.T
+        return p[:, :2] / p[:, 2:]
+    # A sideways stereo pair: the epipolar lines are the image rows in both images.
+    r, t = np.eye(3), np.array([-0.5, 0.0, 0.0])
+    kpts0, kpts1 = project(points), project(points + t)
+    assert np.abs(epipolar_errors(kpts0, kpts1, k, k, r, t)).max() < 1e-9
+    along = kpts1 + [[7.0, 0.0]]
+    assert np.abs(epipolar_errors(kpts0, along, k, k, r, t)).max() < 1e-9
+    across = kpts1 + [[0.0, 2.0]]
+    np.testing.assert_allclose(epipolar_errors(kpts0, across, k, k, r, t), 2.0 / np.sqrt(2), rtol=1e-9)
+    # A general pose: true projections fit, a random pairing does not.
+    angle = np.deg2rad(10)
+    r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    t = np.array([-1.0, 0.1, 0.2])
+    kpts1 = project(points @ r.T + t)
+    assert np.abs(epipolar_errors(kpts0, kpts1, k, k, r, t)).max() < 1e-9
+    assert np.median(epipolar_errors(kpts0, kpts1[rng.permutation(200)], k, k, r, t)) > 5
+
+
 def test_disparity_errors_follow_x_right_equals_x_left_minus_d():
     from pmatch_sfm.metrics import disparity_errors
     disparity = np.full((10, 20), 4.0)
