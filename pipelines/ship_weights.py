@@ -12,7 +12,12 @@ a somewhat larger one (`benchmark_results/working_size_*`, summed up in the mode
 ``--upsample-size`` makes ``match`` re-run the finest refiner at a larger long side by default.
 Choose both with ``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
+A run started with ``train finetune --init`` from another run's checkpoint continues that run's
+training: ``--parent RUN STEP`` counts the parent's steps, time and validation up to ``STEP`` in the
+metadata and draws them in the curves.
+
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
+    python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.9 --upsample-size 640
 """
 
 from __future__ import annotations
@@ -25,18 +30,19 @@ from pathlib import Path
 
 import torch
 
-from pipelines.plot_training import plot, read_log
+from pipelines.plot_training import plot, read_lineage
 from pmatch_sfm import PMatch
 from pmatch_sfm import weights as shipped
 from pmatch_sfm.training.photos import photo_files
 
 
 def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None,
-         upsample_size: int | None = None) -> Path:
+         upsample_size: int | None = None, parent: tuple[Path, int] | None = None) -> Path:
     """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
 
     ``working_size``: default long side of their matching resolution (default: the training one);
-    ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none).
+    ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none);
+    ``parent``: ``(run folder, step)`` of the checkpoint the run was initialised from, if any.
     """
     if name not in shipped.SHIPPED:
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
@@ -44,29 +50,32 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
     model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size),
                                        upsample_size=upsample_size)
-    train, validation = read_log(run_dir / "log.jsonl")
+    segments = read_lineage(run_dir / "log.jsonl", (parent[0] / "log.jsonl", parent[1]) if parent else None)
+    ends = [s.start for s in segments[1:]] + [max((r["step"] for r in segments[-1].train), default=0)]
     metadata = {
         "name": name,
         "source": f"{run_dir.name}/{checkpoint}",
-        "step": model.metadata.get("step"),
+        "lineage": [{"run": s.run, "from_step": s.start, "to_step": end}
+                    for s, end in zip(segments, ends, strict=True)],
+        "step": segments[-1].start + model.metadata.get("step", 0),
         "validation": model.metadata.get("validation"),
         "weights": model.metadata.get("weights", "trained"),  # or "average": the run's weight average
         "weight_average_decay": model.metadata.get("weight_average_decay"),
         "train_config": model.metadata.get("train_config"),
         "working_size": model.config.working_size,
         "upsample_size": model.config.upsample_size,
-        "logged_steps": train[-1]["step"] if train else 0,
-        "train_wall_hours": sum(r["seconds_per_step"] * (r["step"] - prev["step"])
-                                for prev, r in zip([{"step": 0}] + train, train, strict=False)) / 3600,
+        "logged_steps": ends[-1],
+        "train_wall_hours": sum(s.wall_hours for s in segments),
         "hardware": f"{platform.machine()} CPU, {torch.get_num_threads()} threads",
         "training_photos": sorted(p.name for p in photo_files("train")),
         "validation_photos": sorted(p.name for p in photo_files("val")),
-        "validation_history": [{"step": r["step"], **r["validation"],
+        "validation_history": [{"step": r["step"], "run": s.run, **r["validation"],
                                 **({"average": r["validation_average"]} if "validation_average" in r else {})}
-                               for r in validation],
+                               for s in segments for r in s.validation],
     }
     path = model.eval().save_checkpoint(shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
-    plot(run_dir / "log.jsonl", path.with_name(path.stem + "_curves.png"), title=f"pmatch {name}: {run_dir.name}")
+    plot(segments, path.with_name(path.stem + "_curves.png"),
+         title=f"pmatch {name}: " + " -> ".join(s.run for s in segments))
     print(json.dumps({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))
     return path
 
@@ -78,8 +87,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", default="best.pth")
     parser.add_argument("--working-size", type=int, help="default matching long side (default: the training one)")
     parser.add_argument("--upsample-size", type=int, help="default long side of the refinement pass (default: none)")
+    parser.add_argument("--parent", nargs=2, metavar=("RUN", "STEP"),
+                        help="run folder and step of the checkpoint this run was initialised from (--init)")
     args = parser.parse_args(argv)
-    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size))
+    parent = (Path(args.parent[0]), int(args.parent[1])) if args.parent else None
+    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size, parent))
 
 
 if __name__ == "__main__":
