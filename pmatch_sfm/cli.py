@@ -319,6 +319,16 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--encoder-only", action="store_true",
                    help="transfer encoder and transformers only (not the stride-8/4 refiners)")
     t.set_defaults(run=_run_transfer)
+    v = stages.add_parser("validate", help="dense PCK of weights on a finetuning config's validation pairs",
+                          description="Dense PCK@1/3/5 px and end-point error of weights on the fixed "
+                          "validation pairs that `train finetune` validates on, at the config's image size "
+                          "(one JSON line per weights).")
+    v.add_argument("weights", nargs="+",
+                   help="shipped weights name or checkpoint (a trainer's last.pth: its trained weights)")
+    v.add_argument("--config", default="cpu-small", help="finetuning preset or JSON file (default: cpu-small)")
+    v.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="validate at this size instead")
+    v.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    v.set_defaults(run=_run_validate)
 
 
 def _run_finetune(args: argparse.Namespace) -> int:
@@ -348,6 +358,30 @@ def _run_transfer(args: argparse.Namespace) -> int:
     matcher.save_checkpoint(args.output, metadata={"transferred_from": str(args.pmim),
                                                    "include_refiners": not args.encoder_only})
     print(f"matcher initialised from {args.pmim} -> {args.output}")
+    return 0
+
+
+def _run_validate(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    import torch
+
+    from .training.finetune import FinetuneConfig, load_matcher, validate, validation_pairs
+    from .training.loop import load_stage_config
+    from .weights import resolve_weights
+
+    config = load_stage_config(FinetuneConfig, "finetune", args.config)
+    if args.image_size:
+        config = dataclasses.replace(config, homography=dataclasses.replace(config.homography,
+                                                                            image_size=tuple(args.image_size)))
+    paths = [resolve_weights(weights) for weights in args.weights]  # every name checked before the work
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    pairs = validation_pairs(config)
+    for weights, path in zip(args.weights, paths, strict=True):
+        metrics = validate(load_matcher(path).to(device), pairs)
+        print(json.dumps({"weights": weights, "image_size": list(config.homography.image_size),
+                          **{k: round(v, 2) for k, v in metrics.items()}}))
     return 0
 
 

@@ -80,3 +80,20 @@ def test_train_transfer_writes_a_loadable_matcher(tmp_path, capsys):
     torch.save({"weights": 1}, tmp_path / "bad.pth")
     assert main(["train", "transfer", str(tmp_path / "bad.pth"), "-o", str(tmp_path / "m2.pth")]) == 2
     assert "not a pMIM checkpoint" in capsys.readouterr().err
+
+
+def test_train_validate_reports_the_same_pck_for_the_same_weights(tmp_path, capsys):
+    import json
+
+    from pmatch_sfm import PMatch
+
+    PMatch.from_preset("small").save_checkpoint(tmp_path / "random.pth")
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({"val_pairs": 2, "homography": {"image_size": [64, 80]}}))
+    weights = str(tmp_path / "random.pth")
+    assert main(["train", "validate", weights, weights, "--config", str(config), "--image-size", "64", "96"]) == 0
+    first, second = (json.loads(line) for line in capsys.readouterr().out.splitlines())
+    assert first == second and first["image_size"] == [64, 96]
+    assert 0 <= first["pck@1"] <= first["pck@3"] <= first["pck@5"] <= 100 and first["epe"] > 0
+    assert main(["train", "validate", str(tmp_path / "missing.pth"), "--config", str(config)]) == 2
+    assert "neither shipped weights" in capsys.readouterr().err

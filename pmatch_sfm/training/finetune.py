@@ -160,6 +160,13 @@ def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, f
     return metrics
 
 
+def validation_pairs(config: FinetuneConfig) -> list[dict[str, torch.Tensor]]:
+    """The fixed validation pairs of a config: the first ``val_pairs`` synthetic pairs of the
+    validation photos at the config's image size (the same pairs for every run with that data)."""
+    pairs = SyntheticPairs.for_training(config, "val")
+    return [pairs[i] for i in range(config.val_pairs)]
+
+
 class MixedPairs(Dataset):
     """Item ``i`` is a pair of ``real`` with probability ``real_fraction`` (seeded by ``i``), else ``synthetic[i]``.
 
@@ -194,8 +201,8 @@ def training_pairs(config: Any, needs_truth: bool = True) -> Dataset:
                       config.seed)
 
 
-def _initial_model(path: Path) -> PMatch:
-    """A model checkpoint, or the model inside a training run's ``last.pth`` / ``best.pth``."""
+def load_matcher(path: Path) -> PMatch:
+    """A model checkpoint, or the trained model inside a training run's ``last.pth``."""
     checkpoint = read_checkpoint(path)
     if "optimizer" in checkpoint and "model" in checkpoint:  # a trainer checkpoint
         checkpoint = checkpoint["model"]
@@ -208,13 +215,12 @@ class FinetuneTask:
     def __init__(self, config: FinetuneConfig, init: Path | None = None) -> None:
         self.config, self.init = config, init
         self.dataset = training_pairs(config)
-        val_set = SyntheticPairs.for_training(config, "val")
-        self.val_pairs = [val_set[i] for i in range(config.val_pairs)]
+        self.val_pairs = validation_pairs(config)
 
     def build(self, state: dict[str, Any] | None) -> PMatch:
         if state is not None:
             return PMatch.from_checkpoint_dict(state, "last.pth")
-        return _initial_model(self.init) if self.init else PMatch.from_preset(self.config.preset)
+        return load_matcher(self.init) if self.init else PMatch.from_preset(self.config.preset)
 
     def state(self, model: PMatch) -> dict[str, Any]:
         return model.checkpoint_dict()

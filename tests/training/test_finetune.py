@@ -140,6 +140,6 @@ def test_init_accepts_a_model_checkpoint_or_a_training_runs_checkpoint(tmp_path,
     small_model.save_checkpoint(tmp_path / "model.pth")
     torch.save({"model": small_model.checkpoint_dict(), "optimizer": {}, "step": 3}, tmp_path / "last.pth")
     for path in (tmp_path / "model.pth", tmp_path / "last.pth"):
-        loaded = ft._initial_model(path)
+        loaded = ft.load_matcher(path)
         for key, value in small_model.state_dict().items():
             assert torch.equal(loaded.state_dict()[key], value), key
