@@ -9,8 +9,8 @@ Suites (``--suites``, all by default); metrics are explained in ``pipelines/READ
 * ``homography``: HPatches-like pairs generated with fixed seeds from a folder of photos (strong
   perspective, illumination and blur changes), corner-error AUC at 3/5/10 px.
 * ``pose``: pairs of rendered scenes with ground-truth cameras (benchmark textures only),
-  essential matrix with RANSAC, pose AUC at 5/10/20 degrees, and the matches' distance to the
-  true epipolar lines.
+  essential matrix with RANSAC, pose AUC at 5/10/20 degrees, and the matches' Sampson distance
+  to the true epipolar geometry.
 * ``sfm``: the bundled example scene and more rendered scenes through the same reconstruction
   code for every method: registered images, pose AUC, rotation error, track length,
   reprojection error, points, seconds per stage.
@@ -185,9 +185,9 @@ def _mean(values: list[float]) -> float | None:
 
 def pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image: image) -> list[dict]:
     """Pose AUC@5/10/20 of every method over ``(image0, image1, K0, K1, R, t)`` pairs, and the
-    precision of its matches: the mean over pairs of the share within 1 px of the true epipolar
-    geometry (Sampson distance, :func:`pmatch_sfm.metrics.epipolar_errors`) and the median over
-    pairs of their median distance.
+    precision of its matches against the true epipolar geometry (Sampson distance,
+    :func:`pmatch_sfm.metrics.epipolar_errors`): the mean over pairs of the share within 1 px (a
+    pair without matches counts 0) and the median over pairs with matches of their median distance.
 
     ``load`` turns a pair's image entry into an RGB array (identity for arrays, a reader for paths).
     """
@@ -196,18 +196,18 @@ def pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image:
         errors, seconds, within_1px, medians = [], [], [], []
         for image0, image1, k0, k1, rotation, translation in pairs:
             out = _timed_match(method, load(image0), load(image1))
-            if out is None:
+            if out is None or not len(out[0]):
                 errors.append(np.inf)
+                within_1px.append(0.0)
                 continue
             errors.append(relative_pose_error(out[0], out[1], k0, k1, rotation, translation))
             seconds.append(out[3])
-            if len(out[0]):
-                distances = epipolar_errors(out[0], out[1], k0, k1, rotation, translation)
-                within_1px.append(100 * float(np.mean(distances <= 1.0)))
-                medians.append(float(np.median(distances)))
+            distances = epipolar_errors(out[0], out[1], k0, k1, rotation, translation)
+            within_1px.append(100 * float(np.mean(distances <= 1.0)))
+            medians.append(float(np.median(distances)))
         rows.append({"method": name, "pairs": len(pairs), **auc(np.array(errors), (5.0, 10.0, 20.0)),
-                     "failures": int(np.isinf(errors).sum()), "epipolar_@1px": _mean(within_1px),
-                     "epipolar_median_px": round(float(np.median(medians)), 3) if medians else None,
+                     "failures": int(np.isinf(errors).sum()), "sampson_@1px": _mean(within_1px),
+                     "sampson_median_px": round(float(np.median(medians)), 3) if medians else None,
                      "seconds_per_pair": _mean(seconds)})
     return rows
 

@@ -4,9 +4,10 @@ sampling's forward-backward check.
 
 For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` setting the weights match
 the real pairs (Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs:
-precision within 1/3 px, homography corner error, relative-pose AUC, the pose matches' distance
-to the true epipolar lines and seconds per pair. This is how the shipped weights' default
-``working_size`` and ``upsample_size`` and the sampling's default ``max_cycle_error`` are chosen.
+precision within 1/3 px, homography corner error, relative-pose AUC, the pose matches' Sampson
+distance to the true epipolar geometry and seconds per pair. This is how the shipped weights'
+default ``working_size`` and ``upsample_size`` and the sampling's default ``max_cycle_error``
+are chosen.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
     python -m pipelines.benchmark_working_size --sizes 320 --max-cycle-errors off 4 2 1
@@ -51,7 +52,7 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
                 row["graf_corner_error_px"] = real.get("corner_error_px")
         pose = pose_rows({method.name: method}, pairs)[0]
         row |= {k: round(pose[k], 2) for k in ("auc@5", "auc@10", "auc@20")}
-        row |= {f"pose_{k}": pose[k] for k in ("epipolar_@1px", "epipolar_median_px")}
+        row |= {f"pose_{k}": pose[k] for k in ("sampson_@1px", "sampson_median_px")}
         row["pose_seconds_per_pair"] = pose["seconds_per_pair"]
         rows.append(row)
         print(json.dumps(row))
@@ -61,14 +62,14 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
              "| long side | upsample pass | max cycle error | motorcycle % <1 px | % <3 px | graf % <3 px | "
-             "graf corner err px | pose AUC@5 | @10 | @20 | pose epipolar % <1 px | median px | s/pair (pose) |",
+             "graf corner err px | pose AUC@5 | @10 | @20 | pose Sampson % <1 px | median px | s/pair (pose) |",
              "|---" * 13 + "|"]
     for r in rows:
         cycle = "off" if r["max_cycle_error"] is None else r["max_cycle_error"]
         upsample = r.get("upsample_size") or "-"
         lines.append(f"| {r['working_size']} | {upsample} | {cycle} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
                      f"{r.get('graf_@3px')} | {r.get('graf_corner_error_px')} | {r['auc@5']} | "
-                     f"{r['auc@10']} | {r['auc@20']} | {r['pose_epipolar_@1px']} | {r['pose_epipolar_median_px']} | "
+                     f"{r['auc@10']} | {r['auc@20']} | {r['pose_sampson_@1px']} | {r['pose_sampson_median_px']} | "
                      f"{r['pose_seconds_per_pair']} |")
     return "\n".join(lines) + "\n"
 

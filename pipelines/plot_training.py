@@ -2,10 +2,10 @@
 
 Validation of the run's weight average (if it keeps one) is drawn dashed next to the trained weights'.
 A run started with ``train finetune --init`` from another run's checkpoint can be drawn after the
-part of that parent run it continues (``--parent LOG STEP``); a vertical line marks where it starts.
+part of that parent run it continues (``--parent RUN STEP``); a vertical line marks where it starts.
 
     python -m pipelines.plot_training runs/small_v1/log.jsonl -o curves.png
-    python -m pipelines.plot_training runs/small_hr/log.jsonl --parent runs/small_v1/log.jsonl 12250 -o curves.png
+    python -m pipelines.plot_training runs/small_hr/log.jsonl --parent runs/small_v1 12250 -o curves.png
 
 Needs matplotlib (``pip install -e ".[train]"``).
 """
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 
@@ -33,39 +33,64 @@ class Segment:
 
     Attributes:
         run: the run's folder name.
-        start: lineage step at which the run began (0 for the first run).
-        train, validation: its records, at most up to the step a later run continued from.
+        start, end: lineage steps at which the run began (0 for the first run) and where the
+            lineage leaves it (the step a later run continued from, or its last logged step).
+        train, validation: its records up to ``end``.
+        image_size: its training (and validation) resolution ``(H, W)``, if its ``last.pth`` says.
     """
 
     run: str
     start: int
+    end: int
     train: list[dict]
     validation: list[dict]
+    image_size: tuple[int, int] | None = None
 
     @property
     def wall_hours(self) -> float:
-        """Training time of the segment from its records' seconds per step."""
+        """Training time from ``start`` to ``end`` by the logged seconds per step (each record
+        covers the steps since the previous one; the last rate covers the steps after it)."""
+        if not self.train:
+            return 0.0
         before = [self.start] + [r["step"] for r in self.train[:-1]]
-        return sum(r["seconds_per_step"] * (r["step"] - b) for b, r in zip(before, self.train, strict=True)) / 3600
+        seconds = sum(r["seconds_per_step"] * (r["step"] - b) for b, r in zip(before, self.train, strict=True))
+        return (seconds + self.train[-1]["seconds_per_step"] * (self.end - self.train[-1]["step"])) / 3600
+
+
+def _trained_image_size(run_dir: Path) -> tuple[int, int] | None:
+    """Training resolution stored in a run folder's ``last.pth`` (``None`` without one)."""
+    last = run_dir / "last.pth"
+    if not last.is_file():
+        return None
+    import torch
+
+    size = torch.load(last, map_location="cpu", weights_only=True)["train_config"]["homography"]["image_size"]
+    return tuple(size)
 
 
 def read_lineage(log: Path, parent: tuple[Path, int] | None = None) -> list[Segment]:
-    """The segments of a run's lineage: ``parent = (parent log, step)`` names the log of the run
-    whose checkpoint at ``step`` the run was initialised from (``train finetune --init``)."""
-    if parent is None:
-        return [Segment(log.parent.name, 0, *read_log(log))]
-    parent_log, step = parent
-    train, validation = read_log(parent_log)
-    if not any(r["step"] == step for r in validation):
-        raise ValueError(f"{parent_log} has no validation at step {step}: give the step of the checkpoint "
-                         "the run was initialised from (best.pth records it as 'step')")
-    own_train, own_validation = read_log(log)
+    """The segments of the lineage of the run that wrote ``log``.
 
-    def shifted(records: list[dict]) -> list[dict]:
-        return [{**r, "step": r["step"] + step} for r in records]
-    return [Segment(parent_log.parent.name, 0, [r for r in train if r["step"] <= step],
-                    [r for r in validation if r["step"] <= step]),
-            Segment(log.parent.name, step, shifted(own_train), shifted(own_validation))]
+    ``parent = (run folder, step)``: the run was initialised (``train finetune --init``) from that
+    run's weights at ``step``, which count as the lineage's first ``step`` steps.
+    """
+    def segment(log: Path, start: int) -> Segment:
+        train, validation = read_log(log)
+        train = [{**r, "step": r["step"] + start} for r in train]
+        validation = [{**r, "step": r["step"] + start} for r in validation]
+        end = max((r["step"] for r in train + validation), default=start)
+        return Segment(log.parent.name, start, end, train, validation, _trained_image_size(log.parent))
+
+    if parent is None:
+        return [segment(log, 0)]
+    parent_dir, step = parent
+    first = segment(parent_dir / "log.jsonl", 0)
+    if not 0 < step <= first.end:
+        raise ValueError(f"{parent_dir} logged steps up to {first.end}; the step of the checkpoint this run "
+                         f"started from must be in 1..{first.end}, got {step}")
+    first = replace(first, end=step, train=[r for r in first.train if r["step"] <= step],
+                    validation=[r for r in first.validation if r["step"] <= step])
+    return [first, segment(log, step)]
 
 
 PLOTTED_LOSSES = ("total", "global", "refinement_8", "refinement_1", "certainty_1")
@@ -80,9 +105,16 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for index, segment in enumerate(segments):
-        def label(text: str, first: bool = index == 0) -> str | None:  # one legend entry per line style
-            return text if first else None
+    labelled: set[str] = set()
+
+    def label(text: str) -> str | None:
+        """``text`` the first time, so that each line style has one legend entry."""
+        if text in labelled:
+            return None
+        labelled.add(text)
+        return text
+
+    for segment in segments:
         validation, train = segment.validation, segment.train
         if validation:
             steps = [r["step"] for r in validation]
@@ -101,7 +133,8 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
         if segment.start:
             for axis in (left, right):
                 axis.axvline(segment.start, color="grey", linestyle=":")
-            left.annotate(f"{segment.run} from here", (segment.start, 2), rotation=90, fontsize=8,
+            size = f", trained and validated at {'x'.join(map(str, segment.image_size))}" if segment.image_size else ""
+            left.annotate(f"{segment.run} from here{size}", (segment.start, 2), rotation=90, fontsize=8,
                           color="grey", ha="right")
     left.set(xlabel="step", ylabel="% of co-visible pixels", title="validation dense PCK", ylim=(0, 100))
     left.legend(fontsize=8)
@@ -121,12 +154,26 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("log", type=Path)
     parser.add_argument("-o", "--output", type=Path, required=True)
-    parser.add_argument("--parent", nargs=2, metavar=("LOG", "STEP"),
-                        help="log of the run this one was initialised from, and the step of that checkpoint")
+    add_parent_argument(parser)
     parser.add_argument("--title")
     args = parser.parse_args(argv)
-    parent = (Path(args.parent[0]), int(args.parent[1])) if args.parent else None
-    print(plot(read_lineage(args.log, parent), args.output, args.title))
+    print(plot(read_lineage(args.log, parent_argument(parser, args)), args.output, args.title))
+
+
+def add_parent_argument(parser: argparse.ArgumentParser) -> None:
+    """``--parent RUN STEP``: the run folder and step of the checkpoint a run was initialised from."""
+    parser.add_argument("--parent", nargs=2, metavar=("RUN", "STEP"),
+                        help="run folder and step of the checkpoint this run was initialised from (--init)")
+
+
+def parent_argument(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Path, int] | None:
+    """The parsed ``--parent``; a step that is not an integer is a usage error."""
+    if not args.parent:
+        return None
+    run, step = args.parent
+    if not step.isdigit():
+        parser.error(f"--parent RUN STEP: STEP must be a step number, got {step!r}")
+    return Path(run), int(step)
 
 
 if __name__ == "__main__":

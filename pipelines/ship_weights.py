@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from pipelines.plot_training import plot, read_lineage
+from pipelines.plot_training import add_parent_argument, parent_argument, plot, read_lineage
 from pmatch_sfm import PMatch
 from pmatch_sfm import weights as shipped
 from pmatch_sfm.training.photos import photo_files
@@ -50,21 +50,21 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
     model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size),
                                        upsample_size=upsample_size)
-    segments = read_lineage(run_dir / "log.jsonl", (parent[0] / "log.jsonl", parent[1]) if parent else None)
-    ends = [s.start for s in segments[1:]] + [max((r["step"] for r in segments[-1].train), default=0)]
+    segments = read_lineage(run_dir / "log.jsonl", parent)
+    step = model.metadata.get("step")
     metadata = {
         "name": name,
         "source": f"{run_dir.name}/{checkpoint}",
-        "lineage": [{"run": s.run, "from_step": s.start, "to_step": end}
-                    for s, end in zip(segments, ends, strict=True)],
-        "step": segments[-1].start + model.metadata.get("step", 0),
+        "lineage": [{"run": s.run, "from_step": s.start, "to_step": s.end,
+                     "image_size": list(s.image_size) if s.image_size else None} for s in segments],
+        "step": None if step is None else segments[-1].start + step,
         "validation": model.metadata.get("validation"),
         "weights": model.metadata.get("weights", "trained"),  # or "average": the run's weight average
         "weight_average_decay": model.metadata.get("weight_average_decay"),
         "train_config": model.metadata.get("train_config"),
         "working_size": model.config.working_size,
         "upsample_size": model.config.upsample_size,
-        "logged_steps": ends[-1],
+        "logged_steps": segments[-1].end,
         "train_wall_hours": sum(s.wall_hours for s in segments),
         "hardware": f"{platform.machine()} CPU, {torch.get_num_threads()} threads",
         "training_photos": sorted(p.name for p in photo_files("train")),
@@ -87,11 +87,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", default="best.pth")
     parser.add_argument("--working-size", type=int, help="default matching long side (default: the training one)")
     parser.add_argument("--upsample-size", type=int, help="default long side of the refinement pass (default: none)")
-    parser.add_argument("--parent", nargs=2, metavar=("RUN", "STEP"),
-                        help="run folder and step of the checkpoint this run was initialised from (--init)")
+    add_parent_argument(parser)
     args = parser.parse_args(argv)
-    parent = (Path(args.parent[0]), int(args.parent[1])) if args.parent else None
-    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size, parent))
+    print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size,
+               parent_argument(parser, args)))
 
 
 if __name__ == "__main__":

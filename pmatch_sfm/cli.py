@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 from . import __version__
 from .model.checkpoint import CheckpointMismatchError
@@ -293,9 +294,16 @@ def _stage_config(cls: type, stage: str, args: argparse.Namespace):
                ("preset", "steps", "batch_size", "lr", "scene_fraction", "real_data", "real_fraction",
                 "validate_every", "checkpoint_every", "workers", "weight_average_decay")
                if getattr(args, name) is not None}
-    if args.image_size:
-        changes["homography"] = dataclasses.replace(config.homography, image_size=tuple(args.image_size))
-    return dataclasses.replace(config, **changes)
+    return _with_image_size(dataclasses.replace(config, **changes), args.image_size)
+
+
+def _with_image_size(config: Any, image_size: list[int] | None) -> Any:
+    """``config`` with the training (and validation) resolution ``image_size`` (H, W), if given."""
+    import dataclasses
+
+    if not image_size:
+        return config
+    return dataclasses.replace(config, homography=dataclasses.replace(config.homography, image_size=tuple(image_size)))
 
 
 def _add_train(subparsers: argparse._SubParsersAction) -> None:
@@ -325,7 +333,8 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
                           "(one JSON line per weights).")
     v.add_argument("weights", nargs="+",
                    help="shipped weights name or checkpoint (a trainer's last.pth: its trained weights)")
-    v.add_argument("--config", default="cpu-small", help="finetuning preset or JSON file (default: cpu-small)")
+    v.add_argument("--config", help="finetuning preset or JSON file whose validation pairs to use (default: "
+                                    "the config each checkpoint was trained with)")
     v.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="validate at this size instead")
     v.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
     v.set_defaults(run=_run_validate)
@@ -362,25 +371,30 @@ def _run_transfer(args: argparse.Namespace) -> int:
 
 
 def _run_validate(args: argparse.Namespace) -> int:
-    import dataclasses
     import json
 
     import torch
 
-    from .training.finetune import FinetuneConfig, load_matcher, validate, validation_pairs
+    from .training.finetune import FinetuneConfig, load_matcher, stored_finetune_config, validate, validation_pairs
     from .training.loop import load_stage_config
     from .weights import resolve_weights
 
-    config = load_stage_config(FinetuneConfig, "finetune", args.config)
-    if args.image_size:
-        config = dataclasses.replace(config, homography=dataclasses.replace(config.homography,
-                                                                            image_size=tuple(args.image_size)))
-    paths = [resolve_weights(weights) for weights in args.weights]  # every name checked before the work
+    given = load_stage_config(FinetuneConfig, "finetune", args.config) if args.config else None
+    jobs = []  # every name and config checked before the work
+    for weights in args.weights:
+        path = resolve_weights(weights)
+        config = given or stored_finetune_config(path)
+        if config is None:
+            raise ValueError(f"{weights} records no finetuning config: pass --config (e.g. cpu-small)")
+        jobs.append((weights, path, _with_image_size(config, args.image_size)))
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    pairs = validation_pairs(config)
-    for weights, path in zip(args.weights, paths, strict=True):
-        metrics = validate(load_matcher(path).to(device), pairs)
-        print(json.dumps({"weights": weights, "image_size": list(config.homography.image_size),
+    pairs: dict[FinetuneConfig, list] = {}
+    for weights, path, config in jobs:
+        if config not in pairs:
+            pairs[config] = validation_pairs(config)
+        metrics = validate(load_matcher(path).to(device), pairs[config])
+        print(json.dumps({"weights": weights, "config": args.config or "stored",
+                          "image_size": list(config.homography.image_size),
                           **{k: round(v, 2) for k, v in metrics.items()}}))
     return 0
 

@@ -130,15 +130,22 @@ def epipolar_errors(keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.ndarr
     length of the smallest joint move of both keypoints that satisfies the epipolar constraint: a
     match moved ``d`` pixels off its epipolar line in one image, with equally scaled lines in both,
     measures ``d / sqrt(2)``. It sees no error along the epipolar lines.
+
+    Raises:
+        ValueError: ``t`` is zero (no baseline: no epipolar geometry).
     """
+    if not np.any(np.ravel(t)):
+        raise ValueError("the true translation is zero: without a baseline there are no epipolar lines")
     tx, ty, tz = np.ravel(t)
     cross = np.array([[0.0, -tz, ty], [tz, 0.0, -tx], [-ty, tx, 0.0]])
     fundamental = np.linalg.inv(K1).T @ cross @ R @ np.linalg.inv(K0)
     x0 = np.concatenate([keypoints0, np.ones_like(keypoints0[:, :1])], axis=1)
     x1 = np.concatenate([keypoints1, np.ones_like(keypoints1[:, :1])], axis=1)
     lines1, lines0 = x0 @ fundamental.T, x1 @ fundamental  # epipolar lines in image 1 and image 0
-    residual = np.sum(x1 * lines1, axis=1)
-    return np.abs(residual) / np.sqrt(np.sum(lines1[:, :2] ** 2, axis=1) + np.sum(lines0[:, :2] ** 2, axis=1))
+    residual = np.abs(np.sum(x1 * lines1, axis=1))
+    norm = np.sqrt(np.sum(lines1[:, :2] ** 2, axis=1) + np.sum(lines0[:, :2] ** 2, axis=1))
+    # Both lines vanish only for a match of the two epipoles, which fits any motion along t.
+    return np.divide(residual, norm, out=np.zeros_like(residual), where=norm > 0)
 
 
 def relative_pose(R0: np.ndarray, t0: np.ndarray, R1: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

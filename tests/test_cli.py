@@ -82,18 +82,30 @@ def test_train_transfer_writes_a_loadable_matcher(tmp_path, capsys):
     assert "not a pMIM checkpoint" in capsys.readouterr().err
 
 
-def test_train_validate_reports_the_same_pck_for_the_same_weights(tmp_path, capsys):
+def test_train_validate_scores_weights_on_the_validation_pairs_they_were_trained_with(tmp_path, capsys):
+    import dataclasses
     import json
 
     from pmatch_sfm import PMatch
+    from pmatch_sfm.configuration import to_dict
+    from pmatch_sfm.training.finetune import FinetuneConfig, validate, validation_pairs
+    from pmatch_sfm.training.homography_pairs import HomographyConfig
 
-    PMatch.from_preset("small").save_checkpoint(tmp_path / "random.pth")
-    config = tmp_path / "tiny.json"
-    config.write_text(json.dumps({"val_pairs": 2, "homography": {"image_size": [64, 80]}}))
-    weights = str(tmp_path / "random.pth")
-    assert main(["train", "validate", weights, weights, "--config", str(config), "--image-size", "64", "96"]) == 0
-    first, second = (json.loads(line) for line in capsys.readouterr().out.splitlines())
-    assert first == second and first["image_size"] == [64, 96]
-    assert 0 <= first["pck@1"] <= first["pck@3"] <= first["pck@5"] <= 100 and first["epe"] > 0
-    assert main(["train", "validate", str(tmp_path / "missing.pth"), "--config", str(config)]) == 2
+    tiny = FinetuneConfig(val_pairs=2, homography=HomographyConfig(image_size=(64, 80)))
+    model = PMatch.from_preset("small").eval()
+    model.save_checkpoint(tmp_path / "trained.pth", metadata={"train_config": to_dict(tiny)})
+    expected = {k: round(v, 2) for k, v in validate(model, validation_pairs(tiny)).items()}
+    assert main(["train", "validate", str(tmp_path / "trained.pth")]) == 0
+    stored = json.loads(capsys.readouterr().out)
+    assert stored == {"weights": str(tmp_path / "trained.pth"), "config": "stored", "image_size": [64, 80], **expected}
+
+    (tmp_path / "tiny.json").write_text(json.dumps(to_dict(dataclasses.replace(tiny, seed=1))))
+    model.save_checkpoint(tmp_path / "bare.pth")
+    assert main(["train", "validate", str(tmp_path / "bare.pth"), "--config", str(tmp_path / "tiny.json"),
+                 "--image-size", "64", "96"]) == 0
+    other = json.loads(capsys.readouterr().out)
+    assert other["image_size"] == [64, 96] and other["epe"] != stored["epe"]
+    assert main(["train", "validate", str(tmp_path / "bare.pth")]) == 2
+    assert "records no finetuning config: pass --config" in capsys.readouterr().err
+    assert main(["train", "validate", str(tmp_path / "missing.pth"), "--config", "cpu-small"]) == 2
     assert "neither shipped weights" in capsys.readouterr().err

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from pmatch_sfm.metrics import homography_errors, precision_at
 
@@ -74,13 +75,19 @@ def test_epipolar_errors_are_zero_for_true_matches_and_measure_moves_off_the_lin
     assert np.abs(epipolar_errors(kpts0, along, k, k, r, t)).max() < 1e-9
     across = kpts1 + [[0.0, 2.0]]
     np.testing.assert_allclose(epipolar_errors(kpts0, across, k, k, r, t), 2.0 / np.sqrt(2), rtol=1e-9)
-    # A general pose: true projections fit, a random pairing does not.
+    # A general pose and two different cameras: true projections fit, swapped cameras or a random
+    # pairing do not.
     angle = np.deg2rad(10)
     r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
     t = np.array([-1.0, 0.1, 0.2])
-    kpts1 = project(points @ r.T + t)
-    assert np.abs(epipolar_errors(kpts0, kpts1, k, k, r, t)).max() < 1e-9
-    assert np.median(epipolar_errors(kpts0, kpts1[rng.permutation(200)], k, k, r, t)) > 5
+    k1 = np.array([[450.0, 0, 200], [0, 450, 90], [0, 0, 1]])
+    kpts1 = (points @ r.T + t) @ k1.T
+    kpts1 = kpts1[:, :2] / kpts1[:, 2:]
+    assert np.abs(epipolar_errors(kpts0, kpts1, k, k1, r, t)).max() < 1e-9
+    assert np.median(epipolar_errors(kpts0, kpts1, k1, k, r, t)) > 1
+    assert np.median(epipolar_errors(kpts0, kpts1[rng.permutation(200)], k, k1, r, t)) > 5
+    with pytest.raises(ValueError, match="translation is zero"):
+        epipolar_errors(kpts0, kpts1, k, k1, r, np.zeros(3))
 
 
 def test_disparity_errors_follow_x_right_equals_x_left_minus_d():

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..configuration import from_dict
 from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
 from ..model.pmatch import SCALES, DenseDirection, PMatch
@@ -140,7 +141,7 @@ def compute_loss(model: PMatch, batch: dict[str, torch.Tensor], config: Finetune
 
 @torch.no_grad()
 def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, float]:
-    """Dense PCK@1/3/5 px (at the training resolution) and mean end-point error, image 0 -> 1."""
+    """Dense PCK@1/3/5 px (in pixels of the pairs' resolution) and mean end-point error, image 0 -> 1."""
     was_training = model.training
     model.eval()
     errors = []
@@ -199,6 +200,17 @@ def training_pairs(config: Any, needs_truth: bool = True) -> Dataset:
                          "megadepth:, scannet: or colmap: data")
     return MixedPairs(synthetic, open_dataset(config.real_data, config.homography.image_size), config.real_fraction,
                       config.seed)
+
+
+def stored_finetune_config(path: Path) -> FinetuneConfig | None:
+    """The finetuning config weights were trained with, or ``None`` where they record none.
+
+    A trainer's ``last.pth`` stores it beside the model; ``best.pth`` and shipped weights keep it
+    in their metadata (``train_config``).
+    """
+    checkpoint = read_checkpoint(path)
+    stored = checkpoint.get("train_config") or checkpoint.get("metadata", {}).get("train_config")
+    return None if stored is None else from_dict(FinetuneConfig, stored, f"the training config of {path}")
 
 
 def load_matcher(path: Path) -> PMatch:
