@@ -133,9 +133,9 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
         if segment.start:
             for axis in (left, right):
                 axis.axvline(segment.start, color="grey", linestyle=":")
-            size = f", trained and validated at {'x'.join(map(str, segment.image_size))}" if segment.image_size else ""
-            left.annotate(f"{segment.run} from here{size}", (segment.start, 2), rotation=90, fontsize=8,
-                          color="grey", ha="right")
+            size = f" at {'x'.join(map(str, segment.image_size))}" if segment.image_size else ""
+            left.annotate(f"{segment.run}{size}", (segment.start, 2), rotation=90, fontsize=8, color="grey",
+                          ha="right")
     left.set(xlabel="step", ylabel="% of co-visible pixels", title="validation dense PCK", ylim=(0, 100))
     left.legend(fontsize=8)
     left.grid(alpha=0.3)

@@ -12,7 +12,9 @@ import torch
 from pmatch_sfm import PMatch
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-MIN_PRECISION_3PX = 69.0  # small-v0.8 (step 11,500; working size 384, upsample pass 640) measures 71.5 % (benchmark)
+# small-v0.9 (step 12,750; working size 512, upsample pass 768) measures 81.2 % and 35.2 % (benchmark)
+MIN_PRECISION_3PX = 79.0
+MIN_PRECISION_1PX = 33.0
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
@@ -34,6 +36,7 @@ def test_motorcycle_precision_of_the_shipped_weights():
     precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval())
     assert valid >= MIN_MATCHES
     assert precision["@3px"] >= MIN_PRECISION_3PX
+    assert precision["@1px"] >= MIN_PRECISION_1PX
 
 
 def test_the_default_inference_settings_are_no_worse_than_the_training_resolution():
