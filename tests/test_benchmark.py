@@ -5,6 +5,8 @@ import pytest
 
 from pipelines.benchmark import pose_rows
 
+from .two_view import K, project, random_points, y_rotation
+
 
 class _KnownMatches:
     """Returns fixed matches per pair, looked up by the first image's value."""
@@ -19,15 +21,8 @@ class _KnownMatches:
 
 def test_pose_rows_score_exact_matches_and_count_a_pair_without_matches_as_zero():
     rng = np.random.default_rng(4)
-    k = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
-    angle = np.deg2rad(8)
-    r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
-    t = np.array([-1.0, 0.0, 0.1])
-    points = rng.uniform([-2, -2, 4], [2, 2, 8], (300, 3))
-
-    def project(x):
-        p = x @ k.T
-        return p[:, :2] / p[:, 2:]
+    k, r, t = K, y_rotation(8), np.array([-1.0, 0.0, 0.1])
+    points = random_points(rng)
     exact = (project(points), project(points @ r.T + t))
     noisy = (exact[0], exact[1] + rng.normal(0, 3.0, exact[1].shape))
     empty = (np.zeros((0, 2)), np.zeros((0, 2)))

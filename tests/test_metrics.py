@@ -3,6 +3,8 @@ import pytest
 
 from pmatch_sfm.metrics import homography_errors, precision_at
 
+from .two_view import K, project, random_points, y_rotation
+
 
 def test_perfect_matches_score_100_and_shifted_ones_0():
     rng = np.random.default_rng(0)
@@ -42,15 +44,8 @@ def test_corner_error_of_exact_shifted_and_missing_estimates():
 def test_relative_pose_error_of_true_and_random_matches():
     from pmatch_sfm.metrics import relative_pose_error
     rng = np.random.default_rng(2)
-    k = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
-    angle = np.deg2rad(10)
-    r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
-    t = np.array([-1.0, 0.1, 0.2])
-    points = rng.uniform([-2, -2, 4], [2, 2, 8], (300, 3))
-
-    def project(x):
-        p = x @ k.T
-        return p[:, :2] / p[:, 2:]
+    k, r, t = K, y_rotation(10), np.array([-1.0, 0.1, 0.2])
+    points = random_points(rng)
     kpts0, kpts1 = project(points), project(points @ r.T + t)
     assert relative_pose_error(kpts0, kpts1, k, k, r, t) < 0.1
     random = relative_pose_error(rng.uniform(0, 320, (300, 2)), rng.uniform(0, 320, (300, 2)), k, k, r, t)
@@ -61,12 +56,8 @@ def test_relative_pose_error_of_true_and_random_matches():
 def test_epipolar_errors_are_zero_for_true_matches_and_measure_moves_off_the_line():
     from pmatch_sfm.metrics import epipolar_errors
     rng = np.random.default_rng(3)
-    k = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
-    points = rng.uniform([-2, -2, 4], [2, 2, 8], (200, 3))
-
-    def project(x):
-        p = x @ k.T
-        return p[:, :2] / p[:, 2:]
+    k = K
+    points = random_points(rng, 200)
     # A sideways stereo pair: the epipolar lines are the image rows in both images.
     r, t = np.eye(3), np.array([-0.5, 0.0, 0.0])
     kpts0, kpts1 = project(points), project(points + t)
@@ -77,12 +68,9 @@ def test_epipolar_errors_are_zero_for_true_matches_and_measure_moves_off_the_lin
     np.testing.assert_allclose(epipolar_errors(kpts0, across, k, k, r, t), 2.0 / np.sqrt(2), rtol=1e-9)
     # A general pose and two different cameras: true projections fit, swapped cameras or a random
     # pairing do not.
-    angle = np.deg2rad(10)
-    r = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
-    t = np.array([-1.0, 0.1, 0.2])
+    r, t = y_rotation(10), np.array([-1.0, 0.1, 0.2])
     k1 = np.array([[450.0, 0, 200], [0, 450, 90], [0, 0, 1]])
-    kpts1 = (points @ r.T + t) @ k1.T
-    kpts1 = kpts1[:, :2] / kpts1[:, 2:]
+    kpts1 = project(points @ r.T + t, k1)
     assert np.abs(epipolar_errors(kpts0, kpts1, k, k1, r, t)).max() < 1e-9
     assert np.median(epipolar_errors(kpts0, kpts1, k1, k, r, t)) > 1
     assert np.median(epipolar_errors(kpts0, kpts1[rng.permutation(200)], k, k1, r, t)) > 5
