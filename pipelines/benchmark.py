@@ -229,9 +229,9 @@ def rendered_pose_pairs(count: int) -> list[tuple]:
     return pairs
 
 
-def suite_pose(methods: dict[str, Method], quick: bool) -> list[dict]:
-    """Relative pose AUC on rendered-scene pairs with ground-truth cameras."""
-    return pose_rows(methods, rendered_pose_pairs(6 if quick else 40))
+def suite_pose(methods: dict[str, Method], quick: bool, pairs: int = 40) -> list[dict]:
+    """Relative pose AUC on ``pairs`` rendered-scene pairs with ground-truth cameras (6 if quick)."""
+    return pose_rows(methods, rendered_pose_pairs(6 if quick else pairs))
 
 
 def suite_dataset_pose(methods: dict[str, Method], pairs: list[tuple], quick: bool) -> list[dict]:
@@ -341,6 +341,8 @@ def main() -> None:
                         help="pmatch, pmatch:<weights or checkpoint>, sift, aliked-lightglue, disk-lightglue, "
                         "xfeat-lighterglue")
     parser.add_argument("--quick", action="store_true", help="fewer pairs and scenes (under 10 minutes)")
+    parser.add_argument("--pose-pairs", type=int, default=40,
+                        help="pose suite: rendered pairs (default 40; the first 40 of any count are the same)")
     parser.add_argument("--photos", type=Path, help="homography suite: folder of photos (e.g. HPatches images)")
     parser.add_argument("--megadepth", nargs="+", metavar=("ROOT", "SCENE_INFO"),
                         help="also run MegaDepth pose: dataset root and scene-info files (e.g. LoFTR's "
@@ -351,6 +353,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads for every method")
     parser.add_argument("--output", type=Path, default=Path("benchmark_results"), help="folder for JSON and markdown")
     args = parser.parse_args()
+    if args.pose_pairs < 1:
+        parser.error(f"--pose-pairs must be at least 1, got {args.pose_pairs}")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
     methods = build_methods(args.methods)
@@ -359,9 +363,10 @@ def main() -> None:
         start = time.perf_counter()
         if suite == "homography":
             results[suite] = suite_homography(methods, args.quick, args.photos)
+        elif suite == "pose":
+            results[suite] = suite_pose(methods, args.quick, args.pose_pairs)
         else:
-            results[suite] = {"real": suite_real, "pose": suite_pose, "sfm": suite_sfm,
-                              "speed": suite_speed}[suite](methods, args.quick)
+            results[suite] = {"real": suite_real, "sfm": suite_sfm, "speed": suite_speed}[suite](methods, args.quick)
         logger.info("suite %s done in %.0f s", suite, time.perf_counter() - start)
         print(markdown({suite: results[suite]}))
     if args.megadepth:

@@ -1,17 +1,19 @@
 """Accuracy of PMatch weights versus the inference settings, in one run: the matching
-resolution (long side), an optional stride-1 refinement pass at a larger size, and the
-sampling's forward-backward check.
+resolution (long side), an optional stride-1 refinement pass at a larger size, the sampling's
+forward-backward check and the photometric sub-pixel refinement.
 
-For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` setting the weights match
+For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` x ``--subpixel`` setting
+the weights match
 the real pairs (Middlebury motorcycle, graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs:
 precision within 1/3 px, homography corner error, relative-pose AUC, the pose matches' Sampson
 distance to the true epipolar geometry and seconds per pair. This is how the shipped weights'
-default ``working_size`` and ``upsample_size`` and the sampling's default ``max_cycle_error``
-are chosen.
+default ``working_size`` and ``upsample_size``, the sampling's default ``max_cycle_error`` and
+the default :class:`pmatch_sfm.matching.subpixel.SubpixelConfig` are chosen.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
     python -m pipelines.benchmark_working_size --sizes 320 --max-cycle-errors off 4 2 1
     python -m pipelines.benchmark_working_size --sizes 384 --upsample-sizes none 512 640
+    python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 --subpixel off 3 5 5:0.7
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from pathlib import Path
 
 import torch
 
-from pmatch_sfm.cli import parse_max_cycle_error
+from pmatch_sfm.cli import parse_max_cycle_error, parse_subpixel
+from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 
 from .benchmark import pose_rows, rendered_pose_pairs, suite_real
@@ -32,18 +35,21 @@ from .methods import PMatchMethod
 
 
 def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int,
-          upsample_sizes: Sequence[int] = (0,)) -> list[dict]:
-    """One row per (size, upsample size, forward-backward threshold): motorcycle and graf
-    numbers, rendered-scene pose AUC. Upsample size 0 is no pass; sizes not above the working
-    size are skipped."""
+          upsample_sizes: Sequence[int] = (0,),
+          subpixels: Sequence[SubpixelConfig | None] = (SubpixelConfig(),)) -> list[dict]:
+    """One row per (size, upsample size, forward-backward threshold, sub-pixel refinement):
+    motorcycle and graf numbers, rendered-scene pose AUC. Upsample size 0 is no pass; sizes not
+    above the working size are skipped."""
     pairs = rendered_pose_pairs(pose_pairs)
     rows = []
-    for size, upsample, cycle in itertools.product(sizes, upsample_sizes, cycle_errors):
+    for size, upsample, cycle, subpixel in itertools.product(sizes, upsample_sizes, cycle_errors, subpixels):
         if upsample and upsample <= size:
             continue
-        method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle, upsample_size=upsample)
+        method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle, upsample_size=upsample,
+                              subpixel=subpixel)
         torch.manual_seed(0)
-        row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle}
+        row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle,
+               "subpixel": _subpixel_label(subpixel)}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -59,15 +65,22 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
     return rows
 
 
+def _subpixel_label(config: SubpixelConfig | None) -> str:
+    """``off`` or ``radius:sigma`` (the other parameters are the defaults in this sweep)."""
+    return "off" if config is None else f"{config.radius}:{config.sigma}"
+
+
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
-             "| long side | upsample pass | max cycle error | motorcycle % <1 px | % <3 px | graf % <3 px | "
-             "graf corner err px | pose AUC@5 | @10 | @20 | pose Sampson % <1 px | median px | s/pair (pose) |",
-             "|---" * 13 + "|"]
+             "| long side | upsample pass | max cycle error | sub-pixel | motorcycle % <1 px | % <3 px | "
+             "graf % <1 px | % <3 px | graf corner err px | pose AUC@5 | @10 | @20 | pose Sampson % <1 px | "
+             "median px | s/pair (pose) |",
+             "|---" * 15 + "|"]
     for r in rows:
         cycle = "off" if r["max_cycle_error"] is None else r["max_cycle_error"]
         upsample = r.get("upsample_size") or "-"
-        lines.append(f"| {r['working_size']} | {upsample} | {cycle} | {r.get('moto_@1px')} | {r.get('moto_@3px')} | "
+        lines.append(f"| {r['working_size']} | {upsample} | {cycle} | {r.get('subpixel', 'off')} | "
+                     f"{r.get('moto_@1px')} | {r.get('moto_@3px')} | {r.get('graf_@1px')} | "
                      f"{r.get('graf_@3px')} | {r.get('graf_corner_error_px')} | {r['auc@5']} | "
                      f"{r['auc@10']} | {r['auc@20']} | {r['pose_sampson_@1px']} | {r['pose_sampson_median_px']} | "
                      f"{r['pose_seconds_per_pair']} |")
@@ -89,13 +102,16 @@ def main(argv: list[str] | None = None) -> None:
                         help="forward-backward thresholds of the sampling (matching-grid pixels), 'off' for none")
     parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
                         help="long sides of a stride-1 refinement pass after matching, 'none' for none")
+    parser.add_argument("--subpixel", nargs="+", type=parse_subpixel, default=[SubpixelConfig()],
+                        help="sub-pixel refinements: RADIUS, RADIUS:SIGMA or 'off'")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--output", type=Path, help="write the table (markdown) and rows (.json next to it)")
     args = parser.parse_args(argv)
     bad = [s for s in args.sizes if s <= 0 or s % 8] + [s for s in args.upsample_sizes if s < 0 or s % 8]
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
-    rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs, args.upsample_sizes)
+    rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs, args.upsample_sizes,
+                 args.subpixel)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

@@ -22,6 +22,7 @@ import numpy as np
 import pycolmap
 import torch
 
+from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
@@ -40,12 +41,13 @@ class PMatchMethod:
     ``working_size``: long side of the matching resolution (default: the weights' own);
     ``upsample_size``: long side of an extra stride-1 refinement pass (``None``: the weights'
     default, ``0``: none);
-    ``max_cycle_error``: forward-backward check of the sampling (``None``: off).
+    ``max_cycle_error``: forward-backward check of the sampling (``None``: off);
+    ``subpixel``: photometric refinement of the sampled matches (``None``: off).
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
                  working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
-                 upsample_size: int | None = None):
+                 upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig()):
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
         if working_size:
@@ -54,8 +56,10 @@ class PMatchMethod:
             self.name += f"-up:{upsample_size or 'off'}"
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
             self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
+        if subpixel != SubpixelConfig():
+            self.name += "-subpixel:" + ("off" if subpixel is None else f"{subpixel.radius}:{subpixel.sigma}")
         self.num, self.threshold, self.working_size = num, threshold, working_size
-        self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
+        self.max_cycle_error, self.upsample_size, self.subpixel = max_cycle_error, upsample_size, subpixel
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
@@ -63,8 +67,10 @@ class PMatchMethod:
                                     upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sparse = self.model.sample(self.dense(image0, image1), self.num, threshold=self.threshold,
-                                   max_cycle_error=self.max_cycle_error)
+        result = self.dense(image0, image1)
+        sparse = self.model.sample(result, self.num, threshold=self.threshold, max_cycle_error=self.max_cycle_error)
+        if self.subpixel is not None:
+            sparse = refine_matches(image0, image1, sparse, result, self.subpixel)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
 

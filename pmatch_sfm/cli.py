@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 
@@ -38,6 +39,24 @@ def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
                    f"(default {DEFAULT_MAX_CYCLE_ERROR})")
 
 
+def parse_subpixel(text: str) -> SubpixelConfig | None:
+    """argparse type of ``--subpixel``: ``RADIUS``, ``RADIUS:SIGMA`` (pixels) or ``off`` (``None``)."""
+    if text == "off":
+        return None
+    radius, _, sigma = text.partition(":")
+    try:
+        return SubpixelConfig(radius=int(radius), **({"sigma": float(sigma)} if sigma else {}))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected RADIUS, RADIUS:SIGMA or 'off', got {text!r} ({error})") from None
+
+
+def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
+    default = SubpixelConfig()
+    p.add_argument("--subpixel", type=parse_subpixel, default=default, metavar="RADIUS[:SIGMA]|off",
+                   help="photometric sub-pixel refinement of the sampled matches: patch half side and smoothing "
+                   f"in image pixels, or 'off' (default {default.radius}:{default.sigma})")
+
+
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--upsample-size", type=int,
                         help="long side of an extra stride-1 refinement pass after matching, 0 for none "
@@ -56,6 +75,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
     _add_upsample_argument(p)
+    _add_subpixel_argument(p)
     _add_model_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--homography", type=Path,
@@ -70,7 +90,8 @@ def _run_match(args: argparse.Namespace) -> int:
     summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
                          threshold=args.threshold, max_cycle_error=args.max_cycle_error,
                          working_size=args.working_size,
-                         upsample_size=args.upsample_size, seed=args.seed, homography=args.homography)
+                         upsample_size=args.upsample_size, subpixel=args.subpixel, seed=args.seed,
+                         homography=args.homography)
     print(f"{summary.num_matches} matches (mean certainty {summary.mean_certainty:.2f}) "
           f"in {summary.seconds:.2f} s -> {summary.matches}")
     if summary.homography_precision is not None:
@@ -102,6 +123,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
     _add_upsample_argument(p)
+    _add_subpixel_argument(p)
     p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (default 1)")
     p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
     p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
@@ -130,7 +152,8 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
         matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
                                      max_cycle_error=args.max_cycle_error, working_size=args.working_size,
-                                     upsample_size=args.upsample_size, batch_size=args.batch_size),
+                                     upsample_size=args.upsample_size, batch_size=args.batch_size,
+                                     subpixel=args.subpixel),
         merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints),
         ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
     try:

@@ -12,7 +12,7 @@ import logging
 import shutil
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -26,6 +26,7 @@ from ..model.pmatch import PMatch
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from ..sfm.tracks import Pair, PairMatches
 from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
+from .subpixel import SubpixelConfig, refine_matches
 
 logger = logging.getLogger(__name__)
 
@@ -49,6 +50,8 @@ class DenseMatchingConfig:
         max_load_side: images with a longer side are downscaled right after decoding, so memory
             stays bounded for huge photos; keypoints are scaled back to the original pixels.
         batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).
+        subpixel: photometric refinement of the sampled matches in the loaded images
+            (:mod:`pmatch_sfm.matching.subpixel`; ``None``: off).
     """
 
     num_matches: int = 5000
@@ -58,6 +61,7 @@ class DenseMatchingConfig:
     upsample_size: int | None = None
     max_load_side: int = 1600
     batch_size: int = 1
+    subpixel: SubpixelConfig | None = field(default_factory=SubpixelConfig)
 
     def __post_init__(self) -> None:
         if self.num_matches < 1:
@@ -113,6 +117,8 @@ class PMatchPairMatcher:
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
             sparse = self.model.sample(result, self.config.num_matches, threshold=self.config.threshold,
                                        max_cycle_error=self.config.max_cycle_error, seed=pair_seed(name0, name1))
+            if self.config.subpixel is not None:
+                sparse = refine_matches(first[0], second[0], sparse, result, self.config.subpixel)
             out.append(PairMatches(name0, name1,
                                    _to_original(sparse.keypoints0.numpy(), first[0].shape[:2], first[1]),
                                    _to_original(sparse.keypoints1.numpy(), second[0].shape[:2], second[1]),

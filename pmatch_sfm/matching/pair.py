@@ -17,6 +17,7 @@ from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
 from .h5 import write_pair_matches
+from .subpixel import SubpixelConfig, refine_matches
 
 logger = logging.getLogger(__name__)
 
@@ -38,13 +39,15 @@ class PairSummary:
 
 def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: int = 5000,
                threshold: float = 0.05, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
-               working_size: int | None = None, upsample_size: int | None = None, seed: int = 0,
+               working_size: int | None = None, upsample_size: int | None = None,
+               subpixel: SubpixelConfig | None = SubpixelConfig(), seed: int = 0,
                homography: Path | None = None) -> PairSummary:
     """Match ``image0`` with ``image1`` and write the results into ``output``.
 
     Writes ``matches.h5`` (layout in :mod:`pmatch_sfm.matching.h5`, replaced if present),
     ``matches.png`` (side by side, coloured by certainty), ``certainty.png`` (both directions),
-    ``warped.png`` (image 1 warped into image 0's frame) and ``summary.json``. With a
+    ``warped.png`` (image 1 warped into image 0's frame) and ``summary.json``. ``subpixel``
+    refines the sampled matches photometrically (:mod:`.subpixel`; ``None``: off). With a
     ground-truth ``homography`` (a text file, 3 x 3, image-0 to image-1 pixels in COLMAP's
     convention) the summary also reports the matches' end-point errors.
     """
@@ -54,6 +57,8 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: 
     result = model.match(rgb0, rgb1, symmetric=True, working_size=working_size,
                          upsample_size=upsample_size)
     matches = model.sample(result, num, threshold=threshold, max_cycle_error=max_cycle_error, seed=seed)
+    if subpixel is not None:
+        matches = refine_matches(rgb0, rgb1, matches, result, subpixel)
     seconds = time.perf_counter() - start
     output.mkdir(parents=True, exist_ok=True)
     h5_path = output / "matches.h5"

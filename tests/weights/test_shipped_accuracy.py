@@ -10,23 +10,29 @@ import pytest
 import torch
 
 from pmatch_sfm import PMatch
+from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
-# small-v0.9 (step 12,750; working size 512, upsample pass 768) measures 81.2 % and 35.2 % (benchmark)
+# small-v0.9 (step 12,750; working size 512, upsample pass 768) measures 81.2 % and 35.2 % as
+# sampled, 81.8 % and 62.7 % after the default sub-pixel refinement (benchmark_working_size)
 MIN_PRECISION_3PX = 79.0
 MIN_PRECISION_1PX = 33.0
+MIN_REFINED_PRECISION_3PX = 80.0
+MIN_REFINED_PRECISION_1PX = 61.0
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
 
 
-def _motorcycle_precision(model: PMatch, working_size: int | None = None,
-                          upsample_size: int | None = None) -> tuple[dict[str, float], int]:
+def _motorcycle_precision(model: PMatch, working_size: int | None = None, upsample_size: int | None = None,
+                          subpixel: SubpixelConfig | None = None) -> tuple[dict[str, float], int]:
     """Precision within 1/3/5 px of 5,000 sampled motorcycle matches (sampled as the benchmark
-    samples them) and how many of them have a ground-truth disparity."""
+    samples them, refined with ``subpixel`` if given) and how many have a ground-truth disparity."""
     data = pytest.importorskip("skimage.data")
     left, right, disparity = data.stereo_motorcycle()
     with torch.inference_mode():
         result = model.match(left, right, working_size=working_size, upsample_size=upsample_size)
         matches = model.sample(result, 5000, threshold=0.05)
+        if subpixel is not None:
+            matches = refine_matches(left, right, matches, result, subpixel)
     errors, valid = disparity_errors(disparity, matches.keypoints0.numpy().astype(np.float64),
                                      matches.keypoints1.numpy().astype(np.float64))
     return precision_at(errors[valid]), int(valid.sum())
@@ -37,6 +43,13 @@ def test_motorcycle_precision_of_the_shipped_weights():
     assert valid >= MIN_MATCHES
     assert precision["@3px"] >= MIN_PRECISION_3PX
     assert precision["@1px"] >= MIN_PRECISION_1PX
+
+
+def test_the_default_subpixel_refinement_keeps_its_measured_precision():
+    precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(), subpixel=SubpixelConfig())
+    assert valid >= MIN_MATCHES
+    assert precision["@3px"] >= MIN_REFINED_PRECISION_3PX
+    assert precision["@1px"] >= MIN_REFINED_PRECISION_1PX
 
 
 def test_the_default_inference_settings_are_no_worse_than_the_training_resolution():

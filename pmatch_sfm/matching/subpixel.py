@@ -1,0 +1,180 @@
+"""Sub-pixel refinement of sampled matches by photometric alignment at the images' resolution.
+
+Not in the paper. PMatch's last refiner works at the matching resolution (512 or 768 px long side
+with the shipped weights), and a small model trained on a CPU leaves errors of about a pixel
+there. This step aligns, for every sampled match, a patch of image 1 to the patch of image 0
+around the match, in the pixels of the images themselves:
+
+* the image-1 patch is warped with the local affine map of the dense warp (its Jacobian at the
+  match), so scale, rotation and foreshortening between the views are accounted for;
+* intensities are compared after removing each patch's mean and dividing by its standard
+  deviation (invariant to gain and bias), and only the translation of the image-1 point moves,
+  by Gauss-Newton steps;
+* a match takes its refined position only when the alignment ends within ``max_shift`` pixels,
+  correlates better than at the start, and above ``min_correlation``; otherwise (texture-less
+  or occluded patches, depth edges) it keeps the network's position.
+
+Measured effect and the parameter sweep: ``python -m pipelines.benchmark_subpixel``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..coordinates import pixels_to_normalized
+from ..model.result import MatchResult, SparseMatches
+
+
+@dataclass(frozen=True)
+class SubpixelConfig:
+    """Parameters of :func:`refine_matches` (pixels of the images given to it).
+
+    Attributes:
+        radius: half side of the square patch around each image-0 point (``2 * radius + 1``
+            pixels a side).
+        sigma: standard deviation of the Gaussian that smooths both images first (a wider
+            basin of convergence, less sensitivity to noise); 0 for none.
+        iterations: Gauss-Newton steps (each moves at most one pixel).
+        max_shift: refined positions farther than this from the network's are rejected.
+        min_correlation: refined positions whose patch correlation (zero-mean normalised, in
+            ``[-1, 1]``) is below this are rejected.
+        jacobian_span: half width, in cells of the dense grid, of the central differences that
+            give the local affine map.
+        discard_below: matches whose patches correlate below this at their final position are
+            dropped (photometric verification); ``None`` keeps every match.
+    """
+
+    radius: int = 5
+    sigma: float = 0.7
+    iterations: int = 10
+    max_shift: float = 3.0
+    min_correlation: float = 0.5
+    jacobian_span: int = 2
+    discard_below: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.radius < 1:
+            raise ValueError(f"radius must be at least 1 pixel, got {self.radius}")
+        if self.sigma < 0:
+            raise ValueError(f"sigma must be 0 (no smoothing) or positive, got {self.sigma}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be at least 1, got {self.iterations}")
+        if not self.max_shift > 0:
+            raise ValueError(f"max_shift must be positive, got {self.max_shift}")
+        if not -1 <= self.min_correlation < 1:
+            raise ValueError(f"min_correlation must be in [-1, 1), got {self.min_correlation}")
+        if self.jacobian_span < 1:
+            raise ValueError(f"jacobian_span must be at least 1 cell, got {self.jacobian_span}")
+        if self.discard_below is not None and not -1 <= self.discard_below < 1:
+            raise ValueError(f"discard_below must be in [-1, 1) or None, got {self.discard_below}")
+
+
+def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
+    """``(3, H, W)`` float32: grey level in ``[0, 1]`` (smoothed by ``sigma``) and its x and y
+    derivatives per pixel, of an ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 or uint16 image."""
+    if not isinstance(image, np.ndarray) or image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3):
+        raise ValueError("expected an (H, W, 3) RGB or (H, W) grey uint8/uint16 array, got "
+                         f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
+    if image.ndim == 3:
+        if image.shape[2] != 3:
+            raise ValueError(f"expected 3 colour channels, got {image.shape[2]}")
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    grey = image.astype(np.float32) / np.iinfo(image.dtype).max
+    if sigma > 0:
+        grey = cv2.GaussianBlur(grey, (0, 0), sigma)
+    # Sobel / 8 is the derivative per pixel of a linear ramp.
+    dx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8
+    dy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8
+    return torch.from_numpy(np.stack([grey, dx, dy]))
+
+
+def _sample(channels: torch.Tensor, points: torch.Tensor, size_hw: tuple[int, int] | None = None) -> torch.Tensor:
+    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` at ``(N, P, 2)`` COLMAP pixels of an image of
+    ``size_hw`` (default ``(h, w)``) that ``channels`` covers."""
+    grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
+    return F.grid_sample(channels[None], grid[None], mode="bilinear", padding_mode="border",
+                         align_corners=False)[0]
+
+
+def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -> torch.Tensor:
+    """Jacobian of the dense warp 0 -> 1 at ``keypoints0``, ``(N, 2, 2)``.
+
+    ``A[n] @ (dx, dy)`` is where a small step ``(dx, dy)`` from keypoint ``n`` in image 0 lands in
+    image 1, both in original pixels. Central differences over ``span`` cells of the working grid
+    on each side, bilinearly interpolated at the keypoints (COLMAP pixels of image 0, ``(N, 2)``).
+    """
+    _, target = result.pixels("0to1")
+    target = target[0].permute(2, 0, 1).float()  # (2, h, w) image-1 pixels
+    h, w = target.shape[-2:]
+    padded = F.pad(target[None], (span,) * 4, mode="replicate")[0]
+    # Grid cells are size0 / (h, w) original pixels apart.
+    d_dx = (padded[:, span:-span, 2 * span:] - padded[:, span:-span, :-2 * span]) * w / (2 * span * result.size0[1])
+    d_dy = (padded[:, 2 * span:, span:-span] - padded[:, :-2 * span, span:-span]) * h / (2 * span * result.size0[0])
+    columns = _sample(torch.cat([d_dx, d_dy]), keypoints0.float()[:, None], result.size0)[:, :, 0]  # (4, N)
+    return columns.T.reshape(-1, 2, 2).transpose(1, 2)
+
+
+def _standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zero-mean, unit-variance rows of ``(N, P)`` values, and each row's standard deviation."""
+    deviation = values.std(dim=1, keepdim=True)
+    return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation
+
+
+def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult,
+                   config: SubpixelConfig = SubpixelConfig()) -> SparseMatches:
+    """``matches`` with image-1 keypoints moved to where their patches align best with image 0's.
+
+    Args:
+        image0, image1: the ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8/uint16 images matched, of
+            the sizes ``result.size0`` and ``result.size1``.
+        matches: sampled from ``result`` (:meth:`PMatch.sample`), COLMAP pixels of these images.
+        result: the single-pair dense result, for the local affine maps.
+        config: see :class:`SubpixelConfig`.
+    Returns:
+        New :class:`SparseMatches`: image-0 keypoints and scores unchanged; image-1 keypoints
+        refined where the alignment was accepted, unchanged elsewhere; with
+        ``config.discard_below``, only the matches that correlate at least that much.
+    """
+    for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
+        if tuple(image.shape[:2]) != tuple(size):
+            raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
+    if len(matches) == 0:
+        return matches
+    keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
+    channels0 = intensity_and_gradients(image0, config.sigma)[:1]
+    channels1 = intensity_and_gradients(image1, config.sigma)
+    steps = torch.arange(-config.radius, config.radius + 1, dtype=torch.float32)
+    offsets0 = torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1).reshape(-1, 2)  # (P, 2)
+    offsets1 = torch.einsum("nij,pj->npi", local_affine(result, keypoints0, config.jacobian_span), offsets0)
+    template, template_deviation = _standardize(_sample(channels0, keypoints0[:, None] + offsets0)[0])
+
+    def correlation_and_step(points1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        samples = _sample(channels1, points1[:, None] + offsets1)  # (3, N, P)
+        patch, deviation = _standardize(samples[0])
+        gradient = samples[1:].permute(1, 2, 0)  # (N, P, 2)
+        jacobian = (gradient - gradient.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6)[..., None]
+        hessian = torch.einsum("npi,npj->nij", jacobian, jacobian)
+        damping = 1e-3 * hessian.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-6)
+        hessian = hessian + damping[:, None, None] * torch.eye(2)
+        rhs = torch.einsum("npi,np->ni", jacobian, patch - template)
+        step = torch.nan_to_num(-torch.linalg.solve(hessian, rhs), nan=0.0, posinf=0.0, neginf=0.0)
+        step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
+        return (patch * template).mean(dim=1), step
+
+    start, _ = correlation_and_step(keypoints1)
+    points1 = keypoints1.clone()
+    for _ in range(config.iterations):
+        points1 = points1 + correlation_and_step(points1)[1]
+    end, _ = correlation_and_step(points1)
+    accept = ((end > start) & (end >= config.min_correlation) & (template_deviation[:, 0] > 1e-4)
+              & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
+    refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores)
+    if config.discard_below is None:
+        return refined
+    keep = torch.where(accept, end, start) >= config.discard_below
+    return SparseMatches(refined.keypoints0[keep], refined.keypoints1[keep], refined.scores[keep])
