@@ -166,10 +166,12 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
         return (patch * template).mean(dim=1), step
 
-    start, _ = correlation_and_step(keypoints1)
-    points1 = keypoints1.clone()
-    for _ in range(config.iterations):
-        points1 = points1 + correlation_and_step(points1)[1]
+    points1 = keypoints1
+    for iteration in range(config.iterations):
+        correlation, step = correlation_and_step(points1)
+        if iteration == 0:
+            start = correlation
+        points1 = points1 + step
     end, _ = correlation_and_step(points1)
     accept = ((end > start) & (end >= config.min_correlation) & (template_deviation[:, 0] > 1e-4)
               & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
