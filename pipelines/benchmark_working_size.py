@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from pmatch_sfm.cli import parse_max_cycle_error, parse_subpixel
+from pmatch_sfm.cli import parse_max_cycle_error, parse_subpixel, subpixel_spelling
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 
@@ -49,7 +49,7 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
                               subpixel=subpixel)
         torch.manual_seed(0)
         row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle,
-               "subpixel": _subpixel_label(subpixel)}
+               "subpixel": subpixel_spelling(subpixel)}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -63,11 +63,6 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
         rows.append(row)
         print(json.dumps(row))
     return rows
-
-
-def _subpixel_label(config: SubpixelConfig | None) -> str:
-    """``off`` or ``radius:sigma`` (the other parameters are the defaults in this sweep)."""
-    return "off" if config is None else f"{config.radius}:{config.sigma}"
 
 
 def markdown(rows: list[dict], command: str) -> str:
@@ -103,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
                         help="long sides of a stride-1 refinement pass after matching, 'none' for none")
     parser.add_argument("--subpixel", nargs="+", type=parse_subpixel, default=[SubpixelConfig()],
-                        help="sub-pixel refinements: RADIUS, RADIUS:SIGMA or 'off'")
+                        help="sub-pixel refinements: RADIUS[:SIGMA[:DISCARD_BELOW]] or 'off'")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--output", type=Path, help="write the table (markdown) and rows (.json next to it)")
     args = parser.parse_args(argv)

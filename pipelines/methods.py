@@ -6,6 +6,8 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 ``dense(image0, image1)`` returning a :class:`pmatch_sfm.model.result.MatchResult`.
 
 * ``pmatch`` / ``pmatch:<weights>``: this project, shipped weights by name or a checkpoint path;
+  a suffix ``-subpixel:<spelling>`` sets the sub-pixel refinement as ``--subpixel`` does
+  (``pmatch-subpixel:off``, ``pmatch:<weights>-subpixel:5:0.7:0.8``);
 * ``sift``: COLMAP's SIFT extraction and matching through pycolmap, with COLMAP's defaults
   (ratio 0.8, distance 0.7, cross-check), on the CPU;
 * the learned sparse peers of :mod:`pipelines.peers` (``aliked-lightglue``, ``disk-lightglue``,
@@ -14,6 +16,7 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -22,6 +25,7 @@ import numpy as np
 import pycolmap
 import torch
 
+from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
 from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
@@ -57,7 +61,7 @@ class PMatchMethod:
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
             self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
         if subpixel != SubpixelConfig():
-            self.name += "-subpixel:" + ("off" if subpixel is None else f"{subpixel.radius}:{subpixel.sigma}")
+            self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error, self.upsample_size, self.subpixel = max_cycle_error, upsample_size, subpixel
 
@@ -97,18 +101,32 @@ class SiftMethod:
         return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
 
 
+def _is_pmatch(name: str) -> bool:
+    return name.partition("-subpixel:")[0] == "pmatch" or name.startswith("pmatch:")
+
+
+def _pmatch_method(name: str) -> PMatchMethod:
+    """``pmatch[:<weights>][-subpixel:<spelling>]`` (see the module docstring)."""
+    base, marker, spelling = name.rpartition("-subpixel:") if "-subpixel:" in name else (name, "", "")
+    try:
+        subpixel = parse_subpixel(spelling) if marker else SubpixelConfig()
+    except argparse.ArgumentTypeError as error:
+        raise ValueError(f"method {name!r}: {error}") from None
+    return PMatchMethod(base.partition(":")[2] or None, subpixel=subpixel)
+
+
 def build_methods(names: Sequence[str]) -> dict[str, Method]:
     """Methods by name (see the module docstring); unknown names are a ``ValueError``."""
     methods: dict[str, Method] = {}
-    peers = [n for n in names if not (n == "sift" or n == "pmatch" or n.startswith("pmatch:"))]
+    peers = [n for n in names if not (n == "sift" or _is_pmatch(n))]
     if peers:
         from .peers import peer_methods
         methods.update(peer_methods(peers))
     for name in names:
         if name == "sift":
             methods[name] = SiftMethod()
-        elif name == "pmatch" or name.startswith("pmatch:"):
-            methods[name] = PMatchMethod(name.partition(":")[2] or None)
+        elif _is_pmatch(name):
+            methods[name] = _pmatch_method(name)
     return {name: methods[name] for name in names}
 
 

@@ -40,21 +40,40 @@ def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
 
 
 def parse_subpixel(text: str) -> SubpixelConfig | None:
-    """argparse type of ``--subpixel``: ``RADIUS``, ``RADIUS:SIGMA`` (pixels) or ``off`` (``None``)."""
+    """argparse type of ``--subpixel``: ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` (pixels, pixels,
+    correlation) or ``off`` (``None``)."""
     if text == "off":
         return None
-    radius, _, sigma = text.partition(":")
+    fields = text.split(":")
     try:
-        return SubpixelConfig(radius=int(radius), **({"sigma": float(sigma)} if sigma else {}))
+        if len(fields) > 3:
+            raise ValueError("too many fields")
+        options = {"radius": int(fields[0])}
+        if len(fields) > 1 and fields[1]:
+            options["sigma"] = float(fields[1])
+        if len(fields) > 2:
+            options["discard_below"] = float(fields[2])
+        return SubpixelConfig(**options)
     except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected RADIUS, RADIUS:SIGMA or 'off', got {text!r} ({error})") from None
+        raise argparse.ArgumentTypeError(
+            f"expected RADIUS, RADIUS:SIGMA, RADIUS:SIGMA:DISCARD_BELOW or 'off', got {text!r} ({error})") from None
+
+
+def subpixel_spelling(config: SubpixelConfig | None) -> str:
+    """The ``--subpixel`` spelling of ``config`` (the inverse of :func:`parse_subpixel` for the
+    parameters it sets)."""
+    if config is None:
+        return "off"
+    spelling = f"{config.radius}:{config.sigma}"
+    return spelling if config.discard_below is None else f"{spelling}:{config.discard_below}"
 
 
 def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
     default = SubpixelConfig()
-    p.add_argument("--subpixel", type=parse_subpixel, default=default, metavar="RADIUS[:SIGMA]|off",
+    p.add_argument("--subpixel", type=parse_subpixel, default=default, metavar="RADIUS[:SIGMA[:DISCARD]]|off",
                    help="photometric sub-pixel refinement of the sampled matches: patch half side and smoothing "
-                   f"in image pixels, or 'off' (default {default.radius}:{default.sigma})")
+                   "in image pixels, and optionally the patch correlation below which a match is dropped "
+                   f"(e.g. 5:0.7:0.8), or 'off' (default {default.radius}:{default.sigma}, nothing dropped)")
 
 
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:

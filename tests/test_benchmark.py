@@ -33,3 +33,15 @@ def test_pose_rows_score_exact_matches_and_count_a_pair_without_matches_as_zero(
     assert good["sampson_@1px"] == pytest.approx(100 * 2 / 3, abs=1e-3)
     assert good["auc@5"] > 60  # two exact poses of three
     assert bad["failures"] == 0 and bad["sampson_@1px"] < 40 and bad["sampson_median_px"] > 1
+
+
+def test_pmatch_method_names_set_the_subpixel_refinement():
+    from pipelines.methods import build_methods
+    from pmatch_sfm.matching.subpixel import SubpixelConfig
+
+    names = ["pmatch", "pmatch-subpixel:off", "pmatch-subpixel:5:0.7:0.8"]
+    methods = build_methods(names)
+    assert [m.name for m in methods.values()] == names
+    assert [m.subpixel for m in methods.values()] == [SubpixelConfig(), None, SubpixelConfig(discard_below=0.8)]
+    with pytest.raises(ValueError, match="pmatch-subpixel:wide"):
+        build_methods(["pmatch-subpixel:wide"])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pmatch_sfm.cli import parse_subpixel
+from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from pmatch_sfm.matching.subpixel import SubpixelConfig, intensity_and_gradients, local_affine, refine_matches
 from pmatch_sfm.model.result import MatchResult, SparseMatches
@@ -142,6 +142,10 @@ def test_the_command_line_spelling_of_the_refinement():
     assert parse_subpixel("off") is None
     assert parse_subpixel("4") == SubpixelConfig(radius=4)
     assert parse_subpixel("3:1.5") == SubpixelConfig(radius=3, sigma=1.5)
-    for text in ("big", "0", "3:x"):
+    assert parse_subpixel("5:0.7:0.8") == SubpixelConfig(radius=5, sigma=0.7, discard_below=0.8)
+    assert parse_subpixel("5::0.8") == SubpixelConfig(radius=5, discard_below=0.8)
+    for config in (None, SubpixelConfig(), SubpixelConfig(radius=3, sigma=1.5, discard_below=0.8)):
+        assert parse_subpixel(subpixel_spelling(config)) == config
+    for text in ("big", "0", "3:x", "5:0.7:2", "5:0.7:0.8:1"):
         with pytest.raises(argparse.ArgumentTypeError, match="RADIUS"):
             parse_subpixel(text)
