@@ -109,7 +109,7 @@ def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -
     on each side, bilinearly interpolated at the keypoints (COLMAP pixels of image 0, ``(N, 2)``).
     """
     _, target = result.pixels("0to1")
-    target = target[0].permute(2, 0, 1).float()  # (2, h, w) image-1 pixels
+    target = target[0].permute(2, 0, 1).float().to(keypoints0.device)  # (2, h, w) image-1 pixels
     h, w = target.shape[-2:]
     padded = F.pad(target[None], (span,) * 4, mode="replicate")[0]
     # Grid cells are size0 / (h, w) original pixels apart.
