@@ -147,7 +147,9 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
     p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
     p.add_argument("--max-keypoints", type=int, default=30000, help="keypoints per image at most (default 30000)")
-    p.add_argument("--camera-mode", default="auto", choices=("auto", "single", "per-folder", "per-image"))
+    p.add_argument("--camera-mode", default="auto", choices=("auto", "single", "per-folder", "per-image"),
+                   help="auto (default): one camera per group of images with the same size and EXIF focal length "
+                   "(or none); per-image is COLMAP's own default")
     p.add_argument("--camera-model", default="SIMPLE_RADIAL", help="COLMAP camera model (default SIMPLE_RADIAL)")
     p.add_argument("--camera-params", default="", help="known intrinsics, comma-separated, in the model's order")
     p.add_argument("--ransac-max-error", type=float, default=4.0, help="verification inlier threshold, px")

@@ -9,6 +9,7 @@ placeholders (shared/docs/SFM_NOTES.md).
 from __future__ import annotations
 
 import logging
+import tempfile
 from pathlib import Path
 
 import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
@@ -50,6 +51,35 @@ def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
     return options
 
 
+def camera_batches(images: ImageSet, camera: CameraConfig) -> list[tuple[pycolmap.CameraMode, list[str]]]:
+    """How to import ``images``: ``(camera mode, names)`` batches, one camera per ``SINGLE`` batch.
+
+    For ``auto``, images that pycolmap's reader initialises identically (same size, same EXIF
+    or default focal length) are taken to be one camera and share its intrinsics: COLMAP's own
+    ``AUTO`` gives every image its own camera, whose focal length mapping then refines from the
+    matches alone, which diverged for PMatch's matches on rendered scenes (model card). Other
+    modes are one batch with pycolmap's mode.
+    """
+    if camera.mode != "auto":
+        return [(camera_mode(camera), list(images.names))]
+    groups: dict[tuple, list[str]] = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        probe = Path(scratch) / "probe.db"
+        pycolmap.Database.open(str(probe)).close()
+        pycolmap.import_images(str(probe), str(images.root), pycolmap.CameraMode.PER_IMAGE, images.names,
+                               reader_options(camera))
+        with pycolmap.Database.open(str(probe)) as db:
+            cameras = {c.camera_id: c for c in db.read_all_cameras()}
+            for image in db.read_all_images():
+                intrinsics = cameras[image.camera_id]
+                key = (intrinsics.width, intrinsics.height, intrinsics.has_prior_focal_length,
+                       tuple(np.round(intrinsics.params, 6)))
+                groups.setdefault(key, []).append(image.name)
+    order = {name: index for index, name in enumerate(images.names)}
+    batches = sorted((sorted(names, key=order.__getitem__) for names in groups.values()), key=lambda b: order[b[0]])
+    return [(pycolmap.CameraMode.SINGLE, names) for names in batches]
+
+
 def import_image_set(database: Path, images: ImageSet, camera: CameraConfig) -> dict[str, int]:
     """Create ``database`` with the cameras and images of ``images``; returns name -> image id.
 
@@ -60,8 +90,8 @@ def import_image_set(database: Path, images: ImageSet, camera: CameraConfig) -> 
         database.unlink()
     database.parent.mkdir(parents=True, exist_ok=True)
     pycolmap.Database.open(str(database)).close()
-    pycolmap.import_images(str(database), str(images.root), camera_mode(camera), images.names,
-                           reader_options(camera))
+    for mode, names in camera_batches(images, camera):
+        pycolmap.import_images(str(database), str(images.root), mode, names, reader_options(camera))
     with pycolmap.Database.open(str(database)) as db:
         ids, cameras = {}, {c.camera_id: c for c in db.read_all_cameras()}
         for image in db.read_all_images():

@@ -28,10 +28,10 @@ class CameraConfig:
     """How cameras are assigned and initialised (COLMAP's image reader options).
 
     Attributes:
-        mode: ``single`` (one camera for all), ``per-folder``, ``per-image``, or ``auto``
-            (COLMAP's default, pycolmap's ``CameraMode.AUTO``; images without an EXIF focal
-            length each get their own camera, whose focal length mapping refines from the
-            matches alone: use ``single`` for renders and video frames of one camera).
+        mode: ``single`` (one camera for all), ``per-folder``, ``per-image`` (COLMAP's own
+            default), or ``auto``: one camera per group of images that have the same size and
+            the same EXIF focal length (or none), see
+            :func:`pmatch_sfm.sfm.database.camera_batches`.
         model: a COLMAP camera model name (``SIMPLE_RADIAL``, ``PINHOLE``, ``OPENCV``, ...).
         params: known intrinsics in that model's parameter order, e.g. ``"fx,fy,cx,cy"`` for
             ``PINHOLE``; empty to initialise from EXIF or a default focal length.

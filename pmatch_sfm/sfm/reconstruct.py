@@ -48,7 +48,7 @@ from ..matching.dense import (
 from ..matching.h5 import image_key, pair_key
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from . import pairs as pairing
-from .database import camera_mode, import_image_set, reader_options, two_view_options, verify, write_matches
+from .database import camera_batches, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
 from .image_set import CameraConfig, ImageSet, discover_images
 from .mapping import MappingConfig, read_model, run_mapping
@@ -194,8 +194,9 @@ def _sift_database(database: Path, images: ImageSet, camera: CameraConfig, pairs
     """COLMAP SIFT extraction and matching of the same pairs, verified with the same RANSAC."""
     if database.exists():
         database.unlink()
-    pycolmap.extract_features(str(database), str(images.root), images.names, camera_mode(camera),
-                              reader_options(camera), device=pycolmap.Device.cpu)
+    for mode, names in camera_batches(images, camera):
+        pycolmap.extract_features(str(database), str(images.root), names, mode, reader_options(camera),
+                                  device=pycolmap.Device.cpu)
     pairing_options = pycolmap.ImportedPairingOptions()
     pairing_options.match_list_path = pairs_path
     geometry = two_view_options(config.ransac_max_error, config.min_inliers)

@@ -20,8 +20,9 @@ def test_readme_command_runs_on_the_bundled_example(tmp_path):
 
 @pytest.mark.slow
 def test_shipped_weights_register_the_example_within_half_a_degree(tmp_path):
-    """Issue 7's target; small-v0.9 with the sub-pixel refinement measured 0.069 deg (README command) and
-    0.062 deg (benchmark run); 0.120 and 0.141 deg without it."""
+    """Issue 7's target; small-v0.9 with the sub-pixel refinement and shared cameras measured 0.080 deg
+    (README command) and 0.072 deg (benchmark run); with a camera per image 0.069 and 0.062 deg; without the
+    refinement 0.120 and 0.141 deg."""
     assert main(["reconstruct", str(EXAMPLE / "images"), "-o", str(tmp_path / "out"),
                  "--ground-truth", str(EXAMPLE / "ground_truth")]) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())

@@ -2,10 +2,11 @@
 
 import cv2
 import numpy as np
+import pycolmap
 import pytest
 
 from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher
-from pmatch_sfm.sfm.database import import_image_set
+from pmatch_sfm.sfm.database import camera_batches, import_image_set
 from pmatch_sfm.sfm.image_set import CameraConfig, discover_images
 from pmatch_sfm.sfm.synthetic import with_exif
 from tests.conftest import textured_image
@@ -47,6 +48,39 @@ def test_colmap_reads_every_image_at_the_size_we_match_it(mixed_folder, tmp_path
     images = discover_images(mixed_folder)
     ids = import_image_set(tmp_path / "database.db", images, CameraConfig(mode="per-image"))
     assert sorted(ids) == images.names
+
+
+@pytest.fixture
+def two_cameras(tmp_path):
+    """Three 96x128 JPEGs with the same EXIF focal length, one with another, two 80x120 PNGs without."""
+    root = tmp_path / "cameras"
+    root.mkdir()
+    for index, focal in enumerate([28, 28, 28, 50]):
+        ok, jpeg = cv2.imencode(".jpg", textured_image(96, 128, seed=index))
+        (root / f"exif_{index}.jpg").write_bytes(with_exif(jpeg.tobytes(), focal_35mm=focal))
+    for index in range(2):
+        cv2.imwrite(str(root / f"plain_{index}.png"), textured_image(80, 120, seed=10 + index))
+    return root
+
+
+def _cameras_of(database) -> dict[str, tuple[int, float]]:
+    """Image name -> (camera id, focal length) in a database."""
+    with pycolmap.Database.open(str(database)) as db:
+        cameras = {c.camera_id: c for c in db.read_all_cameras()}
+        return {i.name: (i.camera_id, float(cameras[i.camera_id].params[0])) for i in db.read_all_images()}
+
+
+def test_auto_cameras_are_shared_by_images_of_one_size_and_focal_length(two_cameras, tmp_path):
+    images = discover_images(two_cameras)
+    assert [names for _, names in camera_batches(images, CameraConfig())] == [
+        ["exif_0.jpg", "exif_1.jpg", "exif_2.jpg"], ["exif_3.jpg"], ["plain_0.png", "plain_1.png"]]
+    import_image_set(tmp_path / "auto.db", images, CameraConfig())
+    cameras = _cameras_of(tmp_path / "auto.db")
+    assert len({camera for camera, _ in cameras.values()}) == 3
+    assert cameras["exif_0.jpg"] == cameras["exif_2.jpg"] and cameras["plain_0.png"] == cameras["plain_1.png"]
+    assert cameras["exif_3.jpg"][1] > 1.5 * cameras["exif_0.jpg"][1]  # 50 mm against 28 mm, from EXIF
+    import_image_set(tmp_path / "per-image.db", images, CameraConfig(mode="per-image"))
+    assert len({camera for camera, _ in _cameras_of(tmp_path / "per-image.db").values()}) == 6
 
 
 def test_every_format_can_be_matched_and_keypoints_land_in_original_pixels(mixed_folder, small_model):
