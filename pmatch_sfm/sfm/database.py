@@ -58,7 +58,8 @@ def camera_batches(images: ImageSet, camera: CameraConfig) -> list[tuple[pycolma
     or default focal length) are taken to be one camera and share its intrinsics: COLMAP's own
     ``AUTO`` gives every image its own camera, whose focal length mapping then refines from the
     matches alone, which diverged for PMatch's matches on rendered scenes (model card). Other
-    modes are one batch with pycolmap's mode.
+    modes are one batch with pycolmap's mode. ``auto`` reads every image once more (into a
+    temporary database) to see how the reader initialises it.
     """
     if camera.mode != "auto":
         return [(camera_mode(camera), list(images.names))]
