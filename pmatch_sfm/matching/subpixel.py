@@ -74,9 +74,9 @@ class SubpixelConfig:
             raise ValueError(f"discard_below must be in [-1, 1) or None, got {self.discard_below}")
 
 
-def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
-    """``(3, H, W)`` float32: grey level in ``[0, 1]`` (smoothed by ``sigma``) and its x and y
-    derivatives per pixel, of an ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 or uint16 image."""
+def smoothed_grey(image: np.ndarray, sigma: float) -> np.ndarray:
+    """``(H, W)`` float32 grey level in ``[0, 1]``, smoothed by ``sigma``, of an ``(H, W, 3)`` RGB
+    or ``(H, W)`` grey uint8 or uint16 image."""
     if not isinstance(image, np.ndarray) or image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3):
         raise ValueError("expected an (H, W, 3) RGB or (H, W) grey uint8/uint16 array, got "
                          f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
@@ -87,6 +87,12 @@ def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
     grey = image.astype(np.float32) / np.iinfo(image.dtype).max
     if sigma > 0:
         grey = cv2.GaussianBlur(grey, (0, 0), sigma)
+    return grey
+
+
+def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
+    """``(3, H, W)`` float32: :func:`smoothed_grey` and its x and y derivatives per pixel."""
+    grey = smoothed_grey(image, sigma)
     # Sobel / 8 is the derivative per pixel of a linear ramp.
     dx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8
     dy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8
@@ -146,7 +152,7 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     if len(matches) == 0:
         return matches
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
-    channels0 = intensity_and_gradients(image0, config.sigma)[:1]
+    channels0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]  # no gradients needed
     channels1 = intensity_and_gradients(image1, config.sigma)
     steps = torch.arange(-config.radius, config.radius + 1, dtype=torch.float32)
     offsets0 = torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1).reshape(-1, 2)  # (P, 2)
