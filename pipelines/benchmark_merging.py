@@ -7,6 +7,9 @@ merging. For each merging setting the whole pipeline runs (database, verificatio
 mapping) and reports registered images, points, mean track length, mean reprojection error and
 the pose errors against the true cameras.
 
+Each cell size runs with and without the keypoint adjustment to the oracle's true local warps
+(:mod:`pmatch_sfm.sfm.keypoint_adjustment`).
+
     python -m pipelines.benchmark_merging                  # cells 1, 2, 4, 8 px
     python -m pipelines.benchmark_merging --cells 2 4 --noise 0.5 --output merging.json
 """
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import tempfile
 from pathlib import Path
@@ -22,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from pmatch_sfm.matching.dense import pair_seed
+from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
 from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches
@@ -56,11 +61,14 @@ def main() -> None:
                                                              noise_px=args.noise, outlier_fraction=args.outliers)))
             return out
         matches = Path(scratch) / "matches"
-        for cell in args.cells:
-            config = dataclasses.replace(ReconstructConfig(), merge=MergeConfig(cell_size=cell, radius=cell))
+        for cell, adjusted in itertools.product(args.cells, (False, True)):
+            adjustment = AdjustmentConfig(max_shift=cell) if adjusted else None
+            merge = MergeConfig(cell_size=cell, radius=cell, adjustment=adjustment)
+            config = dataclasses.replace(ReconstructConfig(), merge=merge)
             summary = reconstruct(image_dir, matches, config, ground_truth=truth, matcher=oracle)
             truth_errors = summary["ground_truth"]
-            rows.append({"cell_px": cell, "registered": f"{summary['registered_images']}/{summary['images']}",
+            rows.append({"cell_px": cell, "adjusted": adjusted,
+                         "registered": f"{summary['registered_images']}/{summary['images']}",
                          "points": summary["points"], "track_length": summary["mean_track_length"],
                          "reprojection_px": summary["mean_reprojection_error"],
                          "median_rotation_deg": round(truth_errors["median_rotation_error_deg"], 4),

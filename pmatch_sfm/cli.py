@@ -147,6 +147,8 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
     p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
     p.add_argument("--max-keypoints", type=int, default=30000, help="keypoints per image at most (default 30000)")
+    p.add_argument("--adjust-keypoints", action=argparse.BooleanOptionalAction, default=True,
+                   help="move merged keypoints to agree with each pair's local warp (default: on)")
     p.add_argument("--camera-mode", default="auto", choices=("auto", "single", "per-folder", "per-image"),
                    help="auto (default): one camera per group of images with the same size and EXIF focal length "
                    "(or none); per-image is COLMAP's own default")
@@ -162,6 +164,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
 def _run_reconstruct(args: argparse.Namespace) -> int:
     from .matching.dense import DenseMatchingConfig
     from .sfm.image_set import CameraConfig
+    from .sfm.keypoint_adjustment import AdjustmentConfig
     from .sfm.mapping import MappingConfig
     from .sfm.reconstruct import PAIRING_METHODS, PairingConfig, ReconstructConfig, ReconstructionError, reconstruct
     from .sfm.tracks import MergeConfig
@@ -175,7 +178,8 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
                                      max_cycle_error=args.max_cycle_error, working_size=args.working_size,
                                      upsample_size=args.upsample_size, batch_size=args.batch_size,
                                      subpixel=args.subpixel),
-        merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints),
+        merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints,
+                          adjustment=AdjustmentConfig() if args.adjust_keypoints else None),
         ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
     try:
         summary = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,

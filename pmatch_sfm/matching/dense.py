@@ -25,8 +25,8 @@ from ..images import load_image
 from ..model.pmatch import PMatch
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from ..sfm.tracks import Pair, PairMatches
-from .h5 import ARRAYS, file_fingerprint, pair_key, stored_pairs, write_group
-from .subpixel import SubpixelConfig, refine_matches
+from .h5 import file_fingerprint, pair_key, read_group, stored_pairs, write_group
+from .subpixel import SubpixelConfig, local_affine, refine_matches
 
 logger = logging.getLogger(__name__)
 
@@ -119,17 +119,21 @@ class PMatchPairMatcher:
                                        max_cycle_error=self.config.max_cycle_error, seed=pair_seed(name0, name1))
             if self.config.subpixel is not None:
                 sparse = refine_matches(first[0], second[0], sparse, result, self.config.subpixel)
-            out.append(PairMatches(name0, name1,
-                                   _to_original(sparse.keypoints0.numpy(), first[0].shape[:2], first[1]),
-                                   _to_original(sparse.keypoints1.numpy(), second[0].shape[:2], second[1]),
-                                   sparse.scores.numpy().astype(np.float32)))
+            scale0, scale1 = _scale(first[0].shape[:2], first[1]), _scale(second[0].shape[:2], second[1])
+            affine = local_affine(result, sparse.keypoints0).numpy()
+            out.append(PairMatches(name0, name1, sparse.keypoints0.numpy() * scale0,
+                                   sparse.keypoints1.numpy() * scale1, sparse.scores.numpy().astype(np.float32),
+                                   affine * scale1[:, None] / scale0[None, :]))
         return out
 
 
-def _to_original(points: np.ndarray, loaded_hw: tuple[int, int], original_hw: tuple[int, int]) -> np.ndarray:
-    """Pixels of a resized copy to pixels of the original (COLMAP coordinates scale with the size)."""
-    scale = np.array([original_hw[1] / loaded_hw[1], original_hw[0] / loaded_hw[0]], np.float32)
-    return (points * scale).astype(np.float32)
+def _scale(loaded_hw: tuple[int, int], original_hw: tuple[int, int]) -> np.ndarray:
+    """``(2,)`` float32 ``(x, y)`` factors from a resized copy's pixels to the original's.
+
+    COLMAP coordinates scale with the size; a local affine map ``J`` between two resized copies
+    becomes ``diag(scale1) J diag(scale0)^-1`` between the originals.
+    """
+    return np.array([original_hw[1] / loaded_hw[1], original_hw[0] / loaded_hw[0]], np.float32)
 
 
 def shard_of(pairs: Sequence[Pair], rank: int, world_size: int) -> list[Pair]:
@@ -206,7 +210,7 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
             with h5py.File(output, "a") as f:
                 for pair, matches in zip(batch, results, strict=True):
                     write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
-                                sizes[pair[0]], sizes[pair[1]], overwrite=True)
+                                sizes[pair[0]], sizes[pair[1]], affine=matches.affine, overwrite=True)
             bar.update(len(batch))
     return output
 
@@ -219,8 +223,7 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
             key = pair_key(name0, name1)
             if key not in f:
                 raise KeyError(f"{path} has no matches for {name0} - {name1}; run the matching stage")
-            k0, k1, s = (f[key][name][()] for name in ARRAYS)
-            out.append(PairMatches(name0, name1, k0, k1, s))
+            out.append(PairMatches(name0, name1, **read_group(f[key])))
     return out
 
 

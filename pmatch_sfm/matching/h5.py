@@ -5,6 +5,8 @@ Group ``pair_key(name0, name1)`` holds
 * ``keypoints0`` ``(N, 2)`` float32 and ``keypoints1`` ``(N, 2)`` float32: pixel coordinates of
   the ORIGINAL images, COLMAP convention (centre of the top-left pixel at (0.5, 0.5));
 * ``scores`` ``(N,)`` float32 certainty in [0, 1];
+* optionally ``affine`` ``(N, 2, 2)`` float32: the local affine map of the dense warp 0 -> 1 at
+  each match, in the same pixels (see :class:`pmatch_sfm.sfm.tracks.PairMatches`);
 * attributes ``name0``, ``name1`` (the image names as given) and ``size0``, ``size1`` ((H, W)).
 
 A group is written completely or not at all (its ``complete`` attribute is set last), so an
@@ -22,6 +24,9 @@ import numpy as np
 from ..model.result import SparseMatches
 
 ARRAYS = ("keypoints0", "keypoints1", "scores")
+OPTIONAL_ARRAYS = ("affine",)
+FORMAT_VERSION = 2
+"""Part of every match cache's fingerprint: version 1 files have no ``affine`` and are redone."""
 
 
 def image_key(name: str) -> str:
@@ -47,8 +52,8 @@ def write_pair_matches(path: str | Path, name0: str, name1: str, matches: Sparse
 
 def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, keypoints1: np.ndarray,
                 scores: np.ndarray, size0: tuple[int, int], size1: tuple[int, int], *,
-                overwrite: bool = False) -> None:
-    """Write one pair into an open file (see :func:`write_pair_matches`)."""
+                affine: np.ndarray | None = None, overwrite: bool = False) -> None:
+    """Write one pair into an open file (see :func:`write_pair_matches`); ``affine`` if known."""
     key = pair_key(name0, name1)
     if key in f:
         if not overwrite:
@@ -58,6 +63,8 @@ def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, ke
     group = f.create_group(key)
     for name, data in zip(ARRAYS, (keypoints0, keypoints1, scores), strict=True):
         group.create_dataset(name, data=np.asarray(data, np.float32))
+    if affine is not None:
+        group.create_dataset("affine", data=np.asarray(affine, np.float32))
     group.attrs.update({"name0": name0, "name1": name1, "size0": size0, "size1": size1})
     group.attrs["complete"] = True
 
@@ -67,12 +74,17 @@ def _group_is_valid(group: h5py.Group) -> bool:
     try:
         if not group.attrs.get("complete", False) or any(name not in group for name in ARRAYS):
             return False
-        k0, k1, s = (group[name][()] for name in ARRAYS)
+        arrays = read_group(group)
     except (OSError, KeyError, ValueError):  # truncated or corrupt chunks
         return False
-    n = len(s)
-    return (s.ndim == 1 and k0.shape == (n, 2) and k1.shape == (n, 2)
-            and bool(np.isfinite(k0).all() and np.isfinite(k1).all() and np.isfinite(s).all()))
+    n = len(arrays["scores"])
+    shapes = {"keypoints0": (n, 2), "keypoints1": (n, 2), "scores": (n,), "affine": (n, 2, 2)}
+    return all(a.shape == shapes[name] and bool(np.isfinite(a).all()) for name, a in arrays.items())
+
+
+def read_group(group: h5py.Group) -> dict[str, np.ndarray]:
+    """The arrays of one stored pair: those of ``ARRAYS``, and those of ``OPTIONAL_ARRAYS`` present."""
+    return {name: group[name][()] for name in ARRAYS + OPTIONAL_ARRAYS if name in group}
 
 
 def stored_pairs(path: str | Path, sizes: dict[str, tuple[int, int]] | None = None) -> tuple[set[str], set[str]]:
@@ -104,7 +116,7 @@ def file_fingerprint(path: str | Path) -> str | None:
 
 
 def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.ndarray]:
-    """The arrays of one pair: ``keypoints0``, ``keypoints1``, ``scores``.
+    """The arrays of one pair: ``keypoints0``, ``keypoints1``, ``scores`` (and ``affine`` if stored).
 
     Raises ``KeyError`` naming the pair if it is not in the file.
     """
@@ -112,4 +124,4 @@ def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.
         key = pair_key(name0, name1)
         if key not in f:
             raise KeyError(f"{path} has no matches for {name0} - {name1}")
-        return {k: f[key][k][()] for k in ARRAYS}
+        return read_group(f[key])

@@ -45,6 +45,7 @@ from ..matching.dense import (
     read_matches,
     shard_of,
 )
+from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from . import pairs as pairing
@@ -276,7 +277,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                    lambda: _sift_database(database, images, config.camera, pairs_path, config))
     else:
         matches_path = output / "matches.h5"
-        match_fp = _fingerprint(pairs_fp, weights_id, asdict(config.matching),
+        match_fp = _fingerprint(pairs_fp, weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
                                 "custom matcher" if matcher is not None else "pmatch")
         pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
         if world_size > 1:

@@ -157,8 +157,8 @@ def write_scene(views: list[View], output: Path, *, prefix: str = "view") -> tup
     return image_dir, truth_dir
 
 
-def oracle_matches(source: View, target: View, num: int, rng: np.random.Generator, *,
-                   noise_px: float = 0.3, outlier_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def oracle_matches(source: View, target: View, num: int, rng: np.random.Generator, *, noise_px: float = 0.3,
+                   outlier_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """What a perfect dense matcher would sample: co-visible pixels and their true matches.
 
     ``num`` random co-visible pixel centres of ``source``, their exact positions in ``target``
@@ -167,18 +167,20 @@ def oracle_matches(source: View, target: View, num: int, rng: np.random.Generato
     by uniform random outliers.
 
     Returns:
-        ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)`` float32 in COLMAP pixels and ``scores (N,)``
-        (1 for inliers, 0.5 for outliers), with ``N <= num``.
+        ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)`` float32 in COLMAP pixels, ``scores (N,)``
+        (1 for inliers, 0.5 for outliers), with ``N <= num``, and ``affine (N, 2, 2)`` float32:
+        the true warp's local affine map at each source pixel (as :class:`.PairMatches` holds).
     """
     pixels, covisible = correspondence(source, target)
     rows, cols = np.nonzero(covisible)
     if rows.size == 0:
         empty = np.zeros((0, 2), np.float32)
-        return empty, empty, np.zeros(0, np.float32)
+        return empty, empty, np.zeros(0, np.float32), np.zeros((0, 2, 2), np.float32)
     pick = rng.choice(rows.size, size=min(num, rows.size), replace=False)
     rows, cols = rows[pick], cols[pick]
     kpts0 = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
     kpts1 = pixels[rows, cols].astype(np.float64)
+    affine = _warp_jacobian(pixels, source.plane, rows, cols)
     kpts0 += rng.normal(0, noise_px, kpts0.shape)
     kpts1 += rng.normal(0, noise_px, kpts1.shape)
     scores = np.ones(len(kpts0), np.float32)
@@ -186,4 +188,22 @@ def oracle_matches(source: View, target: View, num: int, rng: np.random.Generato
     h, w = target.camera.size
     kpts1[outliers] = rng.uniform([0, 0], [w, h], (int(outliers.sum()), 2))
     scores[outliers] = 0.5
-    return kpts0.astype(np.float32), kpts1.astype(np.float32), scores
+    return kpts0.astype(np.float32), kpts1.astype(np.float32), scores, affine.astype(np.float32)
+
+
+def _warp_jacobian(pixels: np.ndarray, plane: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``(N, 2, 2)`` derivatives of the per-pixel warp ``pixels (H, W, 2)`` at ``(rows, cols)``.
+
+    One-pixel differences towards the neighbour on the same plane (forward where it is, else
+    backward), so that no difference spans a depth edge.
+    """
+    h, w = plane.shape
+    jacobian = np.zeros((len(rows), 2, 2))
+    for axis, (d_row, d_col) in enumerate(((0, 1), (1, 0))):  # x step, then y step
+        ahead_r, ahead_c = np.minimum(rows + d_row, h - 1), np.minimum(cols + d_col, w - 1)
+        behind_r, behind_c = np.maximum(rows - d_row, 0), np.maximum(cols - d_col, 0)
+        forward = (plane[ahead_r, ahead_c] == plane[rows, cols]) & ((ahead_r != rows) | (ahead_c != cols))
+        near_r, near_c = np.where(forward, ahead_r, rows), np.where(forward, ahead_c, cols)
+        far_r, far_c = np.where(forward, rows, behind_r), np.where(forward, cols, behind_c)
+        jacobian[:, :, axis] = pixels[near_r, near_c] - pixels[far_r, far_c]
+    return jacobian

@@ -14,7 +14,9 @@ mapping fails. Per image:
 4. each observation is re-assigned to the nearest kept keypoint within ``radius`` pixels (its
    own cell's or a neighbour's); observations with none are dropped;
 5. per pair, matches between the same keypoints are fused and the rest made one-to-one, keeping
-   the highest score first.
+   the highest score first;
+6. where the pairs carry the local affine maps of their dense warps, the keypoints are moved so
+   that the raw matches behind the kept ones agree with them (:mod:`.keypoint_adjustment`).
 
 Coordinates are pixels of the original images, COLMAP convention (top-left pixel centre at
 (0.5, 0.5)).
@@ -26,6 +28,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+
+from .keypoint_adjustment import AdjustmentConfig, WarpLinks, adjust_keypoints
 
 Pair = tuple[str, str]
 
@@ -40,12 +44,15 @@ class MergeConfig:
         radius: how far an observation may be from the keypoint it is re-assigned to.
         max_keypoints: cap on keypoints per image (those with the largest total score stay).
         min_score: observations of matches scored below this are ignored.
+        adjustment: how keypoints are moved to agree with the pairs' local warps (step 6);
+            ``None`` keeps the merged positions.
     """
 
     cell_size: float = 2.0
     radius: float = 2.0
     max_keypoints: int = 30000
     min_score: float = 0.0
+    adjustment: AdjustmentConfig | None = AdjustmentConfig()
 
     def __post_init__(self) -> None:
         if not self.cell_size > 0:
@@ -58,19 +65,28 @@ class MergeConfig:
 
 @dataclass(frozen=True)
 class PairMatches:
-    """Raw matches of one pair: ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``scores (N,)``."""
+    """Raw matches of one pair: ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``scores (N,)``.
+
+    ``affine (N, 2, 2)``, when the matcher knows it, is the local affine map of its warp from
+    image 0 to image 1 at each match: ``affine[n] @ (dx, dy)`` is how far the match in image 1
+    moves when ``keypoints0[n]`` moves by ``(dx, dy)`` (both in the pixels of the keypoints).
+    """
 
     name0: str
     name1: str
     keypoints0: np.ndarray
     keypoints1: np.ndarray
     scores: np.ndarray
+    affine: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.scores)
         if self.keypoints0.shape != (n, 2) or self.keypoints1.shape != (n, 2):
             raise ValueError(f"pair {self.name0} - {self.name1}: keypoints {self.keypoints0.shape} and "
                              f"{self.keypoints1.shape} do not match {n} scores")
+        if self.affine is not None and self.affine.shape != (n, 2, 2):
+            raise ValueError(f"pair {self.name0} - {self.name1}: affine maps {self.affine.shape} do not "
+                             f"match {n} scores; expected ({n}, 2, 2)")
         if self.name0 == self.name1:
             raise ValueError(f"pair {self.name0} - {self.name1} matches an image with itself")
 
@@ -191,10 +207,12 @@ def merge_matches(pairs: Iterable[PairMatches], config: MergeConfig = MergeConfi
             rows = np.nonzero(strong)[0]
             observations.setdefault(name, []).append((points[rows].astype(np.float64),
                                                       pair.scores[rows].astype(np.float64), number * 2 + side, rows))
-    keypoints, keypoint_scores = {}, {}
+    keypoints, keypoint_scores, bounds = {}, {}, {}
     assigned = [np.full(len(p.scores), -1, np.int64) for p in pair_list for _ in range(2)]
     for name, chunks in observations.items():
         points = np.concatenate([c[0] for c in chunks])
+        if len(points):
+            bounds[name] = (points.min(0), points.max(0))
         scores = np.concatenate([c[1] for c in chunks])
         kpts, weights, assignment = cluster_observations(points, np.maximum(scores, 1e-6), config)
         keypoints[name], keypoint_scores[name] = kpts, weights
@@ -209,4 +227,42 @@ def merge_matches(pairs: Iterable[PairMatches], config: MergeConfig = MergeConfi
         if len(index_matches):
             matches[(pair.name0, pair.name1)] = index_matches
             match_scores[(pair.name0, pair.name1)] = scores
+    if config.adjustment is not None:
+        keypoints = _adjusted(keypoints, bounds, pair_list, assigned, matches, config.adjustment)
     return MergedMatches(keypoints, keypoint_scores, matches, match_scores)
+
+
+def _adjusted(keypoints: dict[str, np.ndarray], bounds: dict[str, tuple[np.ndarray, np.ndarray]],
+              pair_list: list[PairMatches], assigned: list[np.ndarray], matches: dict[Pair, np.ndarray],
+              config: AdjustmentConfig) -> dict[str, np.ndarray]:
+    """``keypoints`` moved to agree with the local warps of the pairs that have them (step 6).
+
+    The links are the raw matches whose two keypoints form one of the kept index matches. A
+    keypoint never leaves the bounding box of its image's observations (``bounds``, min and max
+    corner): near the border, the warps could otherwise push it out of the image.
+    """
+    names = list(keypoints)
+    start = dict(zip(names, np.cumsum([0] + [len(keypoints[n]) for n in names[:-1]]).tolist(), strict=True))
+    links = []
+    for number, pair in enumerate(pair_list):
+        kept = matches.get((pair.name0, pair.name1))
+        if pair.affine is None or kept is None:
+            continue
+        index0, index1 = assigned[2 * number], assigned[2 * number + 1]
+        size1 = len(keypoints[pair.name1])
+        kept_keys = np.sort(kept[:, 0].astype(np.int64) * size1 + kept[:, 1])
+        keys = index0 * size1 + index1
+        slot = np.searchsorted(kept_keys, keys).clip(max=len(kept_keys) - 1)
+        rows = np.nonzero((index0 >= 0) & (index1 >= 0) & (kept_keys[slot] == keys))[0]
+        links.append((index0[rows] + start[pair.name0], index1[rows] + start[pair.name1],
+                      pair.keypoints0[rows], pair.keypoints1[rows], pair.affine[rows],
+                      np.maximum(pair.scores[rows], 1e-6)))
+    if not links:
+        return keypoints
+    stacked = WarpLinks(*(np.concatenate(parts) for parts in zip(*links, strict=True)))
+    adjusted = adjust_keypoints(np.concatenate([keypoints[n] for n in names]), stacked, config)
+    out = {}
+    for name in names:
+        moved = adjusted[start[name]:start[name] + len(keypoints[name])]
+        out[name] = np.clip(moved, *bounds[name]).astype(np.float32) if len(moved) else moved
+    return out

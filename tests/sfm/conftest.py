@@ -24,9 +24,9 @@ class Oracle:
         for a, b in pairs:
             self.calls += 1
             seed = sorted(self.views).index(a) * 100 + sorted(self.views).index(b)
-            k0, k1, s = oracle_matches(self.views[a], self.views[b], self.num, np.random.default_rng(seed),
-                                       outlier_fraction=0.1)
-            out.append(PairMatches(a, b, k0, k1, s))
+            k0, k1, s, affine = oracle_matches(self.views[a], self.views[b], self.num,
+                                               np.random.default_rng(seed), outlier_fraction=0.1)
+            out.append(PairMatches(a, b, k0, k1, s, affine))
         return out
 
 
