@@ -55,7 +55,7 @@ from pmatch_sfm.metrics import (
     relative_pose_error,
 )
 
-from .methods import Method, MethodPairMatcher, build_methods
+from .methods import Method, MethodPairMatcher, PMatchMethod, build_methods
 
 logger = logging.getLogger("pipelines.benchmark")
 
@@ -241,14 +241,20 @@ def suite_dataset_pose(methods: dict[str, Method], pairs: list[tuple], quick: bo
     return pose_rows(methods, pairs[:20] if quick else pairs, load_image)
 
 
-def suite_sfm(methods: dict[str, Method], quick: bool) -> list[dict]:
-    """The bundled example and rendered scenes through :func:`pmatch_sfm.sfm.reconstruct.reconstruct`."""
-    import dataclasses
+def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = True) -> list[dict]:
+    """The bundled example and rendered scenes through :func:`pmatch_sfm.sfm.reconstruct.reconstruct`.
 
+    PMatch runs as ``pmatch-sfm reconstruct`` does (its own pair matcher, with the method's
+    settings); ``adjust_keypoints`` switches the merging's keypoint adjustment.
+    """
+
+    from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
     from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.sfm.tracks import MergeConfig
     from pmatch_sfm.training.planar_scenes import sample_scene
 
+    merge = MergeConfig(adjustment=AdjustmentConfig() if adjust_keypoints else None)
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         scenes = [("example", EXAMPLE_SCENE / "images", EXAMPLE_SCENE / "ground_truth")]
@@ -261,9 +267,12 @@ def suite_sfm(methods: dict[str, Method], quick: bool) -> list[dict]:
             scenes.append((kind, image_dir, truth))
         for scene_name, image_dir, truth in scenes:
             for name, method in methods.items():
-                output = Path(scratch) / f"{scene_name}-{name.replace(':', '_')}"
-                config = dataclasses.replace(ReconstructConfig(), matcher="sift" if name == "sift" else "pmatch")
-                matcher = None if name == "sift" else MethodPairMatcher(method, image_dir)
+                output = Path(scratch) / f"{scene_name}-{name.replace(':', '_').replace('/', '_')}"
+                config, matcher = ReconstructConfig(matcher="sift"), None
+                if isinstance(method, PMatchMethod):
+                    config = ReconstructConfig(weights=method.weights, matching=method.matching_config(), merge=merge)
+                elif name != "sift":
+                    config, matcher = ReconstructConfig(merge=merge), MethodPairMatcher(method, image_dir)
                 row = {"scene": scene_name, "method": name}
                 try:
                     summary = reconstruct(image_dir, output, config, ground_truth=truth, matcher=matcher)
@@ -350,6 +359,8 @@ def main() -> None:
     parser.add_argument("--scannet", nargs=3, metavar=("ROOT", "INDEX", "INTRINSICS"),
                         help="also run ScanNet pose: root, LoFTR index .npz (e.g. scannet_test_1500/test.npz), "
                         "intrinsics .npz")
+    parser.add_argument("--no-adjust-keypoints", dest="adjust_keypoints", action="store_false",
+                        help="sfm suite: keep the merged keypoints' averaged positions (as reconstruct's flag)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads for every method")
     parser.add_argument("--output", type=Path, default=Path("benchmark_results"), help="folder for JSON and markdown")
     args = parser.parse_args()
@@ -365,8 +376,10 @@ def main() -> None:
             results[suite] = suite_homography(methods, args.quick, args.photos)
         elif suite == "pose":
             results[suite] = suite_pose(methods, args.quick, args.pose_pairs)
+        elif suite == "sfm":
+            results[suite] = suite_sfm(methods, args.quick, args.adjust_keypoints)
         else:
-            results[suite] = {"real": suite_real, "sfm": suite_sfm, "speed": suite_speed}[suite](methods, args.quick)
+            results[suite] = {"real": suite_real, "speed": suite_speed}[suite](methods, args.quick)
         logger.info("suite %s done in %.0f s", suite, time.perf_counter() - start)
         print(markdown({suite: results[suite]}))
     if args.megadepth:

@@ -26,6 +26,7 @@ import pycolmap
 import torch
 
 from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
+from pmatch_sfm.matching.dense import DenseMatchingConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
@@ -52,6 +53,7 @@ class PMatchMethod:
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
                  working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
                  upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig()):
+        self.weights = weights
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
         if working_size:
@@ -64,6 +66,12 @@ class PMatchMethod:
             self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error, self.upsample_size, self.subpixel = max_cycle_error, upsample_size, subpixel
+
+    def matching_config(self) -> DenseMatchingConfig:
+        """These settings as ``pmatch-sfm reconstruct`` takes them."""
+        return DenseMatchingConfig(num_matches=self.num, threshold=self.threshold, max_cycle_error=self.max_cycle_error,
+                                   working_size=self.working_size, upsample_size=self.upsample_size,
+                                   subpixel=self.subpixel)
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
