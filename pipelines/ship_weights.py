@@ -17,7 +17,7 @@ training: ``--parent RUN STEP`` counts the parent's steps, time and validation u
 metadata and draws them in the curves.
 
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
-    python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.9 --upsample-size 768
+    python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 --upsample-size 768
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
-SHIPPED = {"small-v0.9": "pmatch_small_v0_9.pth"}
-DEFAULT = "small-v0.9"
+SHIPPED = {"small-v0.10": "pmatch_small_v0_10.pth"}
+DEFAULT = "small-v0.10"
 
 
 def resolve_weights(name_or_path: str | Path | None = None) -> Path:
