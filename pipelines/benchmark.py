@@ -247,7 +247,6 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     PMatch runs as ``pmatch-sfm reconstruct`` does (its own pair matcher, with the method's
     settings); ``adjust_keypoints`` switches the merging's keypoint adjustment.
     """
-
     from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
     from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
