@@ -11,11 +11,12 @@ match ``b`` in image B). Each raw match ``m`` of pair (A, B), merged into keypoi
     k_j - b_m = J_m (k_i - a_m)
 
 and the keypoints ``k`` are found by weighted least squares over all raw matches at once, plus a
-weak prior ``prior_weight * |k - c|^2`` towards the merged position ``c`` (a point can slide
-along the surface without breaking any match: the prior picks the nearest such point). The
-matches are down-weighted by their residual (Huber, ``huber_px``) over a few rounds so that wrong
-matches do not pull keypoints, and a keypoint that would move more than ``max_shift`` pixels
-stays where merging put it.
+weak prior ``prior_weight * support * |k - c|^2`` towards the merged position ``c``, where
+``support`` is the total weight of the keypoint's matches (a point can slide along the surface
+without breaking any match: the prior picks the nearest such point). The matches are
+down-weighted by their residual (Huber, ``huber_px``) over a few rounds so that wrong matches do
+not pull keypoints. A keypoint that would move more than ``max_shift`` pixels stays where merging
+put it; this is decided after the joint solve, so its partners keep the shifts they got.
 
 The normal equations are sparse and positive definite; they are solved by conjugate gradients
 with a 2 x 2 block-Jacobi preconditioner, matrix-free, in NumPy.
@@ -121,10 +122,11 @@ def adjust_keypoints(keypoints: np.ndarray, links: WarpLinks,
 
     weights = links.weights
     shift = np.zeros((size, 2))
-    for _ in range(config.rounds):
+    for round_ in range(config.rounds):
+        if round_:
+            residual = np.linalg.norm(_link_residuals(shift, links, offsets), axis=1)
+            weights = links.weights * np.minimum(1.0, config.huber_px / np.maximum(residual, 1e-12))
         shift = _solve(links, weights, offsets, prior, size, config.iterations)
-        residual = np.linalg.norm(_link_residuals(shift, links, offsets), axis=1)
-        weights = links.weights * np.minimum(1.0, config.huber_px / np.maximum(residual, 1e-12))
     shift[np.linalg.norm(shift, axis=1) > config.max_shift] = 0.0
     return (centres + shift).astype(np.float32)
 
@@ -148,13 +150,18 @@ def _solve(links: WarpLinks, weights: np.ndarray, offsets: np.ndarray, prior: np
 
     shift = np.zeros((size, 2))
     residual = rhs.copy()
+    tolerance = 1e-12 * float(np.sum(rhs * rhs))
+    if tolerance == 0.0:  # every link already agrees (or has no weight): nothing moves
+        return shift
     preconditioned = np.einsum("kab,kb->ka", inverse, residual)
     direction = preconditioned.copy()
     rho = float(np.sum(residual * preconditioned))
-    tolerance = 1e-12 * max(float(np.sum(rhs * rhs)), 1e-30)
     for _ in range(iterations):
         image = normal(direction)
-        step = rho / float(np.sum(direction * image))
+        curvature = float(np.sum(direction * image))
+        if curvature <= 0.0:
+            break
+        step = rho / curvature
         shift += step * direction
         residual -= step * image
         if float(np.sum(residual * residual)) < tolerance:

@@ -194,8 +194,8 @@ def oracle_matches(source: View, target: View, num: int, rng: np.random.Generato
 def _warp_jacobian(pixels: np.ndarray, plane: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """``(N, 2, 2)`` derivatives of the per-pixel warp ``pixels (H, W, 2)`` at ``(rows, cols)``.
 
-    One-pixel differences towards the neighbour on the same plane (forward where it is, else
-    backward), so that no difference spans a depth edge.
+    One-pixel differences: forward where that neighbour is on the same plane, else backward, so
+    that no difference spans a depth edge unless the pixel is a one-pixel sliver of its plane.
     """
     h, w = plane.shape
     jacobian = np.zeros((len(rows), 2, 2))

@@ -242,7 +242,7 @@ def _adjusted(keypoints: dict[str, np.ndarray], bounds: dict[str, tuple[np.ndarr
     corner): near the border, the warps could otherwise push it out of the image.
     """
     names = list(keypoints)
-    start = dict(zip(names, np.cumsum([0] + [len(keypoints[n]) for n in names[:-1]]).tolist(), strict=True))
+    start = dict(zip(names, np.cumsum([0] + [len(keypoints[n]) for n in names])[:-1].tolist(), strict=True))
     links = []
     for number, pair in enumerate(pair_list):
         kept = matches.get((pair.name0, pair.name1))

@@ -2,10 +2,12 @@
 
 import dataclasses
 
+import h5py
 import numpy as np
 import pytest
 
 from pmatch_sfm.matching.dense import read_matches
+from pmatch_sfm.matching.h5 import stored_pairs, write_group
 from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig, WarpLinks, adjust_keypoints
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
@@ -89,10 +91,59 @@ def test_a_wrong_match_does_not_drag_its_keypoints_far():
 def test_keypoint_that_would_move_too_far_stays_where_merging_put_it():
     keypoints = np.array([[10.0, 10.0], [50.0, 50.0]])
     links = WarpLinks(np.array([0]), np.array([1]), np.array([[10.0, 10.0]]), np.array([[60.0, 50.0]]),
-                      np.eye(2)[None], np.ones(1))  # the match says keypoint 1 is 10 px off
+                      np.eye(2)[None], np.ones(1))  # the match says the two disagree by 10 px: each moves ~5
     np.testing.assert_allclose(adjust_keypoints(keypoints, links, AdjustmentConfig(max_shift=2.0)), keypoints)
     moved = adjust_keypoints(keypoints, links, AdjustmentConfig(max_shift=20.0))
     assert np.linalg.norm(moved[1] - moved[0] - [50.0, 40.0]) < 0.5
+
+
+def test_solution_is_the_least_squares_optimum():
+    """One round without reweighting equals a direct solve of the normal equations."""
+    rng = np.random.default_rng(4)
+    keypoints = rng.uniform(0, 50, (6, 2))
+    source, target = np.array([0, 1, 2, 0, 3, 4, 1]), np.array([1, 2, 0, 3, 4, 5, 5])
+    affine = np.eye(2) + rng.normal(0, 0.2, (7, 2, 2))
+    source_points = keypoints[source] + rng.normal(0, 0.5, (7, 2))
+    target_points = keypoints[target] + rng.normal(0, 0.5, (7, 2))
+    weights = rng.uniform(0.5, 2.0, 7)
+    links = WarpLinks(source, target, source_points, target_points, affine, weights)
+    config = AdjustmentConfig(rounds=1, iterations=200, max_shift=100.0, prior_weight=0.05)
+    got = adjust_keypoints(keypoints, links, config)
+
+    # Residual m: s_target - J s_source + e with e the disagreement at zero shift; A s + e.
+    design = np.zeros((14, 12))
+    for m in range(7):
+        design[2 * m:2 * m + 2, 2 * target[m]:2 * target[m] + 2] = np.eye(2)
+        design[2 * m:2 * m + 2, 2 * source[m]:2 * source[m] + 2] = -affine[m]
+    offsets = ((keypoints[target] - target_points)
+               - np.einsum("mab,mb->ma", affine, keypoints[source] - source_points)).ravel()
+    w = np.repeat(weights, 2)
+    support = np.bincount(source, weights, 6) + np.bincount(target, weights, 6)
+    normal = design.T @ (w[:, None] * design) + np.diag(np.repeat(0.05 * support, 2))
+    shift = np.linalg.solve(normal, -design.T @ (w * offsets)).reshape(6, 2)
+    np.testing.assert_allclose(got, keypoints + shift, atol=1e-4)
+
+
+def test_consistent_links_no_links_and_no_pairs_move_nothing():
+    identity = np.eye(2, dtype=np.float32)[None]
+    consistent = PairMatches("A", "B", np.array([[10.25, 10.25]], np.float32), np.array([[20.25, 20.25]], np.float32),
+                             np.ones(1, np.float32), identity)
+    merged = merge_matches([consistent])
+    np.testing.assert_array_equal(merged.keypoints["A"], [[10.25, 10.25]])
+    np.testing.assert_array_equal(merged.keypoints["B"], [[20.25, 20.25]])
+    assert merge_matches([]).keypoints == {}
+    empty = WarpLinks(*(np.zeros((0,) + shape) for shape in ((), (), (2,), (2,), (2, 2), ())))
+    np.testing.assert_array_equal(adjust_keypoints(np.ones((3, 2)), empty), np.ones((3, 2)))
+
+
+def test_stored_affine_maps_of_the_wrong_shape_make_the_pair_invalid(tmp_path):
+    path = tmp_path / "matches.h5"
+    with h5py.File(path, "a") as f:
+        points = np.zeros((4, 2), np.float32)
+        write_group(f, "a.png", "b.png", points, points, np.ones(4), (8, 8), (8, 8), affine=np.zeros((4, 2, 2)))
+        write_group(f, "a.png", "c.png", points, points, np.ones(4), (8, 8), (8, 8), affine=np.zeros((4, 2)))
+    valid, invalid = stored_pairs(path)
+    assert len(valid) == 1 and len(invalid) == 1
 
 
 def test_pairs_without_affine_maps_keep_the_merged_positions():
