@@ -3,8 +3,9 @@
 Suites (``--suites``, all by default); metrics are explained in ``pipelines/README.md``:
 
 * ``real``: Middlebury motorcycle (scikit-image, disparity ground truth) and graf1 -> graf3
-  (Debian opencv-doc, homography ground truth): matches, precision at 1/3/5 px; for graf the
-  corner error of an OpenCV RANSAC homography; for dense methods the dense PCK over the pixels
+  (Debian opencv-doc, homography ground truth): matches, precision at 1/3/5 px; for the
+  motorcycle also the share of matches near depth edges and the 3 px precision near and away from
+  them; for graf the corner error of an OpenCV RANSAC homography; for dense methods the dense PCK over the pixels
   with ground truth and the share of pixels above the sampling threshold.
 * ``homography``: HPatches-like pairs generated with fixed seeds from a folder of photos (strong
   perspective, illumination and blur changes), corner-error AUC at 3/5/10 px.
@@ -47,12 +48,14 @@ from pmatch_sfm.metrics import (
     auc,
     corner_error,
     disparity_errors,
+    distance_to_depth_edges,
     epipolar_errors,
     estimate_homography,
     homography_errors,
     precision_at,
     relative_pose,
     relative_pose_error,
+    values_at_pixels,
 )
 
 from .methods import Method, MethodPairMatcher, PMatchMethod, build_methods
@@ -62,6 +65,9 @@ logger = logging.getLogger("pipelines.benchmark")
 SUITES = ("real", "homography", "pose", "sfm", "speed")
 DEFAULT_METHODS = ("pmatch", "sift", "aliked-lightglue", "disk-lightglue", "xfeat-lighterglue")
 OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
+# Motorcycle matches closer than this (pixels) to a disparity jump of more than 2 px are reported
+# apart: PMatch's wrong matches there lie mostly within this band (session 11's note).
+DEPTH_EDGE_BAND_PX = 16.0
 EXAMPLE_SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
 
 
@@ -96,12 +102,22 @@ def _dense_extras(method: Method, image0: np.ndarray, image1: np.ndarray, truth_
         "confident_share": float(100 * np.mean(certainty >= threshold))}
 
 
+def _precision_by_depth_edges(errors: np.ndarray, edge_distance: np.ndarray) -> dict[str, float]:
+    """Share of matches within :data:`DEPTH_EDGE_BAND_PX` of a depth edge, and the 3 px precision
+    of those and of the rest (``(N,)`` errors and distances to the nearest edge, pixels)."""
+    near = edge_distance < DEPTH_EDGE_BAND_PX
+    return {"near_depth_edges_%": float(100 * near.mean()) if near.size else float("nan"),
+            "@3px_near_edges": precision_at(errors[near], (3.0,))["@3px"],
+            "@3px_off_edges": precision_at(errors[~near], (3.0,))["@3px"]}
+
+
 def suite_real(methods: dict[str, Method], quick: bool) -> list[dict]:
     """Motorcycle (disparity) and graf1 -> graf3 (homography)."""
     from skimage import data
 
     rows = []
     left, right, disparity = data.stereo_motorcycle()
+    edge_distance = distance_to_depth_edges(disparity)
 
     def stereo_truth(k0, k1):
         return disparity_errors(disparity, k0, k1)
@@ -120,6 +136,7 @@ def suite_real(methods: dict[str, Method], quick: bool) -> list[dict]:
             k0, k1, _, seconds = out
             errors, valid = stereo_truth(k0, k1)
             row |= {"matches": int(valid.sum()), **precision_at(errors[valid]), "seconds": round(seconds, 2)}
+            row |= _precision_by_depth_edges(errors[valid], values_at_pixels(edge_distance, k0[valid]))
             row |= _dense_extras(method, left, right, stereo_truth)
         rows.append(row)
         if graf is None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -159,6 +160,18 @@ def camera_centre(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return -R.T @ t
 
 
+def values_at_pixels(values: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    """``(N,)`` float64 entries of an ``(H, W)`` map at the pixels containing ``(N, 2)`` COLMAP
+    keypoints (pixel ``(r, c)`` spans ``[c, c + 1) x [r, r + 1)``); ``nan`` outside the map."""
+    h, w = values.shape
+    cols = np.floor(keypoints[:, 0]).astype(int)
+    rows = np.floor(keypoints[:, 1]).astype(int)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    out = np.full(len(keypoints), np.nan)
+    out[inside] = values[rows[inside], cols[inside]]
+    return out
+
+
 def disparity_errors(disparity: np.ndarray, keypoints0: np.ndarray,
                      keypoints1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """End-point errors of matches in a rectified stereo pair with left-image disparity.
@@ -170,13 +183,32 @@ def disparity_errors(disparity: np.ndarray, keypoints0: np.ndarray,
         ``errors (N,)`` in pixels and ``valid (N,)`` (points with a finite disparity inside the
         image); errors of invalid points are ``nan``.
     """
-    h, w = disparity.shape
-    cols = np.floor(keypoints0[:, 0]).astype(int)
-    rows = np.floor(keypoints0[:, 1]).astype(int)
-    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
-    d = np.full(len(keypoints0), np.nan)
-    d[inside] = disparity[rows[inside], cols[inside]]
+    d = values_at_pixels(disparity, keypoints0)
     valid = np.isfinite(d)
     target = np.stack([keypoints0[:, 0] - d, keypoints0[:, 1]], axis=1)
     errors = np.where(valid, np.linalg.norm(target - keypoints1, axis=1), np.nan)
     return errors, valid
+
+
+def distance_to_depth_edges(disparity: np.ndarray, jump: float = 2.0) -> np.ndarray:
+    """``(H, W)`` float32 distance in pixels from each pixel to the nearest depth edge.
+
+    A pixel is on a depth edge when its disparity and a 4-neighbour's differ by more than
+    ``jump`` pixels, or when either has no finite disparity (occluded or unknown). A map without
+    any edge gets distances larger than its diagonal.
+    """
+    if disparity.ndim != 2:
+        raise ValueError(f"expected an (H, W) disparity map, got shape {disparity.shape}")
+    finite = np.isfinite(disparity)
+    edge = ~finite
+    for axis in (0, 1):
+        ahead = [slice(None)] * 2
+        behind = [slice(None)] * 2
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        with np.errstate(invalid="ignore"):
+            step = ~(np.abs(disparity[tuple(ahead)] - disparity[tuple(behind)]) <= jump)  # nan: an edge
+        edge[tuple(ahead)] |= step
+        edge[tuple(behind)] |= step
+    if not edge.any():
+        return np.full(disparity.shape, float(np.hypot(*disparity.shape) + 1), np.float32)
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)

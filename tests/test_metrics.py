@@ -87,3 +87,26 @@ def test_disparity_errors_follow_x_right_equals_x_left_minus_d():
     errors, valid = disparity_errors(disparity, kpts0, kpts1)
     assert valid.tolist() == [True, False, False]
     assert errors[0] == 0.0 and np.isnan(errors[1:]).all()
+
+
+def test_distance_to_depth_edges_measures_from_disparity_steps_and_holes():
+    from pmatch_sfm.metrics import distance_to_depth_edges, values_at_pixels
+    disparity = np.full((40, 60), 10.0)
+    disparity[:, 30:] = 20.0                  # a step between columns 29 and 30
+    disparity[:, :10] += (np.arange(10) - 9) * 1.5  # a slant of 1.5 px steps into the flat part: no edge
+    disparity[35:, 50:] = np.nan              # a hole: its border is an edge
+    distance = distance_to_depth_edges(disparity)
+    assert distance[10, 29] == 0 and distance[10, 30] == 0
+    assert distance[10, 40] == pytest.approx(10, abs=0.01)
+    assert distance[10, 5] == pytest.approx(24, abs=0.01)
+    assert distance[20, 55] == pytest.approx(14, abs=0.01)  # to row 34, which borders the hole
+    assert values_at_pixels(distance, np.array([[40.5, 10.5], [-1.0, 3.0]]))[0] == pytest.approx(10, abs=0.01)
+    assert np.isnan(values_at_pixels(distance, np.array([[-1.0, 3.0]]))).all()
+
+
+def test_distance_to_depth_edges_of_a_smooth_map_exceeds_its_diagonal():
+    from pmatch_sfm.metrics import distance_to_depth_edges
+    distance = distance_to_depth_edges(np.tile(np.arange(50, dtype=np.float32), (30, 1)))
+    assert distance.min() > np.hypot(30, 50)
+    with pytest.raises(ValueError, match=r"\(H, W\)"):
+        distance_to_depth_edges(np.zeros((3, 4, 2)))
