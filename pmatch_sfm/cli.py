@@ -375,6 +375,14 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--encoder-only", action="store_true",
                    help="transfer encoder and transformers only (not the stride-8/4 refiners)")
     t.set_defaults(run=_run_transfer)
+    w = stages.add_parser("widen", help="grow weights into a layout with more correlation windows",
+                          description="Write a checkpoint of the refiner layout --preset (e.g. small-corr2) that "
+                          "computes the same matches as WEIGHTS: the new channels start without effect and "
+                          "train from there with `train finetune --init`.")
+    w.add_argument("weights", help="shipped weights name or checkpoint (a trainer's last.pth: its trained weights)")
+    w.add_argument("--preset", required=True, help="the layout to grow into")
+    w.add_argument("-o", "--output", type=Path, required=True, help="checkpoint to write")
+    w.set_defaults(run=_run_widen)
     v = stages.add_parser("validate", help="dense PCK of weights on a finetuning config's validation pairs",
                           description="Dense PCK@1/3/5 px and end-point error of weights on the fixed "
                           "validation pairs that `train finetune` validates on, at the config's image size "
@@ -415,6 +423,19 @@ def _run_transfer(args: argparse.Namespace) -> int:
     matcher.save_checkpoint(args.output, metadata={"transferred_from": str(args.pmim),
                                                    "include_refiners": not args.encoder_only})
     print(f"matcher initialised from {args.pmim} -> {args.output}")
+    return 0
+
+
+def _run_widen(args: argparse.Namespace) -> int:
+    from .model.config import get_preset
+    from .model.widening import widen
+    from .training.finetune import load_matcher
+    from .weights import resolve_weights
+
+    target = get_preset(args.preset)
+    wide = widen(load_matcher(resolve_weights(args.weights)), target)
+    wide.save_checkpoint(args.output, metadata={**wide.metadata, "widened_into": args.preset})
+    print(f"{args.weights} grown into {args.preset} -> {args.output}")
     return 0
 
 

@@ -82,6 +82,18 @@ def test_train_transfer_writes_a_loadable_matcher(tmp_path, capsys):
     assert "not a pMIM checkpoint" in capsys.readouterr().err
 
 
+def test_train_widen_grows_the_shipped_weights_into_a_correlation_layout(tmp_path, capsys):
+    from pmatch_sfm import PMatch
+
+    assert main(["train", "widen", "small-v0.10", "--preset", "small-corr2", "-o", str(tmp_path / "w.pth")]) == 0
+    wide = PMatch.from_pretrained(tmp_path / "w.pth")
+    assert wide.config.refiners[2].corr_radius == 2 and wide.metadata["widened_into"] == "small-corr2"
+    assert wide.config.upsample_size == PMatch.from_pretrained().config.upsample_size
+    assert main(["train", "widen", "small-v0.10", "--preset", "official", "-o", str(tmp_path / "x.pth")]) == 2
+    assert "only adds correlation windows" in capsys.readouterr().err
+    assert not (tmp_path / "x.pth").exists()
+
+
 def test_train_validate_scores_weights_on_the_validation_pairs_they_were_trained_with(tmp_path, capsys):
     import dataclasses
     import json

@@ -180,6 +180,11 @@ PRESETS: dict[str, PMatchConfig] = {
         working_size=640,
     ),
 }
+# ``small`` with a radius-2 correlation window in the stride-2 refiner, which has none there: a
+# candidate for sharper warps at depth edges (model card). ``pmatch-sfm train widen`` grows
+# ``small`` weights into it without changing what they compute.
+PRESETS["small-corr2"] = dataclasses.replace(PRESETS["small"], refiners=tuple(
+    dataclasses.replace(r, corr_radius=2) if r.scale == 2 else r for r in PRESETS["small"].refiners))
 
 
 def get_preset(name: str) -> PMatchConfig:
