@@ -11,6 +11,7 @@ from typing import Any
 from . import __version__
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
+from .model.config import PRESETS
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 
 
@@ -312,7 +313,7 @@ def _add_schedule_arguments(p: argparse.ArgumentParser, stage: str) -> None:
     p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
     p.add_argument("--config", help=f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON "
                    "file; the options below override it")
-    p.add_argument("--preset", help="architecture of a fresh model (small or official)")
+    p.add_argument("--preset", help=f"architecture of a fresh model ({', '.join(PRESETS)})")
     p.add_argument("--steps", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
@@ -380,7 +381,7 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
                           "computes the same matches as WEIGHTS: the new channels start without effect and "
                           "train from there with `train finetune --init`.")
     w.add_argument("weights", help="shipped weights name or checkpoint (a trainer's last.pth: its trained weights)")
-    w.add_argument("--preset", required=True, help="the layout to grow into")
+    w.add_argument("--preset", required=True, help=f"the layout to grow into ({', '.join(PRESETS)})")
     w.add_argument("-o", "--output", type=Path, required=True, help="checkpoint to write")
     w.set_defaults(run=_run_widen)
     v = stages.add_parser("validate", help="dense PCK of weights on a finetuning config's validation pairs",
