@@ -66,7 +66,7 @@ SUITES = ("real", "homography", "pose", "sfm", "speed")
 DEFAULT_METHODS = ("pmatch", "sift", "aliked-lightglue", "disk-lightglue", "xfeat-lighterglue")
 OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
 # Motorcycle matches closer than this (pixels) to a disparity jump of more than 2 px are reported
-# apart: PMatch's wrong matches there lie mostly within this band (session 11's note).
+# apart: PMatch's wrong matches lie mostly within this band (model card, depth-edge section).
 DEPTH_EDGE_BAND_PX = 16.0
 EXAMPLE_SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
 
