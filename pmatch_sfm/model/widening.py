@@ -3,12 +3,12 @@
 Adding a local correlation window to a refiner (``RefinerConfig.corr_radius``) appends
 ``(2r+1)^2`` channels to its input, and with them ``hidden_multiplier`` times as many
 depth-wise channels to its blocks (their width is that multiple of the input's).
-:func:`widen` copies every trained tensor into the leading block of its wider counterpart and leaves the new channels at their fresh
-initialisation, except for the 1x1 convolutions: their weights that read a new channel are
-set to zero. The new channels therefore reach no old output, and the widened model computes
-exactly the function of the trained one (in eval mode) while training can still move them:
-the new depth-wise filters and BatchNorms see their inputs, and the zeroed 1x1 weights get
-gradients through them.
+:func:`widen` copies every trained tensor into the leading block of its wider counterpart and
+leaves the new channels at their fresh initialisation, except for the 1x1 convolutions: their
+weights that read a new channel are set to zero. The new channels therefore reach no old
+output, and the widened model computes exactly the function of the trained one (in eval mode)
+while training can still move them: the new depth-wise filters and BatchNorms see their inputs,
+and the zeroed 1x1 weights get gradients through them.
 """
 
 from __future__ import annotations
