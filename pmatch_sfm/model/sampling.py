@@ -99,7 +99,9 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
             an ``upsample_size`` pass, which makes the same value stricter) are never sampled;
             ``None`` turns the check off. A one-direction result has no check.
         balanced: weight candidates by the inverse density of their 4-D cell (``bins`` cells per
-            image side); otherwise sample uniformly among confident candidates.
+            image side); otherwise sample uniformly among confident candidates. Balancing
+            favours the regions where few candidates pass, so it is less precise, but the spread
+            matters more for poses (small-v0.10: 5 points of pose AUC@5; see the model card).
         seed: seed of the sampling generator; the same seed gives the same matches.
     Returns:
         :class:`SparseMatches` on the CPU, pixel coordinates of the original images.
