@@ -2,10 +2,13 @@
 
 Validation of the run's weight average (if it keeps one) is drawn dashed next to the trained weights'.
 A run started with ``train finetune --init`` from another run's checkpoint can be drawn after the
-part of that parent run it continues (``--parent RUN STEP``); a vertical line marks where it starts.
+part of that parent run it continues (``--parent RUN STEP``, repeated for a longer lineage, oldest
+first); a vertical line marks where each run starts.
 
     python -m pipelines.plot_training runs/small_v1/log.jsonl -o curves.png
     python -m pipelines.plot_training runs/small_hr/log.jsonl --parent runs/small_v1 12250 -o curves.png
+    python -m pipelines.plot_training runs/small_3d/log.jsonl --parent runs/small_v1 12250 \
+        --parent runs/small_hr 2600 -o curves.png
 
 Needs matplotlib (``pip install -e ".[train]"``).
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -68,11 +72,12 @@ def _trained_image_size(run_dir: Path) -> tuple[int, int] | None:
     return tuple(size)
 
 
-def read_lineage(log: Path, parent: tuple[Path, int] | None = None) -> list[Segment]:
+def read_lineage(log: Path, parents: Sequence[tuple[Path, int]] = ()) -> list[Segment]:
     """The segments of the lineage of the run that wrote ``log``.
 
-    ``parent = (run folder, step)``: the run was initialised (``train finetune --init``) from that
-    run's weights at ``step``, which count as the lineage's first ``step`` steps.
+    ``parents``: ``(run folder, step)`` pairs, oldest first. The first run is that folder's run up
+    to ``step`` of its own log; each next run (the next parent, finally the run of ``log``) was
+    initialised (``train finetune --init``) from the previous one's weights at that step.
     """
     def segment(log: Path, start: int) -> Segment:
         train, validation = read_log(log)
@@ -81,16 +86,19 @@ def read_lineage(log: Path, parent: tuple[Path, int] | None = None) -> list[Segm
         end = max((r["step"] for r in train + validation), default=start)
         return Segment(log.parent.name, start, end, train, validation, _trained_image_size(log.parent))
 
-    if parent is None:
-        return [segment(log, 0)]
-    parent_dir, step = parent
-    first = segment(parent_dir / "log.jsonl", 0)
-    if not 0 < step <= first.end:
-        raise ValueError(f"{parent_dir} logged steps up to {first.end}; the step of the checkpoint this run "
-                         f"started from must be in 1..{first.end}, got {step}")
-    first = replace(first, end=step, train=[r for r in first.train if r["step"] <= step],
-                    validation=[r for r in first.validation if r["step"] <= step])
-    return [first, segment(log, step)]
+    segments: list[Segment] = []
+    start = 0
+    for parent_dir, step in parents:
+        whole = segment(parent_dir / "log.jsonl", start)
+        logged = whole.end - start
+        if not 0 < step <= logged:
+            raise ValueError(f"{parent_dir} logged steps up to {logged}; the step of the checkpoint the next run "
+                             f"started from must be in 1..{logged}, got {step}")
+        end = start + step
+        segments.append(replace(whole, end=end, train=[r for r in whole.train if r["step"] <= end],
+                                validation=[r for r in whole.validation if r["step"] <= end]))
+        start = end
+    return segments + [segment(log, start)]
 
 
 PLOTTED_LOSSES = ("total", "global", "refinement_8", "refinement_1", "certainty_1")
@@ -161,19 +169,20 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def add_parent_argument(parser: argparse.ArgumentParser) -> None:
-    """``--parent RUN STEP``: the run folder and step of the checkpoint a run was initialised from."""
-    parser.add_argument("--parent", nargs=2, metavar=("RUN", "STEP"),
-                        help="run folder and step of the checkpoint this run was initialised from (--init)")
+    """``--parent RUN STEP``, repeatable, oldest first: the runs and steps a run's lineage continues."""
+    parser.add_argument("--parent", nargs=2, action="append", default=[], metavar=("RUN", "STEP"),
+                        help="run folder and step of the checkpoint the next run was initialised from (--init); "
+                             "repeat it for a longer lineage, oldest run first")
 
 
-def parent_argument(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Path, int] | None:
-    """The parsed ``--parent``; a step that is not an integer is a usage error."""
-    if not args.parent:
-        return None
-    run, step = args.parent
-    if not step.isdigit():
-        parser.error(f"--parent RUN STEP: STEP must be a step number, got {step!r}")
-    return Path(run), int(step)
+def parent_argument(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[tuple[Path, int]]:
+    """The parsed ``--parent`` pairs, oldest first; a step that is not an integer is a usage error."""
+    parents = []
+    for run, step in args.parent:
+        if not step.isdigit():
+            parser.error(f"--parent RUN STEP: STEP must be a step number, got {step!r}")
+        parents.append((Path(run), int(step)))
+    return parents
 
 
 if __name__ == "__main__":

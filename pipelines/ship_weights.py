@@ -13,8 +13,8 @@ a somewhat larger one (`benchmark_results/working_size_*`, summed up in the mode
 Choose both with ``python -m pipelines.benchmark_working_size`` on the checkpoint before shipping.
 
 A run started with ``train finetune --init`` from another run's checkpoint continues that run's
-training: ``--parent RUN STEP`` counts the parent's steps, time and validation up to ``STEP`` in the
-metadata and draws them in the curves.
+training: ``--parent RUN STEP`` (repeatable, oldest first) counts the parent's steps, time and
+validation up to ``STEP`` in the metadata and draws them in the curves.
 
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
     python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 --upsample-size 768
@@ -26,6 +26,7 @@ import argparse
 import dataclasses
 import json
 import platform
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -37,12 +38,13 @@ from pmatch_sfm.training.photos import photo_files
 
 
 def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None,
-         upsample_size: int | None = None, parent: tuple[Path, int] | None = None) -> Path:
+         upsample_size: int | None = None, parents: Sequence[tuple[Path, int]] = ()) -> Path:
     """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
 
     ``working_size``: default long side of their matching resolution (default: the training one);
     ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none);
-    ``parent``: ``(run folder, step)`` of the checkpoint the run was initialised from, if any.
+    ``parents``: ``(run folder, step)`` of the checkpoints the run's lineage continues, oldest
+    first (see :func:`pipelines.plot_training.read_lineage`).
     """
     if name not in shipped.SHIPPED:
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
@@ -50,7 +52,7 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
     model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size),
                                        upsample_size=upsample_size)
-    segments = read_lineage(run_dir / "log.jsonl", parent)
+    segments = read_lineage(run_dir / "log.jsonl", parents)
     step = model.metadata.get("step")
     metadata = {
         "name": name,

@@ -18,7 +18,7 @@ def _write_log(run_dir, train_steps, validation_steps, seconds):
 def test_a_branch_continues_its_parent_up_to_the_step_it_started_from(tmp_path):
     _write_log(tmp_path / "low", range(10, 101, 10), [50, 100], seconds=2.0)
     branch = _write_log(tmp_path / "high", range(10, 31, 10), [30], seconds=6.0)
-    first, second = read_lineage(branch, (tmp_path / "low", 55))
+    first, second = read_lineage(branch, [(tmp_path / "low", 55)])
     assert (first.run, first.start, first.end) == ("low", 0, 55)
     assert (second.run, second.start, second.end) == ("high", 55, 85)
     assert [r["step"] for r in first.train] == [10, 20, 30, 40, 50]
@@ -31,10 +31,25 @@ def test_a_branch_continues_its_parent_up_to_the_step_it_started_from(tmp_path):
     assert plot([first, second], tmp_path / "curves.png").stat().st_size > 0
 
 
+def test_a_lineage_of_three_runs_counts_each_parent_step_in_its_own_log(tmp_path):
+    _write_log(tmp_path / "low", range(10, 101, 10), [100], seconds=2.0)
+    _write_log(tmp_path / "high", range(10, 51, 10), [20, 40], seconds=6.0)
+    last = _write_log(tmp_path / "scenes", range(10, 31, 10), [30], seconds=8.0)
+    first, second, third = read_lineage(last, [(tmp_path / "low", 100), (tmp_path / "high", 20)])
+    assert [(s.run, s.start, s.end) for s in (first, second, third)] == [
+        ("low", 0, 100), ("high", 100, 120), ("scenes", 120, 150)]
+    assert [r["step"] for r in second.train] == [110, 120]
+    assert [r["step"] for r in second.validation] == [120]  # its step-40 validation is past the branch
+    assert [r["step"] for r in third.train] == [130, 140, 150]
+    assert third.wall_hours == pytest.approx(30 * 8.0 / 3600)
+    with pytest.raises(ValueError, match=r"high logged steps up to 50.*in 1\.\.50, got 60"):
+        read_lineage(last, [(tmp_path / "low", 100), (tmp_path / "high", 60)])
+
+
 def test_a_run_that_logged_no_training_steps_took_no_time(tmp_path):
     _write_log(tmp_path / "low", range(10, 101, 10), [100], seconds=2.0)
     branch = _write_log(tmp_path / "high", [], [], seconds=6.0)
-    _, second = read_lineage(branch, (tmp_path / "low", 100))
+    _, second = read_lineage(branch, [(tmp_path / "low", 100)])
     assert (second.start, second.end, second.wall_hours) == (100, 100, 0.0)
 
 
@@ -43,6 +58,6 @@ def test_a_parent_step_outside_its_log_is_refused(tmp_path):
     branch = _write_log(tmp_path / "high", [10], [], seconds=6.0)
     for step in (0, 101):
         with pytest.raises(ValueError, match=r"logged steps up to 100.*in 1\.\.100"):
-            read_lineage(branch, (tmp_path / "low", step))
+            read_lineage(branch, [(tmp_path / "low", step)])
     (single,) = read_lineage(tmp_path / "low" / "log.jsonl")
     assert (single.start, single.end, len(single.train)) == (0, 100, 10)

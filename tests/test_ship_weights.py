@@ -28,7 +28,7 @@ def test_shipped_metadata_of_a_branch_counts_its_parent(tmp_path, monkeypatch):
     PMatch.from_preset("small").save_checkpoint(tmp_path / "high" / "best.pth", metadata={
         "step": 40, "validation": {"pck@3": 2.0}, "train_config": train_config})
 
-    path = ship_weights.ship(tmp_path / "high", "test-v1", upsample_size=160, parent=(tmp_path / "low", 50))
+    path = ship_weights.ship(tmp_path / "high", "test-v1", upsample_size=160, parents=[(tmp_path / "low", 50)])
     metadata = PMatch.from_pretrained(path).metadata
     assert metadata["step"] == 90 and metadata["logged_steps"] == 90
     assert metadata["lineage"] == [{"run": "low", "from_step": 0, "to_step": 50, "image_size": None},
