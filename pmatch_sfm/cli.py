@@ -397,12 +397,20 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     v.set_defaults(run=_run_validate)
 
 
+def _report_best(best: Path) -> None:
+    """Name a run's ``best.pth``, or say that none exists yet (stopped before its first validation)."""
+    if best.is_file():
+        print(f"best checkpoint: {best}")
+    else:
+        print(f"no best checkpoint yet: the run stopped before its first validation; "
+              f"run the same command again to resume from {best.with_name('last.pth')}")
+
+
 def _run_finetune(args: argparse.Namespace) -> int:
     from .training.finetune import FinetuneConfig, finetune
 
     config = _stage_config(FinetuneConfig, "finetune", args)
-    best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
-    print(f"best checkpoint: {best}")
+    _report_best(finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes))
     return 0
 
 
@@ -410,8 +418,7 @@ def _run_pretrain(args: argparse.Namespace) -> int:
     from .training.pmim import PretrainConfig, pretrain
 
     config = _stage_config(PretrainConfig, "pretrain", args)
-    best = pretrain(args.run_dir, config, device=args.device, max_minutes=args.max_minutes)
-    print(f"best checkpoint: {best}")
+    _report_best(pretrain(args.run_dir, config, device=args.device, max_minutes=args.max_minutes))
     return 0
 
 

@@ -121,3 +121,13 @@ def test_train_validate_scores_weights_on_the_validation_pairs_they_were_trained
     assert "records no finetuning config: pass --config" in capsys.readouterr().err
     assert main(["train", "validate", str(tmp_path / "missing.pth"), "--config", "cpu-small"]) == 2
     assert "neither shipped weights" in capsys.readouterr().err
+
+
+def test_a_run_stopped_before_its_first_validation_reports_no_best_checkpoint(tmp_path, capsys):
+    from pmatch_sfm.cli import _report_best
+
+    _report_best(tmp_path / "best.pth")
+    assert "no best checkpoint yet" in capsys.readouterr().out
+    (tmp_path / "best.pth").write_bytes(b"")
+    _report_best(tmp_path / "best.pth")
+    assert capsys.readouterr().out.strip() == f"best checkpoint: {tmp_path / 'best.pth'}"
