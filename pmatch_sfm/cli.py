@@ -11,7 +11,7 @@ from typing import Any
 from . import __version__
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
-from .model.config import PRESETS
+from .model.config import PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 
 
@@ -435,7 +435,6 @@ def _run_transfer(args: argparse.Namespace) -> int:
 
 
 def _run_widen(args: argparse.Namespace) -> int:
-    from .model.config import get_preset
     from .model.widening import widen
     from .training.finetune import load_matcher
     from .weights import resolve_weights
