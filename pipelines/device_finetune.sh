@@ -5,8 +5,10 @@
 #
 # Prepared for the `device` tool (its machine has torch, OpenCV, h5py, scikit-image, tqdm; no
 # kornia or pycolmap, which the trainer does not import). Once per machine here, copy the Debian
-# training photos into the ignored folder that travels:
-#   mkdir -p .photos && cp /usr/share/backgrounds/mate/nature/*.jpg /usr/share/backgrounds/mate/abstract/Elephants.jpg .photos/
+# training photos into the ignored folder that travels (the OpenCV ones are the names in
+# pmatch_sfm/training/photos.py's OPENCV_DOC_PHOTOS):
+#   mkdir -p .photos/opencv-doc && cp /usr/share/backgrounds/mate/nature/*.jpg /usr/share/backgrounds/mate/abstract/Elephants.jpg .photos/
+#   python -c "from pmatch_sfm.training.photos import *; print(*(OPENCV_DOC_DATA / n for n in OPENCV_DOC_PHOTOS))" | xargs cp -t .photos/opencv-doc
 # then run (carry .photos and runs/small_gpu if it exists):
 #   bash pipelines/device_finetune.sh 9 [extra `train finetune` options]
 # The device returns files of at most 16 MiB, so last.pth comes back in two parts; join them here with
@@ -20,7 +22,10 @@ OUT=${OUT:?run this through the device tool, which sets OUT}
 if [ -d .photos ]; then
   mkdir -p /usr/share/backgrounds/mate/nature /usr/share/backgrounds/mate/abstract
   cp .photos/Elephants.jpg /usr/share/backgrounds/mate/abstract/ 2>/dev/null || true
-  find .photos -name '*.jpg' ! -name Elephants.jpg -exec cp {} /usr/share/backgrounds/mate/nature/ \;
+  find .photos -maxdepth 1 -name '*.jpg' ! -name Elephants.jpg -exec cp {} /usr/share/backgrounds/mate/nature/ \;
+  if [ -d .photos/opencv-doc ]; then
+    mkdir -p /usr/share/doc/opencv-doc/examples/data && cp .photos/opencv-doc/* /usr/share/doc/opencv-doc/examples/data/
+  fi
 fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || echo "no nvidia-smi: running on the CPU"
 RUN=/tmp/small_gpu

@@ -3,7 +3,9 @@
 Writes ``pmatch_sfm/weights/<file>`` (model and config only, no optimizer state), with metadata
 on the run (steps, wall time from the log, hardware, data sources, validation) and
 ``pmatch_sfm/weights/<stem>_curves.png`` (needs matplotlib). The model card is written by hand
-from these numbers.
+from these numbers. ``--output PATH`` writes a candidate elsewhere instead, with the same settings
+and metadata, to benchmark it before it replaces anything in the package
+(``python -m pipelines.benchmark --methods pmatch pmatch:PATH``).
 
 The weights' default matching resolution (``working_size``, the long side) is the long side they
 were trained at unless ``--working-size`` says otherwise. Which is best changes as training goes
@@ -18,6 +20,8 @@ validation up to ``STEP`` in the metadata and draws them in the curves.
 
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
     python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 --upsample-size 768
+    python -m pipelines.ship_weights runs/small_photos --parent runs/small_v1 12250 --parent runs/small_hr 1700 \
+        --name photos-candidate --upsample-size 768 --output /tmp/candidate.pth
 """
 
 from __future__ import annotations
@@ -34,19 +38,24 @@ import torch
 from pipelines.plot_training import add_parent_argument, parent_argument, plot, read_lineage
 from pmatch_sfm import PMatch
 from pmatch_sfm import weights as shipped
-from pmatch_sfm.training.photos import photo_files
 
 
 def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None,
-         upsample_size: int | None = None, parents: Sequence[tuple[Path, int]] = ()) -> Path:
+         upsample_size: int | None = None, parents: Sequence[tuple[Path, int]] = (),
+         output: Path | None = None) -> Path:
     """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
 
     ``working_size``: default long side of their matching resolution (default: the training one);
     ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none);
     ``parents``: ``(run folder, step)`` of the checkpoints the run's lineage continues, oldest
-    first (see :func:`pipelines.plot_training.read_lineage`).
+    first (see :func:`pipelines.plot_training.read_lineage`);
+    ``output``: write a candidate there (and its curves beside it) instead of into the package;
+    ``name`` then only labels it.
+
+    The photo lists come from the checkpoint, which records what its run trained on; they are
+    ``None`` for checkpoints written before it did (the model card names them).
     """
-    if name not in shipped.SHIPPED:
+    if output is None and name not in shipped.SHIPPED:
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
     model = PMatch.from_checkpoint(run_dir / checkpoint)
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
@@ -69,13 +78,13 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
         "logged_steps": segments[-1].end,
         "train_wall_hours": sum(s.wall_hours for s in segments),
         "hardware": f"{platform.machine()} CPU, {torch.get_num_threads()} threads",
-        "training_photos": sorted(p.name for p in photo_files("train")),
-        "validation_photos": sorted(p.name for p in photo_files("val")),
+        "training_photos": model.metadata.get("training_photos"),
+        "validation_photos": model.metadata.get("validation_photos"),
         "validation_history": [{"step": r["step"], "run": s.run, **r["validation"],
                                 **({"average": r["validation_average"]} if "validation_average" in r else {})}
                                for s in segments for r in s.validation],
     }
-    path = model.eval().save_checkpoint(shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
+    path = model.eval().save_checkpoint(output or shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
     plot(segments, path.with_name(path.stem + "_curves.png"),
          title=f"pmatch {name}: " + " -> ".join(s.run for s in segments))
     print(json.dumps({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))
@@ -89,10 +98,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoint", default="best.pth")
     parser.add_argument("--working-size", type=int, help="default matching long side (default: the training one)")
     parser.add_argument("--upsample-size", type=int, help="default long side of the refinement pass (default: none)")
+    parser.add_argument("--output", type=Path, help="write a candidate to this file instead of into the package")
     add_parent_argument(parser)
     args = parser.parse_args(argv)
     print(ship(args.run_dir, args.name, args.checkpoint, args.working_size, args.upsample_size,
-               parent_argument(parser, args)))
+               parent_argument(parser, args), args.output))
 
 
 if __name__ == "__main__":

@@ -39,3 +39,25 @@ def test_shipped_metadata_of_a_branch_counts_its_parent(tmp_path, monkeypatch):
     assert path.with_name("test_v1_curves.png").is_file()
     with pytest.raises(KeyError, match="not in pmatch_sfm.weights.SHIPPED"):
         ship_weights.ship(tmp_path / "high", "test-v2")
+
+
+def test_a_candidate_goes_to_its_output_with_the_photos_its_run_recorded(tmp_path, monkeypatch):
+    monkeypatch.setattr(shipped, "WEIGHTS_DIR", tmp_path / "weights")
+    _write_log(tmp_path / "run", range(10, 31, 10), [30], seconds=1.0)
+    train_config = {"homography": {"image_size": [64, 80]}}
+    PMatch.from_preset("small").save_checkpoint(tmp_path / "run" / "best.pth", metadata={
+        "step": 30, "validation": {"pck@3": 2.0}, "train_config": train_config,
+        "training_photos": ["apple.jpg", "brick.png"], "validation_photos": ["astronaut.png"]})
+
+    path = ship_weights.ship(tmp_path / "run", "any-candidate", output=tmp_path / "out" / "candidate.pth")
+    assert path == tmp_path / "out" / "candidate.pth" and not (tmp_path / "weights").exists()
+    metadata = PMatch.from_pretrained(path).metadata
+    assert metadata["name"] == "any-candidate" and metadata["step"] == 30
+    assert metadata["training_photos"] == ["apple.jpg", "brick.png"]
+    assert metadata["validation_photos"] == ["astronaut.png"]
+    assert path.with_name("candidate_curves.png").is_file()
+
+    PMatch.from_preset("small").save_checkpoint(tmp_path / "run" / "old.pth", metadata={
+        "step": 30, "train_config": train_config})  # written before runs recorded their photos
+    old = ship_weights.ship(tmp_path / "run", "old", checkpoint="old.pth", output=tmp_path / "old.pth")
+    assert PMatch.from_pretrained(old).metadata["training_photos"] is None

@@ -228,6 +228,7 @@ class FinetuneTask:
         self.config, self.init = config, init
         self.dataset = training_pairs(config)
         self.val_pairs = validation_pairs(config)
+        self.photos = {split: sorted(p.name for p in photo_files(split)) for split in ("train", "val")}
 
     def build(self, state: dict[str, Any] | None) -> PMatch:
         if state is not None:
@@ -248,7 +249,9 @@ class FinetuneTask:
         return 0.5 * (metrics["pck@1"] + metrics["pck@3"])
 
     def save_best(self, model: PMatch, path: Path, metadata: dict[str, Any]) -> None:
-        model.save_checkpoint(path, metadata=metadata)
+        """Write ``best.pth`` with the loop's metadata and the photo names this run trained and validated on."""
+        model.save_checkpoint(path, metadata={**metadata, "training_photos": self.photos["train"],
+                                              "validation_photos": self.photos["val"]})
 
 
 def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,

@@ -5,7 +5,11 @@ Sources (all installable offline, none downloaded at run time):
 * scikit-image's bundled images (``pip install scikit-image``): astronaut, brick, camera,
   chelsea, coins, grass, gravel, hubble_deep_field, ihc, moon, page, retina, rocket, text;
 * Debian's ``mate-backgrounds`` photos (``apt-get install mate-backgrounds``):
-  ``/usr/share/backgrounds/mate/nature/*.jpg`` and ``abstract/Elephants.jpg``.
+  ``/usr/share/backgrounds/mate/nature/*.jpg`` and ``abstract/Elephants.jpg``;
+* single photos among Debian's OpenCV examples (``apt-get install opencv-doc``, in
+  ``/usr/share/doc/opencv-doc/examples/data``): apple, baboon, building, butterfly, fruits, home,
+  messi5, orange, smarties, squirrel_cls, starry_night, stuff. Its image pairs (graf, aloe,
+  leuven, aero, rubberwhale, basketball, the calibration views) are not sources.
 
 Splits (by file stem):
 
@@ -15,7 +19,7 @@ Splits (by file stem):
 * ``train``: every other photo found.
 
 scikit-image's stereo_motorcycle (Middlebury) and OpenCV's graf images are benchmark data and
-are not sources at all.
+are not sources at all: the benchmark reads them from their packages itself.
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ SKIMAGE_PHOTOS = ("astronaut", "brick", "camera", "chelsea", "coins", "grass", "
                   "hubble_deep_field", "ihc", "moon", "page", "retina", "rocket", "text", "coffee")
 DEBIAN_PHOTO_GLOBS = ("/usr/share/backgrounds/mate/nature/*.jpg",
                       "/usr/share/backgrounds/mate/abstract/Elephants.jpg")
+OPENCV_DOC_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
+OPENCV_DOC_PHOTOS = ("apple.jpg", "baboon.jpg", "building.jpg", "butterfly.jpg", "fruits.jpg", "home.jpg",
+                     "messi5.jpg", "orange.jpg", "smarties.png", "squirrel_cls.jpg", "starry_night.jpg", "stuff.jpg")
 VAL_STEMS = frozenset({"Blinds", "astronaut"})
 BENCHMARK_STEMS = frozenset({"Storm", "GreenMeadow", "Wood", "RainDrops", "rocket", "chelsea", "coffee"})
 SPLITS = ("train", "val", "benchmark")
@@ -54,7 +61,7 @@ def _debian_files() -> list[Path]:
     for pattern in DEBIAN_PHOTO_GLOBS:
         root = Path(pattern).parent
         files += sorted(root.glob(Path(pattern).name)) if root.is_dir() else []
-    return files
+    return files + [OPENCV_DOC_DATA / name for name in OPENCV_DOC_PHOTOS if (OPENCV_DOC_DATA / name).is_file()]
 
 
 def split_of(path: Path) -> str:
@@ -75,7 +82,7 @@ def photo_files(split: str) -> list[Path]:
     if not files:
         raise FileNotFoundError(
             f"no {split} photos installed: `pip install scikit-image` and/or "
-            "`apt-get install mate-backgrounds` provide the training photos"
+            "`apt-get install mate-backgrounds opencv-doc` provide the training photos"
         )
     return files
 

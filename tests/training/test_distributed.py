@@ -23,7 +23,7 @@ def _rank(rank: int, port: int, run_dir: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE="2", RANK=str(rank),
                       LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
-    ft.photo_files = lambda split: [split]
+    ft.photo_files = lambda split: [Path(f"{split}.png")]
     ft.load_photos = lambda files, max_side=1280: [textured_image(160, 200, seed=1)]
     config = ft.FinetuneConfig(steps=2, batch_size=1, warmup_steps=1, log_every=1, validate_every=2, val_pairs=1,
                                checkpoint_every=1, scene_fraction=0.0, homography=HomographyConfig(image_size=(32, 32)))

@@ -1,5 +1,6 @@
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -13,7 +14,7 @@ from tests.conftest import textured_image
 
 @pytest.fixture
 def synthetic_photos(monkeypatch):
-    monkeypatch.setattr(ft, "photo_files", lambda split: [split])
+    monkeypatch.setattr(ft, "photo_files", lambda split: [Path(f"{split}.png")])
     monkeypatch.setattr(ft, "load_photos", lambda files, max_side=1280: [textured_image(200, 260, seed=s)
                                                                          for s in range(3)])
 
@@ -28,6 +29,7 @@ def test_finetune_trains_validates_checkpoints_and_resumes(tmp_path, synthetic_p
     best = ft.finetune(tmp_path, tiny_config(), device="cpu")
     model = PMatch.from_pretrained(best)
     assert model.metadata["step"] in (2, 3) and "pck@3" in model.metadata["validation"]
+    assert model.metadata["training_photos"] == ["train.png"] and model.metadata["validation_photos"] == ["val.png"]
     records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records if "total" in r] == [1, 2, 3]
     assert all(torch.isfinite(torch.tensor(r["total"])) for r in records if "total" in r)
@@ -134,6 +136,19 @@ def test_missing_photos_say_how_to_install(monkeypatch):
     monkeypatch.setattr(photos, "_debian_files", lambda: [])
     with pytest.raises(FileNotFoundError, match="pip install scikit-image"):
         photos.photo_files("train")
+
+
+def test_opencv_doc_contributes_single_photos_and_none_of_its_benchmark_pairs(tmp_path, monkeypatch):
+    from pmatch_sfm.training import photos
+
+    for name in ("apple.jpg", "starry_night.jpg", "graf1.png", "graf3.png", "aloeL.jpg", "left01.jpg"):
+        (tmp_path / name).touch()
+    monkeypatch.setattr(photos, "OPENCV_DOC_DATA", tmp_path)
+    monkeypatch.setattr(photos, "DEBIAN_PHOTO_GLOBS", ())
+    monkeypatch.setattr(photos, "_skimage_files", lambda: [])
+    assert [p.name for p in photos.photo_files("train")] == ["apple.jpg", "starry_night.jpg"]
+    with pytest.raises(FileNotFoundError, match="opencv-doc"):
+        photos.photo_files("val")
 
 
 def test_init_accepts_a_model_checkpoint_or_a_training_runs_checkpoint(tmp_path, small_model):

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -95,7 +97,7 @@ def test_transfer_to_matcher_copies_encoder_support_statistics_and_attention():
 
 
 def test_pretrain_runs_anneals_and_saves(tmp_path, monkeypatch):
-    monkeypatch.setattr(ft, "photo_files", lambda split: [split])
+    monkeypatch.setattr(ft, "photo_files", lambda split: [Path(f"{split}.png")])
     monkeypatch.setattr(ft, "load_photos", lambda files, max_side=1280: [textured_image(200, 260, seed=1)])
     config = pmim.PretrainConfig(steps=2, batch_size=2, warmup_steps=1, log_every=1, validate_every=2, val_pairs=1,
                                  homography=HomographyConfig(image_size=(64, 64)))
