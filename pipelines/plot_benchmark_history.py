@@ -22,6 +22,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipelines.plot_training import save_figure
+
 PAIR = "motorcycle"
 TARGETS = {"@3px": 90.0, "@1px": 60.0}  # issue 7, % of the sampled matches
 SERIES = {  # benchmark.json key -> legend text
@@ -93,11 +95,7 @@ def plot(points: list[Point], output: Path, title: str | None = None) -> Path:
              title=title or f"{PAIR}: benchmark precision versus training")
     axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1))
     axis.grid(alpha=0.3)
-    fig.tight_layout()
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=110)
-    plt.close(fig)
-    return output
+    return save_figure(fig, output)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -151,6 +151,13 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
     right.legend(fontsize=8)
     right.grid(alpha=0.3)
     fig.suptitle(title or " -> ".join(segment.run for segment in segments))
+    return save_figure(fig, output)
+
+
+def save_figure(fig, output: Path) -> Path:
+    """Lay out ``fig``, write it to ``output`` (PNG, folders made) and close it."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110)
