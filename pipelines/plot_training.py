@@ -20,6 +20,10 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def read_log(path: Path) -> tuple[list[dict], list[dict]]:
@@ -154,7 +158,7 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
     return save_figure(fig, output)
 
 
-def save_figure(fig, output: Path) -> Path:
+def save_figure(fig: Figure, output: Path) -> Path:
     """Lay out ``fig``, write it to ``output`` (PNG, folders made) and close it."""
     import matplotlib.pyplot as plt
 
