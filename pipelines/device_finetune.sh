@@ -8,7 +8,7 @@
 # training photos into the ignored folder that travels (the OpenCV ones are the names in
 # pmatch_sfm/training/photos.py's OPENCV_DOC_PHOTOS):
 #   mkdir -p .photos/opencv-doc && cp /usr/share/backgrounds/mate/nature/*.jpg /usr/share/backgrounds/mate/abstract/Elephants.jpg .photos/
-#   python -c "from pmatch_sfm.training.photos import *; print(*(OPENCV_DOC_DATA / n for n in OPENCV_DOC_PHOTOS))" | xargs cp -t .photos/opencv-doc
+#   python -c "from pmatch_sfm.training import photos as p; print(*(p.OPENCV_DOC_DATA / n for n in p.OPENCV_DOC_PHOTOS))" | xargs cp -t .photos/opencv-doc
 # then run (carry .photos and runs/small_gpu if it exists):
 #   bash pipelines/device_finetune.sh 9 [extra `train finetune` options]
 # The device returns files of at most 16 MiB, so last.pth comes back in two parts; join them here with

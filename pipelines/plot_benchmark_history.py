@@ -22,7 +22,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipelines.plot_training import save_figure
+from pipelines.plot_training import offscreen_pyplot, save_figure
 
 PAIR = "motorcycle"
 TARGETS = {"@3px": 90.0, "@1px": 60.0}  # issue 7, % of the sampled matches
@@ -67,11 +67,7 @@ def read_point(step: int, benchmark_json: Path, method: str, label: str) -> Poin
 
 def plot(points: list[Point], output: Path, title: str | None = None) -> Path:
     """The ``SERIES`` of ``points`` (in step order) against step, with targets and SIFT's shares."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = offscreen_pyplot()
     points = sorted(points, key=lambda p: p.step)
     fig, axis = plt.subplots(figsize=(11, 4.8))
     colours = dict(zip(SERIES, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))

@@ -20,6 +20,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -110,11 +111,7 @@ PLOTTED_LOSSES = ("total", "global", "refinement_8", "refinement_1", "certainty_
 
 def plot(segments: list[Segment], output: Path, title: str | None = None) -> Path:
     """Validation PCK (left) and training losses (right) of a lineage, one line per metric and run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = offscreen_pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     labelled: set[str] = set()
@@ -158,14 +155,22 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
     return save_figure(fig, output)
 
 
-def save_figure(fig: Figure, output: Path) -> Path:
-    """Lay out ``fig``, write it to ``output`` (PNG, folders made) and close it."""
+def offscreen_pyplot() -> ModuleType:
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_figure(fig: Figure, output: Path) -> Path:
+    """Lay out ``fig``, write it to ``output`` (PNG, folders made) and close it."""
     fig.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110)
-    plt.close(fig)
+    offscreen_pyplot().close(fig)
     return output
 
 

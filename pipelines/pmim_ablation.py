@@ -34,7 +34,7 @@ from pmatch_sfm.training.pmim import PretrainConfig, load_pmim, pretrain, transf
 
 from .benchmark import pose_rows, rendered_pose_pairs
 from .methods import PMatchMethod
-from .plot_training import read_log
+from .plot_training import offscreen_pyplot, read_log, save_figure
 
 ARMS = {"random": "random initialisation", "encoder": "pMIM encoder + T, L",
         "full": "pMIM encoder + T, L + refiners (paper)"}
@@ -72,11 +72,7 @@ def validation_curve(run_dir: Path) -> list[dict]:
 
 
 def plot(curves: dict[str, list[dict]], output: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = offscreen_pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
     for axis, key in zip(axes, ("pck@1", "pck@3", "pck@5"), strict=True):
         for arm, curve in curves.items():
@@ -84,9 +80,7 @@ def plot(curves: dict[str, list[dict]], output: Path) -> None:
         axis.set(xlabel="finetuning step", ylabel="% of co-visible pixels", title=f"validation {key.upper()} px")
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(output, dpi=110)
-    plt.close(fig)
+    save_figure(fig, output)
 
 
 def markdown(rows: list[dict], settings: dict) -> str:
