@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .log import configure_logging
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import PRESETS, get_preset
@@ -478,20 +478,33 @@ def _run_validate(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pmatch-sfm", description="PMatch dense matching for COLMAP SfM")
     parser.add_argument("--version", action="version", version=f"pmatch-sfm {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
     subparsers = parser.add_subparsers(dest="command", required=True)
     _add_reconstruct(subparsers)
     _add_localize(subparsers)
     _add_export(subparsers)
     _add_match(subparsers)
     _add_train(subparsers)
+    _add_verbose_everywhere(subparsers)
     return parser
+
+
+VERBOSE_HELP = "debug logging and COLMAP's own log lines (by default only its warnings show)"
+
+
+def _add_verbose_everywhere(subparsers: argparse._SubParsersAction) -> None:
+    """Accepts ``-v`` after any subcommand too (``pmatch-sfm reconstruct ... -v``)."""
+    for sub in subparsers.choices.values():
+        # SUPPRESS: a subcommand without -v leaves the top-level value alone.
+        sub.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
+        for action in sub._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                _add_verbose_everywhere(action)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    configure_logging(args.verbose)
     try:
         return args.run(args)
     except (FileNotFoundError, ValueError, KeyError, CheckpointMismatchError) as error:
