@@ -9,7 +9,7 @@ interrupted run continues where it stopped. Pairs can be split over processes wi
 from __future__ import annotations
 
 import logging
-import shutil
+import os
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -25,7 +25,17 @@ from ..images import load_image
 from ..model.pmatch import PMatch
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from ..sfm.tracks import Pair, PairMatches
-from .h5 import file_fingerprint, pair_key, read_group, stored_pairs, write_group
+from ..storage import WRITE_MARGIN, require_free_space
+from .h5 import (
+    UnreadableFileError,
+    copy_readable_pairs,
+    file_fingerprint,
+    group_is_valid,
+    pair_key,
+    read_group,
+    stored_pairs,
+    write_group,
+)
 from .subpixel import SubpixelConfig, local_affine, refine_matches
 
 logger = logging.getLogger(__name__)
@@ -143,32 +153,79 @@ def shard_of(pairs: Sequence[Pair], rank: int, world_size: int) -> list[Pair]:
     return list(pairs[rank::world_size])
 
 
-def _set_aside(path: Path, why: str) -> None:
-    aside = path.with_suffix(path.suffix + ".old")
-    index = 1
-    while aside.exists():
-        aside, index = path.with_suffix(f"{path.suffix}.old{index}"), index + 1
-    shutil.move(path, aside)
-    logger.warning("%s %s; kept as %s, matching from scratch", path, why, aside)
+KEPT_SETTINGS = 2
+"""Match files of other settings kept next to the current one (so switching back reuses them);
+older ones are deleted, which bounds the disk use to ``KEPT_SETTINGS + 1`` match files."""
+
+
+def settings_file(path: Path, fingerprint: str | None) -> Path:
+    """Where the match file ``path`` made with other settings (``fingerprint``) is kept.
+
+    Args:
+        path: the current match file, e.g. ``matches.h5``.
+        fingerprint: the settings of the kept file (``None``: unknown).
+
+    Returns:
+        ``matches-<fingerprint>.h5`` next to ``path``.
+    """
+    return path.with_name(f"{path.stem}-{fingerprint or 'unknown'}{path.suffix}")
+
+
+def _keep_for_other_settings(path: Path, fingerprint: str | None) -> None:
+    """Move ``path`` to its :func:`settings_file`, deleting all but the newest kept files."""
+    kept = settings_file(path, fingerprint)
+    os.replace(path, kept)
+    kept.touch()
+    others = sorted(path.parent.glob(f"{path.stem}-*{path.suffix}"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in others[KEPT_SETTINGS:]:
+        old.unlink()
+        logger.info("deleted %s (matches of older settings; at most %d are kept)", old, KEPT_SETTINGS)
+    logger.info("%s was made with other matching settings; kept as %s", path, kept)
+
+
+def _recover(path: Path, error: OSError) -> None:
+    """Set a damaged match file aside as ``<name>.corrupt`` and rebuild ``path`` from what can be read."""
+    aside = path.with_name(path.name + ".corrupt")
+    os.replace(path, aside)
+    copied = copy_readable_pairs(aside, path)
+    logger.warning("%s; set aside as %s, %d readable pairs kept, the others are matched again", error, aside, copied)
+
+
+def _switch_settings(path: Path, fingerprint: str) -> None:
+    """Make ``path`` the match file of ``fingerprint``: keep the current one, reuse a kept one."""
+    if path.exists():
+        try:
+            stored = file_fingerprint(path)
+        except UnreadableFileError as error:
+            _recover(path, error)
+            stored = file_fingerprint(path)
+        if stored == fingerprint:
+            return
+        _keep_for_other_settings(path, stored)
+    kept = settings_file(path, fingerprint)
+    if kept.exists():
+        os.replace(kept, path)
+        logger.info("reusing the matches of these settings from %s", kept)
 
 
 def _open_cache(path: Path, overwrite: bool, fingerprint: str | None,
-                sizes: dict[str, tuple[int, int]] | None) -> set[str]:
-    """Keys already done in ``path`` for these settings; removes partial or outdated groups.
+                sizes: dict[str, tuple[int, int]] | None, digests: dict[str, str] | None) -> set[str]:
+    """Keys already done in ``path`` for these settings and images; removes the invalid groups.
 
-    A file that cannot be read, or that was made with other settings (``fingerprint``), is moved
-    aside (never deleted) and matching starts again.
+    A file made with other settings (``fingerprint``) is kept aside for when they come back
+    (:data:`KEPT_SETTINGS`); a damaged one is set aside and rebuilt from its readable pairs.
     """
-    if overwrite and path.exists():
-        path.unlink()
+    if overwrite:
+        path.unlink(missing_ok=True)
+        if fingerprint is not None:
+            settings_file(path, fingerprint).unlink(missing_ok=True)
+    if fingerprint is not None:
+        _switch_settings(path, fingerprint)
     try:
-        valid, invalid = stored_pairs(path, sizes)
-        if path.exists() and fingerprint is not None and file_fingerprint(path) != fingerprint:
-            _set_aside(path, "was made with other matching settings")
-            valid, invalid = set(), set()
-    except OSError as error:
-        _set_aside(path, f"could not be read ({error})")
-        return set()
+        valid, invalid = stored_pairs(path, sizes, digests)
+    except UnreadableFileError as error:
+        _recover(path, error)
+        valid, invalid = stored_pairs(path, sizes, digests)
     if invalid:
         logger.warning("%s: %d partial, corrupt or outdated pairs will be matched again", path, len(invalid))
         with h5py.File(path, "a") as f:
@@ -180,24 +237,70 @@ def _open_cache(path: Path, overwrite: bool, fingerprint: str | None,
     return valid
 
 
+def pending_pairs(pairs: Sequence[Pair], path: Path, fingerprint: str | None,
+                  sizes: dict[str, tuple[int, int]] | None = None, digests: dict[str, str] | None = None) -> int:
+    """How many of ``pairs`` :func:`match_pairs` would match, reading ``path`` without changing it.
+
+    Args:
+        pairs: ``(name0, name1)`` image names.
+        path: the match file.
+        fingerprint: the matcher's settings (a file of other settings holds nothing).
+        sizes: image name -> ``(H, W)``, as for :func:`match_pairs`.
+        digests: image name -> content hash, as for :func:`match_pairs`.
+
+    Returns:
+        The number of pairs missing, invalid or unreadable.
+    """
+    try:
+        if path.exists() and fingerprint is not None and file_fingerprint(path) != fingerprint:
+            return len(pairs)
+        valid, _ = stored_pairs(path, sizes, digests)
+    except UnreadableFileError:
+        return len(pairs)
+    return sum(pair_key(*pair) not in valid for pair in pairs)
+
+
+def _write_batch(output: Path, batch: Sequence[Pair], results: Sequence[PairMatches],
+                 sizes: dict[str, tuple[int, int]], digests: dict[str, str] | None) -> None:
+    """Write the matches of one batch, after checking that the disk has room for them."""
+    arrays = sum(m.keypoints0.nbytes + m.keypoints1.nbytes + m.scores.nbytes
+                 + (m.affine.nbytes if m.affine is not None else 0) for m in results)
+    require_free_space(output.parent, 2 * arrays + WRITE_MARGIN, f"the matches in {output}")
+    with h5py.File(output, "a") as f:
+        for pair, matches in zip(batch, results, strict=True):
+            write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
+                        sizes[pair[0]], sizes[pair[1]], affine=matches.affine,
+                        digests=(digests[pair[0]], digests[pair[1]]) if digests is not None else None,
+                        overwrite=True)
+
+
 def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
-                sizes: dict[str, tuple[int, int]], batch_size: int = 1, overwrite: bool = False,
-                fingerprint: str | None = None, progress: bool = True) -> Path:
+                sizes: dict[str, tuple[int, int]], digests: dict[str, str] | None = None, batch_size: int = 1,
+                overwrite: bool = False, fingerprint: str | None = None, progress: bool = True) -> Path:
     """Match every pair not yet in ``output`` (an HDF5 file, layout in :mod:`.h5`).
 
     Args:
         pairs: ``(name0, name1)`` image names.
-        output: the HDF5 cache; valid pairs in it are skipped, partial ones redone.
+        output: the HDF5 cache; valid pairs in it are skipped, partial or damaged ones redone.
         matcher: called with batches of up to ``batch_size`` pairs.
         sizes: ``(H, W)`` of every image, stored with the pairs (a stored pair of images whose size
             changed since is matched again).
+        digests: content hash of every image, stored with the pairs (a stored pair of an image
+            replaced since is matched again); ``None``: not checked.
+        batch_size: pairs per call of ``matcher``.
         overwrite: discard the cache and match everything again.
-        fingerprint: the settings of the matcher; a cache made with other settings is set aside.
+        fingerprint: the settings of the matcher; a cache made with other settings is kept aside
+            and one made with these settings earlier is reused.
+        progress: show a progress bar.
+
     Returns:
         ``output``.
+
+    Raises:
+        DiskFullError: the disk has no room for the next batch (the pairs written so far stay).
     """
     output.parent.mkdir(parents=True, exist_ok=True)
-    done = _open_cache(output, overwrite, fingerprint, sizes)
+    done = _open_cache(output, overwrite, fingerprint, sizes, digests)
     todo = [pair for pair in pairs if pair_key(*pair) not in done]
     if len(todo) < len(pairs):
         logger.info("%s: %d of %d pairs already matched", output.name, len(pairs) - len(todo), len(pairs))
@@ -207,22 +310,30 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
             results = matcher(batch)
             if len(results) != len(batch):
                 raise RuntimeError(f"the matcher returned {len(results)} results for {len(batch)} pairs")
-            with h5py.File(output, "a") as f:
-                for pair, matches in zip(batch, results, strict=True):
-                    write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
-                                sizes[pair[0]], sizes[pair[1]], affine=matches.affine, overwrite=True)
+            _write_batch(output, batch, results, sizes, digests)
             bar.update(len(batch))
     return output
 
 
 def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
-    """The stored matches of ``pairs``, in order; ``KeyError`` naming the first missing pair."""
+    """The stored matches of ``pairs``, in order.
+
+    Args:
+        path: the match file.
+        pairs: ``(name0, name1)`` image names.
+
+    Returns:
+        One :class:`PairMatches` per pair.
+
+    Raises:
+        KeyError: naming the first pair missing, or failing its checksum.
+    """
     out = []
     with h5py.File(path, "r") as f:
         for name0, name1 in pairs:
             key = pair_key(name0, name1)
-            if key not in f:
-                raise KeyError(f"{path} has no matches for {name0} - {name1}; run the matching stage")
+            if key not in f or not group_is_valid(f[key]):
+                raise KeyError(f"{path} has no valid matches for {name0} - {name1}; run the matching stage")
             out.append(PairMatches(name0, name1, **read_group(f[key])))
     return out
 
@@ -235,7 +346,7 @@ def merge_match_files(shards: Sequence[Path], output: Path, fingerprint: str | N
     for shard in shards:
         if fingerprint is not None and file_fingerprint(shard) != fingerprint:
             raise ValueError(f"{shard} was made with other matching settings than {output}")
-    done = _open_cache(output, False, fingerprint, None)
+    done = _open_cache(output, False, fingerprint, None, None)
     with h5py.File(output, "a") as out:
         for shard in shards:
             valid, _ = stored_pairs(shard)

@@ -3,11 +3,15 @@
 Images are found recursively under a root; their names are paths relative to it with ``/``
 separators (nested folders are kept, so ``a/001.jpg`` and ``b/001.jpg`` are different images).
 Every candidate file is decoded once: unreadable files are reported and skipped, never fatal.
+Folders holding a ``stages.json`` are run folders of ``pmatch-sfm reconstruct`` (their pictures
+are outputs, not photos) and are never searched.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +25,8 @@ logger = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"})
 CAMERA_MODES = ("auto", "single", "per-folder", "per-image")
+RUN_FOLDER_MARKER = "stages.json"
+"""A folder holding this file is a reconstruct run folder and is not searched for images."""
 
 
 @dataclass(frozen=True)
@@ -48,17 +54,37 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class ImageSet:
-    """The usable images under ``root``: ``names`` (sorted), their ``(H, W)`` sizes, and the
-    files that were skipped with the reason."""
+    """The usable images under a folder.
+
+    Attributes:
+        root: the image folder.
+        names: image names relative to ``root``, sorted.
+        sizes: ``(H, W)`` of every image.
+        skipped: files that were left out, with the reason.
+        digests: content hash of every image file (:func:`file_digest`).
+    """
 
     root: Path
     names: list[str]
     sizes: dict[str, tuple[int, int]]
     skipped: dict[str, str] = field(default_factory=dict)
+    digests: dict[str, str] = field(default_factory=dict)
 
 
-def _probe(path: Path) -> tuple[int, int] | str:
-    """``(H, W)`` of a decodable image, or why it cannot be used."""
+def file_digest(data: bytes | np.ndarray) -> str:
+    """The content hash of an image file, by which cached results of the image are recognised.
+
+    Args:
+        data: the file's bytes.
+
+    Returns:
+        32 hexadecimal digits (BLAKE2b).
+    """
+    return hashlib.blake2b(data, digest_size=16).hexdigest()
+
+
+def _probe(path: Path) -> tuple[tuple[int, int], str] | str:
+    """``(H, W)`` and content hash of a decodable image, or why it cannot be used."""
     try:
         data = np.fromfile(str(path), dtype=np.uint8)
     except OSError as error:
@@ -69,15 +95,35 @@ def _probe(path: Path) -> tuple[int, int] | str:
     h, w = image.shape[:2]
     if min(h, w) < MIN_SIDE:
         return f"too small ({w}x{h}; at least {MIN_SIDE} px per side)"
-    return h, w
+    return (h, w), file_digest(data)
+
+
+def _image_files(root: Path, exclude: Path | None) -> list[str]:
+    """Names of the files with an image extension under ``root``, leaving out run folders."""
+    skip = Path(exclude).resolve() if exclude is not None else None
+    names = []
+    for folder, subfolders, files in os.walk(root):
+        here = Path(folder)
+        subfolders[:] = [d for d in subfolders if not (here / d / RUN_FOLDER_MARKER).is_file()
+                         and (skip is None or (here / d).resolve() != skip)]
+        names += [(here / f).relative_to(root).as_posix() for f in files if Path(f).suffix.lower() in IMAGE_EXTENSIONS]
+    return sorted(names)
 
 
 def discover_images(root: Path, names: list[str] | None = None, progress: bool = True,
                     exclude: Path | None = None) -> ImageSet:
     """The images under ``root`` (recursive), or exactly ``names`` (relative to it) when given.
 
-    ``exclude``: a folder to leave out (a run's output folder inside the image folder, whose
-    pictures must not become images of the next run).
+    Args:
+        root: the image folder.
+        names: the images to take (``None``: every image file under ``root``, leaving out run
+            folders, those holding a ``stages.json``).
+        progress: show a progress bar.
+        exclude: a folder to leave out too (the output folder of the run being started inside
+            the image folder, before it holds a ``stages.json``).
+
+    Returns:
+        The usable images and the skipped files with the reason.
 
     Raises:
         FileNotFoundError: ``root`` is not a folder.
@@ -85,24 +131,18 @@ def discover_images(root: Path, names: list[str] | None = None, progress: bool =
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"image folder not found: {root}")
-    skip = Path(exclude).resolve() if exclude is not None else None
-    if names is None:
-        candidates = sorted(p.relative_to(root).as_posix() for p in root.rglob("*")
-                            if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-                            and (skip is None or not p.resolve().is_relative_to(skip)))
-    else:
-        candidates = list(dict.fromkeys(names))
-    found, sizes, skipped = [], {}, {}
+    candidates = _image_files(root, exclude) if names is None else list(dict.fromkeys(names))
+    found, sizes, digests, skipped = [], {}, {}, {}
     for name in tqdm(candidates, desc="reading images", unit="image", disable=not progress):
-        if any(c.isspace() for c in name):
-            skipped[name] = "has white space in its name, which COLMAP's pairs files cannot hold"
+        if any(c in name for c in "\t\n\r"):
+            skipped[name] = "has a tab or line break in its name, which pairs files cannot hold"
             continue
         probe = _probe(root / name) if (root / name).is_file() else "file not found"
         if isinstance(probe, str):
             skipped[name] = probe
         else:
             found.append(name)
-            sizes[name] = probe
+            sizes[name], digests[name] = probe
     for name, reason in skipped.items():
         logger.warning("skipping %s: %s", name, reason)
-    return ImageSet(root, found, sizes, skipped)
+    return ImageSet(root, found, sizes, skipped, digests)

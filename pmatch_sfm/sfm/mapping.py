@@ -58,6 +58,21 @@ def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineO
     return options
 
 
+SCRATCH_PREFIX = ".mapping-"
+"""Name prefix of the temporary folder a mapping writes into, next to its output folder."""
+
+
+def remove_scratch_folders(folder: Path) -> None:
+    """Delete the temporary mapping folders in ``folder``, left there by a mapping that was killed.
+
+    Args:
+        folder: the folder holding the mapping's output folder.
+    """
+    for scratch in Path(folder).glob(f"{SCRATCH_PREFIX}*"):
+        if scratch.is_dir():
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
 def run_mapping(database: Path, image_root: Path, output: Path,
                 config: MappingConfig = MappingConfig()) -> list[pycolmap.Reconstruction]:
     """Map ``database`` into ``output/<i>`` (largest first); returns the models in that order.
@@ -67,7 +82,7 @@ def run_mapping(database: Path, image_root: Path, output: Path,
     if output.exists():
         shutil.rmtree(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".mapping-") as scratch:
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=SCRATCH_PREFIX) as scratch:
         if config.mapper == "incremental":
             # pycolmap calls back once per attempt to register a next image (retries included).
             with tqdm(desc="mapping: image registrations", unit="attempt") as bar:

@@ -1,8 +1,9 @@
 """Which image pairs to match: exhaustive, sequential, retrieval, or from a file.
 
-A pairs file has one pair per line, two image names separated by whitespace (names relative to
-the image root, ``/``-separated; a name with spaces cannot be written). Lines starting with ``#``
-and blank lines are ignored. Every list returned here has each unordered pair once, in a stable
+A pairs file has one pair per line: two image names (relative to the image root,
+``/``-separated) separated by a tab, or by white space when neither name holds any (COLMAP's
+format, which :func:`write_pairs` writes whenever it can). Lines starting with ``#`` and blank
+lines are ignored. Every list returned here has each unordered pair once, in a stable
 order, and never pairs an image with itself.
 """
 
@@ -70,20 +71,41 @@ def retrieval_pairs(names: Sequence[str], descriptors: np.ndarray, top_k: int) -
     return [(names[i], names[j]) for i, j in sorted(chosen)]
 
 
+def _has_space(name: str) -> bool:
+    return any(c.isspace() for c in name)
+
+
 def write_pairs(path: Path, pairs: Iterable[Pair]) -> Path:
-    """Write ``path`` with one ``name0 name1`` line per pair."""
-    lines = []
-    for a, b in pairs:
-        if any(c.isspace() for c in a + b):
-            raise ValueError(f"image names with spaces cannot go into a pairs file: {a!r}, {b!r}")
-        lines.append(f"{a} {b}\n")
+    """Write a pairs file: one ``name0 name1`` line per pair, tab-separated if a name has spaces.
+
+    Args:
+        path: the file to write.
+        pairs: ``(name0, name1)`` image names.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ValueError: a name holds a tab or a line break.
+    """
+    pairs = list(pairs)
+    if any(c in a + b for a, b in pairs for c in "\t\n\r"):
+        raise ValueError("image names with tabs or line breaks cannot go into a pairs file")
+    separator = "\t" if any(_has_space(a) or _has_space(b) for a, b in pairs) else " "
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(lines), encoding="utf-8")
+    path.write_text("".join(f"{a}{separator}{b}\n" for a, b in pairs), encoding="utf-8")
     return path
 
 
 def read_pairs(path: Path, known: Iterable[str] | None = None) -> list[Pair]:
     """Pairs of a pairs file; with ``known``, every name must be one of them.
+
+    Args:
+        path: the pairs file.
+        known: the image names a pair may use (``None``: any).
+
+    Returns:
+        The pairs, each unordered pair once.
 
     Raises:
         FileNotFoundError: no such file.
@@ -94,10 +116,9 @@ def read_pairs(path: Path, known: Iterable[str] | None = None) -> list[Pair]:
     names = set(known) if known is not None else None
     pairs = []
     for number, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
+        if not line.strip() or line.lstrip().startswith("#"):
             continue
-        fields = line.split()
+        fields = line.strip("\r\n").split("\t") if "\t" in line else line.split()
         if len(fields) != 2:
             raise ValueError(f"{path}:{number}: expected two image names, got {len(fields)} fields")
         for name in fields:

@@ -10,9 +10,12 @@ Stages and their files under the output folder::
     mapping     sparse/0, 1, ...    models, largest first
     report      summary.json, pictures/
 
-``stages.json`` records a fingerprint of each finished stage (its settings and those of the
-stages before it); rerunning skips a stage whose outputs exist with the same fingerprint, so an
-interrupted run continues and a changed setting recomputes only what depends on it. With
+``stages.json`` records a fingerprint of each finished stage (its settings, the content of the
+images, and those of the stages before it); rerunning skips a stage whose outputs exist with the
+same fingerprint, so an interrupted run continues and a changed setting or a replaced image
+recomputes only what depends on it. The match cache is checked pair by pair (content hashes of
+both images, a checksum of the arrays), so a replaced image re-matches only its own pairs and a
+damaged entry is matched again. With
 ``matcher="sift"`` the matching, merging and database stages are replaced by COLMAP's SIFT
 extraction and matching on the same pairs.
 """
@@ -42,17 +45,20 @@ from ..matching.dense import (
     PMatchPairMatcher,
     match_pairs,
     merge_match_files,
+    pending_pairs,
     read_matches,
     shard_of,
 )
 from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
+from ..storage import WRITE_MARGIN, require_free_space
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
+from ..weights import resolve_weights
 from . import pairs as pairing
 from .database import camera_batches, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
 from .image_set import CameraConfig, ImageSet, discover_images
-from .mapping import MappingConfig, read_model, run_mapping
+from .mapping import MappingConfig, read_model, remove_scratch_folders, run_mapping
 from .pictures import top_view_picture, track_length_picture
 from .tracks import MergeConfig, MergedMatches, merge_matches
 
@@ -128,9 +134,22 @@ class _Stages:
                 logger.warning("%s is corrupt; every stage runs again", self.path)
         self.seconds: dict[str, float] = {}
 
-    def run(self, name: str, fingerprint: str, outputs: list[Path], work: Callable[[], Any]) -> bool:
-        """Run ``work`` unless the stage is done with this fingerprint; True if it ran."""
-        if self.done.get(name) == fingerprint and all(p.exists() for p in outputs):
+    def run(self, name: str, fingerprint: str, outputs: list[Path], work: Callable[[], Any],
+            is_intact: Callable[[], bool] | None = None) -> bool:
+        """Run ``work`` unless the stage is done with this fingerprint; True if it ran.
+
+        Args:
+            name: the stage.
+            fingerprint: its settings and inputs.
+            outputs: files a finished stage leaves; the stage runs again if one is missing.
+            work: what the stage does.
+            is_intact: checks a finished stage's outputs in depth; the stage runs again if false.
+
+        Returns:
+            Whether ``work`` ran.
+        """
+        if (self.done.get(name) == fingerprint and all(p.exists() for p in outputs)
+                and (is_intact is None or is_intact())):
             logger.info("%s: done earlier, skipped", name)
             self.seconds[name] = 0.0
             return False
@@ -217,6 +236,32 @@ def _distributed() -> tuple[int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
+def check_inputs(config: ReconstructConfig, ground_truth: Path | None, custom_matcher: bool) -> None:
+    """Check every setting and input file that a later stage would read, before any stage runs.
+
+    Args:
+        config: the run's settings.
+        ground_truth: the ground-truth model, if given.
+        custom_matcher: the caller brings its own pair matcher (PMatch weights are not needed).
+
+    Raises:
+        ValueError: a bad camera model or parameter list.
+        FileNotFoundError: a missing pairs file, ground-truth model or weights file.
+    """
+    reader_options(config.camera)
+    if config.pairing.pairs_file and not Path(config.pairing.pairs_file).is_file():
+        raise FileNotFoundError(f"pairs file not found: {config.pairing.pairs_file}")
+    if ground_truth is not None:
+        read_model(ground_truth)
+    if (config.matcher == "pmatch" and not custom_matcher) or config.pairing.method in ("auto", "retrieval"):
+        resolve_weights(config.weights)
+
+
+def _room_for(output: Path, nbytes: int, what: str) -> None:
+    """Check that the run folder's disk has room for ``nbytes`` (and the margin) of ``what``."""
+    require_free_space(output, nbytes + WRITE_MARGIN, what)
+
+
 def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = ReconstructConfig(), *,
                 ground_truth: Path | None = None, overwrite: bool = False,
                 matcher: PairMatcher | None = None) -> dict[str, Any]:
@@ -225,14 +270,23 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     Args:
         image_root: folder of images (searched recursively).
         output: run folder; rerunning with the same folder resumes.
+        config: the settings of every stage.
         ground_truth: a COLMAP model of the true cameras (images matched by name) to report the
             pose errors against.
         overwrite: recompute every stage, matches included.
         matcher: a pair matcher to use instead of PMatch (tests use a ground-truth oracle).
+
+    Returns:
+        The summary.
+
     Raises:
         ReconstructionError: fewer than 2 usable images, no verified pair, or no model.
+        ValueError: a bad setting (see :func:`check_inputs`).
+        FileNotFoundError: a missing input (see :func:`check_inputs`).
+        pmatch_sfm.storage.DiskFullError: the disk has no room for a stage's output.
     """
     output = Path(output)
+    check_inputs(config, ground_truth, matcher is not None)
     output.mkdir(parents=True, exist_ok=True)
     stages = _Stages(output, overwrite)
     rank, world_size = _distributed()
@@ -242,7 +296,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     if len(images.names) < 2:
         raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
                                   f"({len(images.skipped)} skipped); a reconstruction needs at least 2")
-    images_fp = _fingerprint(images.names, [images.sizes[n] for n in images.names])
+    images_fp = _fingerprint(images.names, [(images.sizes[n], images.digests[n]) for n in images.names])
 
     @functools.cache
     def model():
@@ -277,24 +331,34 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                    lambda: _sift_database(database, images, config.camera, pairs_path, config))
     else:
         matches_path = output / "matches.h5"
-        match_fp = _fingerprint(pairs_fp, weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
-                                "custom matcher" if matcher is not None else "pmatch")
+        # The match file is keyed by the matcher's settings only: its pairs carry the content
+        # hashes of their images, so other pairs or replaced images reuse what still holds.
+        settings_fp = _fingerprint(weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
+                                   "custom matcher" if matcher is not None else "pmatch")
+        match_fp = _fingerprint(pairs_fp, settings_fp)
         pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
         if world_size > 1:
-            _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size, match_fp, overwrite)
+            _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size, settings_fp, overwrite)
             if rank != 0:
                 return {"rank": rank, "matched_shard": str(output / f"matches.rank{rank}.h5")}
         stages.run("matching", match_fp, [matches_path],
-                   lambda: match_pairs(pairs, matches_path, pair_matcher, sizes=images.sizes,
+                   lambda: match_pairs(pairs, matches_path, pair_matcher, sizes=images.sizes, digests=images.digests,
                                        batch_size=config.matching.batch_size,
-                                       overwrite=overwrite and world_size == 1, fingerprint=match_fp))
+                                       overwrite=overwrite and world_size == 1, fingerprint=settings_fp),
+                   is_intact=lambda: pending_pairs(pairs, matches_path, settings_fp, images.sizes,
+                                                   images.digests) == 0)
         tracks_path = output / "tracks.h5"
         merge_fp = _fingerprint(match_fp, asdict(config.merge))
-        stages.run("merging", merge_fp, [tracks_path],
-                   lambda: write_tracks(tracks_path, merge_matches(read_matches(matches_path, pairs), config.merge)))
+
+        def merge_stage() -> None:
+            _room_for(output, matches_path.stat().st_size, "the merged tracks")
+            write_tracks(tracks_path, merge_matches(read_matches(matches_path, pairs), config.merge))
+        stages.run("merging", merge_fp, [tracks_path], merge_stage)
         db_fp = _fingerprint(merge_fp, asdict(config.camera), config.ransac_max_error, config.min_inliers)
 
         def database_stage() -> None:
+            # Keypoints, matches and verified inlier matches: about three times the tracks.
+            _room_for(output, 3 * tracks_path.stat().st_size, "the COLMAP database")
             ids = import_image_set(database, images, config.camera)
             write_matches(database, ids, read_tracks(tracks_path, images.names))
             verify(database, max_error=config.ransac_max_error, min_inliers=config.min_inliers)
@@ -311,7 +375,9 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     models: list[pycolmap.Reconstruction] = []
 
     def mapping_stage() -> None:
+        _room_for(output, database.stat().st_size, "the sparse models")
         models.extend(run_mapping(database, images.root, sparse, config.mapping))
+    remove_scratch_folders(output)  # left by a mapping that was killed
     if not stages.run("mapping", _fingerprint(db_fp, asdict(config.mapping)), [sparse / "0"], mapping_stage):
         models.extend(read_model(p) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
     if not models:
@@ -347,7 +413,7 @@ def _sharded_matching(pairs, output: Path, matcher: PairMatcher, images: ImageSe
                       rank: int, world_size: int, fingerprint: str, overwrite: bool) -> None:
     """Under torchrun: each rank matches its shard; rank 0 merges the shards into matches.h5."""
     shard_path = output / f"matches.rank{rank}.h5"
-    match_pairs(shard_of(pairs, rank, world_size), shard_path, matcher, sizes=images.sizes,
+    match_pairs(shard_of(pairs, rank, world_size), shard_path, matcher, sizes=images.sizes, digests=images.digests,
                 batch_size=config.matching.batch_size, overwrite=overwrite, fingerprint=fingerprint,
                 progress=rank == 0)
     _barrier()

@@ -88,7 +88,7 @@ def test_corrupt_match_file_is_set_aside_and_recomputed(scene_dir, tmp_path):
     (out / "matches.h5").write_bytes(b"not hdf5 at all")
     summary = reconstruct(image_dir, out, matcher=oracle)
     assert summary["registered_images"] == 6
-    assert (out / "matches.h5.old").read_bytes() == b"not hdf5 at all"
+    assert (out / "matches.h5.corrupt").read_bytes() == b"not hdf5 at all"
 
 
 def test_sharded_matching_gives_the_same_database(scene_dir, tmp_path):
@@ -178,15 +178,24 @@ def test_retrieval_pairing_with_the_pmatch_encoder(scene_dir, tmp_path):
     assert summary["registered_images"] >= 4
 
 
-def test_changed_matching_settings_set_the_old_matches_aside_and_rematch(scene_dir, tmp_path):
-    from pmatch_sfm.matching.dense import DenseMatchingConfig
+def test_matches_of_earlier_settings_are_reused_when_the_settings_come_back(scene_dir, tmp_path):
+    from pmatch_sfm.matching.dense import KEPT_SETTINGS, DenseMatchingConfig
     image_dir, _, oracle = scene_dir
-    reconstruct(image_dir, tmp_path / "out", matcher=oracle)
+    out = tmp_path / "out"
+    reconstruct(image_dir, out, matcher=oracle)
     calls = oracle.calls
     changed = dataclasses.replace(ReconstructConfig(), matching=DenseMatchingConfig(num_matches=1000))
-    reconstruct(image_dir, tmp_path / "out", changed, matcher=oracle)
-    assert oracle.calls - calls == 15  # every pair again
-    assert (tmp_path / "out" / "matches.h5.old").is_file()  # nothing lost
+    reconstruct(image_dir, out, changed, matcher=oracle)
+    assert oracle.calls - calls == 15  # every pair again, for the new settings
+    calls = oracle.calls
+    reconstruct(image_dir, out, matcher=oracle)  # back to the defaults: nothing is matched
+    assert oracle.calls == calls
+    assert not list(out.glob("*.old*"))
+    names = sorted(p.name for p in image_dir.iterdir())
+    for fingerprint in "abcd":
+        match_pairs(exhaustive_pairs(names)[:1], out / "matches.h5", oracle, sizes={n: (240, 320) for n in names},
+                    fingerprint=fingerprint)
+    assert len(list(out.glob("matches*.h5"))) == KEPT_SETTINGS + 1  # the disk use is bounded
 
 
 def test_output_folder_inside_the_image_folder_is_not_read_as_images(scene_dir, tmp_path):
