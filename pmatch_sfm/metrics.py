@@ -161,8 +161,10 @@ def camera_centre(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def values_at_pixels(values: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
-    """``(N,)`` float64 entries of an ``(H, W)`` map at the pixels containing ``(N, 2)`` COLMAP
-    keypoints (pixel ``(r, c)`` spans ``[c, c + 1) x [r, r + 1)``); ``nan`` outside the map."""
+    """``(N,)`` float64 entries of an ``(H, W)`` map at the pixels containing ``(N, 2)`` COLMAP keypoints.
+
+    Pixel ``(r, c)`` spans ``[c, c + 1) x [r, r + 1)``; ``nan`` outside the map.
+    """
     h, w = values.shape
     cols = np.floor(keypoints[:, 0]).astype(int)
     rows = np.floor(keypoints[:, 1]).astype(int)

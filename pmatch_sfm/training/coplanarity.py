@@ -50,11 +50,20 @@ def coplanar_matrix(pixels_p: np.ndarray, points_p: np.ndarray, normals_p: np.nd
     """``(P, Q)`` bool matrix of co-planar anchor/candidate pairs.
 
     Args:
-        pixels_p ``(P, 2)``, points_p ``(P, 3)``, normals_p ``(P, 3)``: anchors in view 0 (pixels
-            and view-0 camera coordinates).
-        pixels_q ``(Q, 2)``, points_q ``(Q, 3)``, normals_q ``(Q, 3)``: candidates likewise.
+        pixels_p: ``(P, 2)`` view-0 pixels of the anchors.
+        points_p: ``(P, 3)`` the anchors' view-0 camera coordinates.
+        normals_p: ``(P, 3)`` the anchors' unit normals.
+        pixels_q: ``(Q, 2)`` view-0 pixels of the candidates.
+        points_q: ``(Q, 3)`` the candidates' view-0 camera coordinates.
+        normals_q: ``(Q, 3)`` the candidates' unit normals.
         targets_q: ``(Q, 2)`` ground-truth view-1 pixels of the candidates.
-        K0, K1, R, t: intrinsics and the relative pose view 0 -> view 1.
+        K0: ``(3, 3)`` intrinsics of view 0.
+        K1: ``(3, 3)`` intrinsics of view 1.
+        R: ``(3, 3)`` rotation of the relative pose view 0 -> view 1.
+        t: ``(3,)`` translation of that pose.
+        k1: criterion 1, the largest cosine distance of the normals.
+        k2: criterion 2, the largest distance to the anchor's plane, relative to its depth.
+        k3: criterion 3, the largest transfer error in view-1 pixels.
     """
     same_normal = 1.0 - np.abs(normals_p @ normals_q.T) < k1
     offsets = points_q[None] - points_p[:, None]  # (P, Q, 3)
@@ -99,7 +108,16 @@ def plane_segments(points: np.ndarray, targets: np.ndarray, valid: np.ndarray, K
         points: ``(H, W, 3)`` view-0 camera coordinates of the pixel centres (NaN where unknown).
         targets: ``(H, W, 2)`` ground-truth view-1 pixels of view 0's pixel centres.
         valid: ``(H, W)`` bool, pixels whose ``targets`` are known (co-visible).
-        K0, K1, R, t: intrinsics and the relative pose view 0 -> view 1 (``x1 = R x0 + t``).
+        K0: ``(3, 3)`` intrinsics of view 0.
+        K1: ``(3, 3)`` intrinsics of view 1.
+        R: ``(3, 3)`` rotation of the relative pose view 0 -> view 1 (``x1 = R x0 + t``).
+        t: ``(3,)`` translation of that pose.
+        attempts: how many seed pixels are drawn at most.
+        min_pixels: the smallest segment kept.
+        seed: seed of the draws.
+        k1: criterion 1 of :func:`coplanar_matrix`.
+        k2: criterion 2 of :func:`coplanar_matrix`.
+        k3: criterion 3 of :func:`coplanar_matrix`.
     """
     h, w = valid.shape
     normals = normals_from_points(points)

@@ -31,8 +31,10 @@ from .supervision import SCALES
 
 
 def camera_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Camera coordinates ``(H, W, 3)`` of the pixel centres of a depth map ``(H, W)``; NaN where
-    the depth is missing (0 or not finite)."""
+    """Camera coordinates ``(H, W, 3)`` of the pixel centres of a depth map ``(H, W)``.
+
+    NaN where the depth is missing (0 or not finite).
+    """
     h, w = depth.shape
     xs, ys = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(K).T
@@ -143,15 +145,17 @@ def pair_sample(view0: View, view1: View, T_0to1: np.ndarray) -> dict[str, torch
 
 # ---------------------------------------------------------------------------------- MegaDepth
 class MegaDepthPairs(Dataset):
-    """MegaDepth pairs from LoFTR (``.npz`` with ``pair_infos``) or DKM (``.npy`` dict with
-    ``pairs``/``overlaps``) scene-info files.
+    """MegaDepth pairs from scene-info files.
+
+    LoFTR's (``.npz`` with ``pair_infos``) and DKM's (``.npy`` dict with ``pairs``/``overlaps``)
+    layouts are read. Poses are world-to-camera 4x4 matrices; depth files are HDF5 with a
+    ``depth`` dataset.
 
     Args:
         root: dataset root the scene info's ``image_paths`` and ``depth_paths`` are relative to.
         scene_infos: one or more scene-info files.
         size: training ``(H, W)``.
         overlap: keep pairs whose overlap score lies in this open interval.
-    Poses are world-to-camera 4x4 matrices; depth files are HDF5 with a ``depth`` dataset.
     """
 
     def __init__(self, root: Path, scene_infos: list[Path], size: tuple[int, int],
@@ -188,8 +192,11 @@ class MegaDepthPairs(Dataset):
 
 
 def _read_scene_info(path: Path, need_depth: bool = True) -> dict:
-    """A LoFTR ``.npz`` / DKM ``.npy`` scene info: image and depth paths, intrinsics, world-to-camera
-    4x4 poses and ``pairs`` ``((i, j), overlap)``; ``need_depth=False`` accepts files without depth."""
+    """Reads a LoFTR ``.npz`` / DKM ``.npy`` scene info.
+
+    It holds image and depth paths, intrinsics, world-to-camera 4x4 poses and ``pairs``
+    ``((i, j), overlap)``; ``need_depth=False`` accepts files without depth.
+    """
     if not path.is_file():
         raise FileNotFoundError(f"scene info not found: {path}")
     if path.suffix == ".npz":

@@ -162,8 +162,11 @@ def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, f
 
 
 def validation_pairs(config: FinetuneConfig) -> list[dict[str, torch.Tensor]]:
-    """The fixed validation pairs of a config: the first ``val_pairs`` synthetic pairs of the
-    validation photos at the config's image size (the same pairs for every run with that data)."""
+    """The fixed validation pairs of a config.
+
+    These are the first ``val_pairs`` synthetic pairs of the validation photos at the config's
+    image size (the same pairs for every run with that data).
+    """
     pairs = SyntheticPairs.for_training(config, "val")
     return [pairs[i] for i in range(config.val_pairs)]
 
@@ -231,21 +234,26 @@ class FinetuneTask:
         self.photos = {split: sorted(p.name for p in photo_files(split)) for split in ("train", "val")}
 
     def build(self, state: dict[str, Any] | None) -> PMatch:
+        """The model to train: resumed from ``state``, else from ``init`` or the preset's random weights."""
         if state is not None:
             return PMatch.from_checkpoint_dict(state, "last.pth")
         return load_matcher(self.init) if self.init else PMatch.from_preset(self.config.preset)
 
     def state(self, model: PMatch) -> dict[str, Any]:
+        """The model's checkpoint dictionary, as stored in ``last.pth``."""
         return model.checkpoint_dict()
 
     def loss(self, model: PMatch, batch: dict[str, torch.Tensor], step: int,
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+        """The paper's finetuning loss of one batch and its parts for the log."""
         return compute_loss(model, batch, self.config, generator)
 
     def validate(self, model: PMatch) -> dict[str, float]:
+        """Dense PCK@1/3/5 px and mean end-point error on the fixed validation pairs."""
         return validate(model, self.val_pairs)
 
     def score(self, metrics: dict[str, float]) -> float:
+        """What ``best.pth`` maximises: the mean of PCK@1 and PCK@3."""
         return 0.5 * (metrics["pck@1"] + metrics["pck@3"])
 
     def save_best(self, model: PMatch, path: Path, metadata: dict[str, Any]) -> None:
@@ -259,6 +267,8 @@ def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,
     """Train (or resume) a finetuning run in ``run_dir``; returns the path of ``best.pth``.
 
     Args:
+        run_dir: the run folder (``last.pth``, ``best.pth``, ``log.jsonl``); resumed if it holds a run.
+        config: the training settings (a preset or a JSON file, see ``training/presets/``).
         init: weights to start from (a pmatch-sfm checkpoint, e.g. from pMIM transfer); ignored
             when resuming.
         device: torch device; default CUDA when available.

@@ -156,8 +156,11 @@ def _check_resume(stored: dict[str, Any], config: Any) -> None:
 
 
 class StepShards(Sampler[int]):
-    """Dataset indices of steps ``start .. steps - 1`` for one rank: ``batch`` items of each step's
-    global batch of ``batch * world`` (rank ``r`` takes items ``r * batch .. (r + 1) * batch - 1``)."""
+    """Dataset indices of steps ``start .. steps - 1`` for one rank.
+
+    Each step's global batch has ``batch * world`` items; rank ``r`` takes items
+    ``r * batch .. (r + 1) * batch - 1`` of it.
+    """
 
     def __init__(self, start: int, steps: int, batch: int, rank: int = 0, world: int = 1) -> None:
         self.start, self.steps, self.batch, self.rank, self.world = start, steps, batch, rank, world

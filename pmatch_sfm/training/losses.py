@@ -31,6 +31,7 @@ def global_matching_loss(similarity: torch.Tensor, targets0: torch.Tensor,
         targets0: ``(B, N0)`` index of the support cell matched by each cell of image 0, or -1
             for no match.
         targets1: optional ``(B, N1)``, the same for the cells of image 1 (indices into N0).
+
     Returns:
         For each direction ``-mean_{M+} log P - mean_{M-} log(1 - P)``, with ``M+`` its ground-truth
         matches and ``M-`` every other entry; the mean over the directions given.
@@ -114,7 +115,9 @@ def refinement_loss(warp: torch.Tensor, truth_warp: torch.Tensor, mask: torch.Te
     """Mean L2 end-point error ``|T - T_gt|_2`` over ``mask``.
 
     Args:
-        warp: ``(B, H, W, 2)`` prediction; truth_warp: ``(B, H, W, 2)``; mask: ``(B, H, W)`` bool.
+        warp: ``(B, H, W, 2)`` predicted warp.
+        truth_warp: ``(B, H, W, 2)`` ground-truth warp.
+        mask: ``(B, H, W)`` bool, the pixels that count.
     """
     return _masked_mean((warp - truth_warp).norm(dim=-1), mask)
 
@@ -158,7 +161,10 @@ def homography_loss(warp: torch.Tensor, truth_warp: torch.Tensor, valid: torch.T
     one plane id >= 0 (-1 marks an unknown plane).
 
     Args:
-        warp, truth_warp: ``(B, H, W, 2)``; valid: ``(B, H, W)`` bool; plane: ``(B, H, W)`` ids.
+        warp: ``(B, H, W, 2)`` predicted warp.
+        truth_warp: ``(B, H, W, 2)`` ground-truth warp.
+        valid: ``(B, H, W)`` bool, pixels with ground truth.
+        plane: ``(B, H, W)`` plane ids (-1: unknown).
         num_samples: ``K`` (600 in the paper).
         generator: source of randomness for the samples.
     """

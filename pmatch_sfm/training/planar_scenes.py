@@ -35,6 +35,7 @@ class Rectangle:
 
     @cached_property
     def normal(self) -> np.ndarray:
+        """The (unnormalised) normal ``axis_u x axis_v`` ``(3,)``."""
         return np.cross(self.axis_u, self.axis_v)
 
     @cached_property
@@ -56,13 +57,17 @@ class Camera:
 
     @property
     def centre(self) -> np.ndarray:
+        """The camera centre ``(3,)`` in world coordinates."""
         return -self.R.T @ self.t
 
 
 @dataclass(frozen=True)
 class View:
-    """A rendered view: ``image (H,W,3)`` uint8, ``depth (H,W)`` (inf where empty), ``plane (H,W)`` int
-    (-1 where empty), ``points (H,W,3)`` world points of the pixel centres."""
+    """A rendered view with its exact geometry.
+
+    ``image (H,W,3)`` uint8, ``depth (H,W)`` (inf where empty), ``plane (H,W)`` int (-1 where
+    empty), ``points (H,W,3)`` world points of the pixel centres.
+    """
 
     camera: Camera
     image: np.ndarray
@@ -101,10 +106,10 @@ def _screen_window(rect: Rectangle, camera: Camera) -> tuple[slice, slice] | Non
 
 
 def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -> View:
-    """Ray-cast the rectangles into ``camera`` with a depth test (``textured=False``: geometry only,
-    the image stays black).
+    """Ray-cast the rectangles into ``camera`` with a depth test.
 
-    Each rectangle is tested only against the pixels of its :func:`_screen_window`.
+    With ``textured=False`` only the geometry is rendered and the image stays black. Each
+    rectangle is tested only against the pixels of its :func:`_screen_window`.
     """
     h, w = camera.size
     rays, origin = _pixel_rays(camera), camera.centre

@@ -41,6 +41,7 @@ class DualBatchNorm2d(nn.Module):
         self.active = 0
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalises ``x`` with the statistics of the active view."""
         return self.views[self.active](x)
 
 
@@ -121,8 +122,10 @@ class PMIMNet(nn.Module):
         """Accumulated reconstructions ``{s: (I0^s, I1^s)}``, each ``(B, 3, H, W)``, for s = 8, 4.
 
         Args:
-            image0, image1: ``(B, 3, H, W)`` RGB in [0, 1] (source and support view).
-            mask0, mask1: ``(B, H, W)`` bool, True where the view is masked.
+            image0: ``(B, 3, H, W)`` RGB in [0, 1], the source view.
+            image1: ``(B, 3, H, W)`` RGB in [0, 1], the support view.
+            mask0: ``(B, H, W)`` bool, True where the source view is masked.
+            mask1: ``(B, H, W)`` bool, True where the support view is masked.
         """
         pyramid0, pyramid1 = self._encode(image0, mask0, 0), self._encode(image1, mask1, 1)
         attend_and_stack(self.pmim_transformer, self.matching_transformer, pyramid0, pyramid1)
@@ -215,9 +218,11 @@ class PretrainTask:
         self.val_pairs = [val_set[i] for i in range(config.val_pairs)]
 
     def build(self, state: dict[str, Any] | None) -> PMIMNet:
+        """The pMIM network: resumed from ``state``, else randomly initialised from the preset."""
         return PMIMNet(get_preset(self.config.preset)) if state is None else load_pmim(state)
 
     def state(self, model: PMIMNet) -> dict[str, Any]:
+        """The network's config and weights, as stored in ``last.pth``."""
         return {"config": config_to_dict(model.config), "state_dict": model.state_dict()}
 
     def _masks(self, batch: int, size: tuple[int, int], ratios: tuple[float, float], generator: torch.Generator,
@@ -226,6 +231,7 @@ class PretrainTask:
 
     def loss(self, model: PMIMNet, batch: dict[str, torch.Tensor], step: int,
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+        """The masked reconstruction loss of one batch, with the support view's mask ratio at ``step``."""
         image0, image1 = batch["image0"], batch["image1"]
         r2 = support_ratio(step, self.config)
         mask0, mask1 = self._masks(image0.shape[0], tuple(image0.shape[-2:]), (self.config.source_ratio, r2),
@@ -236,6 +242,7 @@ class PretrainTask:
 
     @torch.no_grad()
     def validate(self, model: PMIMNet) -> dict[str, float]:
+        """Mean L1 reconstruction error of the masked source pixels on the validation pairs."""
         was_training = model.training
         model.eval()
         generator = torch.Generator().manual_seed(self.config.seed)
@@ -252,9 +259,11 @@ class PretrainTask:
         return {"masked_l1": sum(errors) / len(errors)}
 
     def score(self, metrics: dict[str, float]) -> float:
+        """What ``best.pth`` maximises: the negated masked L1 error."""
         return -metrics["masked_l1"]
 
     def save_best(self, model: PMIMNet, path: Path, metadata: dict[str, Any]) -> None:
+        """Writes ``best.pth``: the network's state with the loop's metadata."""
         torch.save({**self.state(model), "metadata": metadata}, path)
 
 
@@ -290,8 +299,11 @@ def _transfer_depthwise_block(target: DepthwiseBlock, source: DepthwiseBlock) ->
 
 
 def transfer_refiner(target: ConvRefiner, source: PretextRefiner) -> None:
-    """Initialise R from R' (paper Fig. 3): duplicate the per-channel kernels for the warped
-    support feature; displacement and correlation channels and the output layer stay as they are."""
+    """Initialise R from R' (paper Fig. 3).
+
+    The per-channel kernels are duplicated for the warped support feature; displacement and
+    correlation channels and the output layer stay as they are.
+    """
     _transfer_depthwise_block(target.block1, source.block1)
     for block_t, block_s in zip(target.hidden_blocks, source.hidden_blocks, strict=True):
         _transfer_depthwise_block(block_t, block_s)

@@ -76,8 +76,10 @@ def truths_from_sample(sample: dict[str, torch.Tensor], side: str, size_hw: tupl
 
 
 def with_scales(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """``sample`` (one pair, no batch dimension) with ``@{s}`` truth keys for s = 8, 4, 2 and
-    ``known`` maps, so that samples of any source batch together."""
+    """``sample`` (one pair, no batch dimension) with ``@{s}`` truth keys for s = 8, 4, 2.
+
+    ``known`` maps are added too, so that samples of any source batch together.
+    """
     out = dict(sample)
     size_hw = tuple(sample["image0"].shape[-2:])
     batched = {k: v[None] for k, v in sample.items() if not k.startswith("image")}
