@@ -21,7 +21,7 @@ validation up to ``STEP`` in the metadata and draws them in the curves.
     python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
     python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 --upsample-size 768
     python -m pipelines.ship_weights runs/small_photos --parent runs/small_v1 12250 --parent runs/small_hr 1700 \
-        --name photos-candidate --upsample-size 768 --output /tmp/candidate.pth
+        --name photos-candidate --upsample-size 768 --output candidate.pth
 """
 
 from __future__ import annotations

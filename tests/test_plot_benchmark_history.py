@@ -17,11 +17,11 @@ def test_the_motorcycle_rows_of_a_method_and_of_sift_are_read_and_drawn(tmp_path
         {"method": "pmatch", "pair": "motorcycle", "@1px": 20.0, "@3px": 60.0, "dense_pck3px": 50.0},
         {"method": "pmatch", "pair": "graf1-graf3", "@1px": 99.0, "@3px": 99.0}])
     second = _benchmark(tmp_path / "b.json", [
-        {"method": "pmatch:/tmp/c.pth", "pair": "motorcycle", "@1px": 61.0, "@3px": 79.0, "@3px_near_edges": 73.0,
+        {"method": "pmatch:c.pth", "pair": "motorcycle", "@1px": 61.0, "@3px": 79.0, "@3px_near_edges": 73.0,
          "@3px_off_edges": 95.0, "seconds": 1.0},
         {"method": "sift", "pair": "motorcycle", "@1px": 87.0, "@3px": 95.0}])
     early = read_point(100, first, "pmatch", "v1")
-    late = read_point(300, second, "pmatch:/tmp/c.pth", "v2")
+    late = read_point(300, second, "pmatch:c.pth", "v2")
     assert early.values == {"@1px": 20.0, "@3px": 60.0, "dense_pck3px": 50.0} and early.sift == {}
     assert late.values == {"@1px": 61.0, "@3px": 79.0, "@3px_near_edges": 73.0, "@3px_off_edges": 95.0}
     assert late.sift == {"@1px": 87.0, "@3px": 95.0}

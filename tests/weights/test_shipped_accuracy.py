@@ -14,9 +14,9 @@ from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
 # small-v0.10 (step 13,950; working size 512, upsample pass 768) measures 78.3 % and 32.5 % as
-# sampled, 79.3 % and 61.4 % after the default sub-pixel refinement (this module's own protocol,
-# the session-10 note). small-v0.9 measured 81.2 / 35.2 and 81.8 / 62.7: the new weights are more
-# accurate everywhere else (model card), slightly less on this pair.
+# sampled, 79.3 % and 61.4 % after the default sub-pixel refinement (this module's own protocol).
+# small-v0.9 measured 81.2 / 35.2 and 81.8 / 62.7: the new weights are more accurate everywhere
+# else (model card), slightly less on this pair.
 MIN_PRECISION_3PX = 77.0
 MIN_PRECISION_1PX = 31.0
 MIN_REFINED_PRECISION_3PX = 78.0
