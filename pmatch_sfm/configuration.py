@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -13,8 +14,11 @@ T = TypeVar("T")
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T:
-    """Build dataclass ``cls`` from ``data``: nested dataclasses and tuples are rebuilt, missing keys
-    take their defaults, unknown keys raise ``ValueError`` naming them and the place."""
+    """Build dataclass ``cls`` from ``data``.
+
+    Nested dataclasses, tuples and optional tuples are rebuilt, missing keys take their defaults,
+    unknown keys raise ``ValueError`` naming them and the place.
+    """
     if not isinstance(data, Mapping):
         raise ValueError(f"{where} must be a mapping, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -29,6 +33,9 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
     if dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
         return from_dict(hint, value, where)
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):  # ``X | None``: convert as X unless None
+        present = [a for a in typing.get_args(hint) if a is not type(None)]
+        return value if value is None or len(present) != 1 else _convert(present[0], value, where)
     if origin is tuple and isinstance(value, (list, tuple)):
         args = typing.get_args(hint)
         inner = args[0] if len(args) == 2 and args[1] is Ellipsis else None

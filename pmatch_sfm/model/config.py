@@ -16,6 +16,9 @@ from ..configuration import from_dict
 
 ATTENTION_TYPES = ("linear", "full")
 LAYER_TYPES = ("self", "cross")
+SIMILARITY_NORMALIZERS = ("sqrt_dim", "dim")
+REVERSE_PASSES = ("shared", "swapped")
+RESIZE_FILTERS = ("bilinear", "pil_bicubic")
 
 
 @dataclass(frozen=True)
@@ -57,13 +60,16 @@ class GlobalMatcherConfig:
     """Cross-frame global matching (CFGM) at stride 8.
 
     Attributes:
-        temperature: gamma in C = <f1, f2> / sqrt(d) / gamma.
+        temperature: gamma in ``C = <f0, f1> / n / gamma``.
+        similarity_normalizer: ``n``: ``"sqrt_dim"`` (sqrt(d), the weights trained here) or ``"dim"``
+            (d, the release: its code divides each token by sqrt(d) before the dot product).
         embedding_dim: channels of the learnable Fourier embedding M(X) of the support grid.
         embedding_frequency: M(X) = cos(embedding_frequency * pi * conv1x1(X)).
         decoder_dim: internal width of the decoder D.
     """
 
     temperature: float = 0.1
+    similarity_normalizer: str = "sqrt_dim"
     embedding_dim: int = 256
     embedding_frequency: float = 8.0
     decoder_dim: int = 384
@@ -101,14 +107,37 @@ def _official_refiners() -> tuple[RefinerConfig, ...]:
 
 @dataclass(frozen=True)
 class PMatchConfig:
-    """The whole network plus its default inference resolution.
+    """The whole network, how its reverse direction is computed, and its default inference settings.
+
+    The defaults of the behaviour fields (``reverse_pass``, ``resize_filter``,
+    ``coarse_certainty_factor``, ``clamp_warp`` and ``global_matcher.similarity_normalizer``) are
+    those the weights trained here were trained with, so that checkpoints written before these
+    fields existed load unchanged; the ``official`` preset sets the release's values.
 
     Attributes:
-        encoder, transformer, global_matcher: see their classes.
+        encoder: the ResNet-FPN encoder E.
+        transformer: the attention blocks T and L.
+        global_matcher: the CFGM head.
         refiners: one entry per refined stride, coarse to fine; must be (8, 4, 2, 1).
-        working_size: default long side (pixels) images are resized to in ``match``.
+        working_size: default long side (pixels) images are resized to in ``match``, keeping
+            their aspect ratio.
         upsample_size: default long side of ``match``'s extra stride-1 refinement pass; the pass
             runs by default only where this is larger than the working size (``None``: never).
+        fixed_working_size: ``(H, W)`` that ``match`` stretches both images to, ignoring their
+            aspect ratio, as the release does; ``None``: ``working_size`` applies.
+        fixed_upsample_size: ``(H, W)`` of the upsample pass, stretched likewise; ``None``:
+            ``upsample_size`` applies.
+        reverse_pass: how symmetric matching gets image 1 -> image 0: ``"shared"`` takes the
+            softmax of the forward similarity along its other axis (one pass through L);
+            ``"swapped"`` runs L, the similarity and the decoder again with image 1 as the query,
+            as the release does (L's cross layers update the query first, so the result differs).
+        resize_filter: ``"bilinear"`` (antialiased) or ``"pil_bicubic"`` (PIL's bicubic resize of
+            8-bit images, which the release uses) for the resizes of ``match``.
+        coarse_certainty_factor: ``match`` returns ``sigmoid(c1 - f * L * (L < 0))`` with ``c1``
+            the final certainty logit and ``L`` the stride-8 one upsampled; the release uses
+            f = 0.5 (ScanNet) or 0.8 (MegaDepth); 0 leaves ``sigmoid(c1)``.
+        clamp_warp: clamp ``match``'s warps to [-1, 1] (the release); the certainty is 0 where
+            the unclamped warp leaves the image either way.
     """
 
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -117,6 +146,12 @@ class PMatchConfig:
     refiners: tuple[RefinerConfig, ...] = field(default_factory=_official_refiners)
     working_size: int = 720
     upsample_size: int | None = None
+    fixed_working_size: tuple[int, int] | None = None
+    fixed_upsample_size: tuple[int, int] | None = None
+    reverse_pass: str = "shared"
+    resize_filter: str = "bilinear"
+    coarse_certainty_factor: float = 0.0
+    clamp_warp: bool = False
 
     def __post_init__(self) -> None:
         scales = tuple(r.scale for r in self.refiners)
@@ -138,6 +173,19 @@ class PMatchConfig:
             raise ValueError(f"working_size must be a multiple of 8, got {self.working_size}")
         if self.upsample_size is not None and (self.upsample_size <= 0 or self.upsample_size % 8):
             raise ValueError(f"upsample_size must be None or a positive multiple of 8, got {self.upsample_size}")
+        for name in ("fixed_working_size", "fixed_upsample_size"):
+            size = getattr(self, name)
+            if size is not None and (len(size) != 2 or any(side <= 0 or side % 8 for side in size)):
+                raise ValueError(f"{name} must be None or (H, W) with positive multiples of 8, got {size}")
+        if self.global_matcher.similarity_normalizer not in SIMILARITY_NORMALIZERS:
+            raise ValueError(f"similarity_normalizer must be one of {SIMILARITY_NORMALIZERS}, "
+                             f"got {self.global_matcher.similarity_normalizer!r}")
+        if self.reverse_pass not in REVERSE_PASSES:
+            raise ValueError(f"reverse_pass must be one of {REVERSE_PASSES}, got {self.reverse_pass!r}")
+        if self.resize_filter not in RESIZE_FILTERS:
+            raise ValueError(f"resize_filter must be one of {RESIZE_FILTERS}, got {self.resize_filter!r}")
+        if self.coarse_certainty_factor < 0:
+            raise ValueError(f"coarse_certainty_factor must be >= 0, got {self.coarse_certainty_factor}")
 
     @property
     def model_dim(self) -> int:
@@ -159,11 +207,42 @@ class PMatchConfig:
         return 2 * self.feature_dim(refiner.scale) + refiner.displacement_dim + corr
 
 
+OFFICIAL_SETTINGS: dict[str, dict[str, Any]] = {
+    # The authors' MegaDepth benchmark and demo: 664x872, finest refiner again at 864x1152.
+    "megadepth": {"fixed_working_size": (664, 872), "fixed_upsample_size": (864, 1152),
+                  "coarse_certainty_factor": 0.8},
+    # The authors' ScanNet benchmark: 480x640, no upsample pass.
+    "scannet": {"fixed_working_size": (480, 640), "fixed_upsample_size": None,
+                "coarse_certainty_factor": 0.5},
+    # The MegaDepth settings with each image's aspect ratio kept (long sides 872 and 1152).
+    "any-size": {"fixed_working_size": None, "fixed_upsample_size": None, "working_size": 872,
+                 "upsample_size": 1152, "coarse_certainty_factor": 0.8},
+}
+"""Named inference settings for the released checkpoints (fields of :class:`PMatchConfig`)."""
+
+DEFAULT_OFFICIAL_SETTINGS = "megadepth"
+
+# What the release computes, beside its layout (the PMatchConfig defaults).
+_OFFICIAL_BEHAVIOUR: dict[str, Any] = {
+    "global_matcher": GlobalMatcherConfig(similarity_normalizer="dim"),
+    "reverse_pass": "swapped", "resize_filter": "pil_bicubic", "clamp_warp": True,
+    **OFFICIAL_SETTINGS[DEFAULT_OFFICIAL_SETTINGS],
+}
+
+
+def with_official_settings(config: PMatchConfig, settings: str) -> PMatchConfig:
+    """``config`` with the named entry of :data:`OFFICIAL_SETTINGS`; ``ValueError`` for unknown names."""
+    if settings not in OFFICIAL_SETTINGS:
+        raise ValueError(f"unknown official settings {settings!r}; use one of {sorted(OFFICIAL_SETTINGS)}")
+    return dataclasses.replace(config, **OFFICIAL_SETTINGS[settings])
+
+
 PRESETS: dict[str, PMatchConfig] = {
-    # The released network (pmatch_mega.pth / pmatch_scannet.pth), 42.6 M parameters.
-    "official": PMatchConfig(),
+    # The released network (pmatch_mega.pth / pmatch_scannet.pth), 42.6 M parameters, computing
+    # what the authors' code computes, with their MegaDepth inference settings.
+    "official": PMatchConfig(**_OFFICIAL_BEHAVIOUR),
     # The released layout with the paper's pMIM stem (3x3, so masked patches do not leak).
-    "official-pmim": PMatchConfig(encoder=EncoderConfig(stem_kernel=3)),
+    "official-pmim": PMatchConfig(encoder=EncoderConfig(stem_kernel=3), **_OFFICIAL_BEHAVIOUR),
     # The CPU default: the same components, narrowed and made shallower.
     "small": PMatchConfig(
         encoder=EncoderConfig(stem_kernel=3, widths=(16, 32, 96), blocks_per_stage=1),

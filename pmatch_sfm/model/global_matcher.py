@@ -1,6 +1,7 @@
 """Cross-frame global matching (CFGM): coarse warp and certainty at stride 8.
 
-``C = <f0, f1> / sqrt(d) / gamma`` over all stride-8 positions; ``softmax(C)`` over support
+``C = <f0, f1> / n / gamma`` over all stride-8 positions (``n = sqrt(d)`` for the weights trained
+here, ``n = d`` in the release); ``softmax(C)`` over support
 positions weights a learnable Fourier embedding ``M(X)`` of the support grid; the decoder D turns
 that embedding (with the source feature) into absolute support coordinates and a certainty logit.
 """
@@ -17,9 +18,18 @@ from ..coordinates import normalized_grid
 from .config import GlobalMatcherConfig
 
 
-def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature: float) -> torch.Tensor:
-    """Correlation volume ``(B, N0, N1)`` of tokens ``(B, N0, D)`` and ``(B, N1, D)``."""
-    scale = 1.0 / (math.sqrt(tokens0.shape[-1]) * temperature)
+def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature: float,
+                      normalizer: str = "sqrt_dim") -> torch.Tensor:
+    """Correlation volume ``<t0, t1> / n / temperature``, ``(B, N0, N1)``.
+
+    Args:
+        tokens0: ``(B, N0, D)`` query tokens.
+        tokens1: ``(B, N1, D)`` support tokens.
+        temperature: gamma.
+        normalizer: ``"sqrt_dim"`` (``n = sqrt(D)``) or ``"dim"`` (``n = D``).
+    """
+    dim = tokens0.shape[-1]
+    scale = 1.0 / ((math.sqrt(dim) if normalizer == "sqrt_dim" else dim) * temperature)
     # float32 even under autocast: with gamma = 0.1 the logits reach tens, where bfloat16's 8-bit
     # mantissa would perturb the softmax weights by up to ~20%.
     with torch.autocast(tokens0.device.type, enabled=False):
@@ -140,8 +150,13 @@ class GlobalMatcher(nn.Module):
     def __init__(self, config: GlobalMatcherConfig, feature_dim: int) -> None:
         super().__init__()
         self.temperature = config.temperature
+        self.normalizer = config.similarity_normalizer
         self.support_embedding = FourierEmbedding(config.embedding_dim, config.embedding_frequency)
         self.decoder = CoarseDecoder(feature_dim, config.embedding_dim, config.decoder_dim)
+
+    def similarity(self, tokens0: torch.Tensor, tokens1: torch.Tensor) -> torch.Tensor:
+        """:func:`similarity_logits` ``(B, N0, N1)`` of query ``(B, N0, D)`` and support ``(B, N1, D)`` tokens."""
+        return similarity_logits(tokens0, tokens1, self.temperature, self.normalizer)
 
     def embeddings(self, similarity: torch.Tensor, hw0: tuple[int, int], hw1: tuple[int, int],
                    symmetric: bool) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -22,9 +22,16 @@ from .checkpoint import (
     to_official_names,
     validate_own_checkpoint,
 )
-from .config import PMatchConfig, config_from_dict, config_to_dict, get_preset
+from .config import (
+    DEFAULT_OFFICIAL_SETTINGS,
+    PMatchConfig,
+    config_from_dict,
+    config_to_dict,
+    get_preset,
+    with_official_settings,
+)
 from .encoder import ResNetFPN
-from .global_matcher import GlobalMatcher, similarity_logits
+from .global_matcher import GlobalMatcher
 from .refiner import ConvRefiner
 from .result import MatchResult, SparseMatches
 from .sampling import sample_matches
@@ -54,13 +61,17 @@ class PMatchOutput:
     Attributes:
         forward: image 0 -> image 1 predictions.
         backward: image 1 -> image 0 predictions, or ``None`` when not symmetric.
-        similarity: ``(B, N0, N1)`` correlation logits at stride 8 (N = (H/8)*(W/8), row-major);
-            its dual softmax is the matrix of ``training.losses.global_matching_loss``.
+        similarity: ``(B, N0, N1)`` correlation logits at stride 8 (N = (H/8)*(W/8), row-major)
+            with image 0 as the query; its dual softmax is the matrix of
+            ``training.losses.global_matching_loss``.
+        reverse_similarity: ``(B, N1, N0)`` logits of the swapped pass (image 1 as the query) when
+            ``config.reverse_pass == "swapped"`` and matching is symmetric, else ``None``.
     """
 
     forward: DenseDirection
     backward: DenseDirection | None
     similarity: torch.Tensor
+    reverse_similarity: torch.Tensor | None = None
 
 
 def _cat_pyramids(a: dict[int, torch.Tensor], b: dict[int, torch.Tensor]) -> dict[int, torch.Tensor]:
@@ -162,14 +173,32 @@ class PMatch(nn.Module):
         return model
 
     @classmethod
-    def load_official(cls, path: str | Path) -> PMatch:
-        """Load an official release file (``pmatch_mega.pth`` / ``pmatch_scannet.pth``) strictly."""
+    def load_official(cls, path: str | Path, settings: str = DEFAULT_OFFICIAL_SETTINGS) -> PMatch:
+        """Load an official release file (``pmatch_mega.pth`` / ``pmatch_scannet.pth``) strictly.
+
+        The model computes what the authors' code computes (``official`` preset).
+
+        Args:
+            path: the released state_dict file.
+            settings: the inference settings of :meth:`match` (:data:`config.OFFICIAL_SETTINGS`):
+                ``"megadepth"`` (default: the authors' demo and MegaDepth benchmark, 664x872 plus
+                a stride-1 pass at 864x1152), ``"scannet"`` (their ScanNet benchmark, 480x640), or
+                ``"any-size"`` (the MegaDepth settings with each image's aspect ratio kept).
+
+        Returns:
+            The model, on the CPU.
+        """
+        config = with_official_settings(get_preset("official"), settings)
         state = _official_state(read_checkpoint(path))
         if state is None:
             raise ValueError(f"{path} is not an official PMatch state_dict "
                              "(no 'loftr.backbone.conv1.weight' tensor)")
-        model = cls.from_preset("official")
-        model.load_official_state_dict(state, str(path))
+        return cls._from_official_state(state, str(path), config)
+
+    @classmethod
+    def _from_official_state(cls, state: dict[str, torch.Tensor], source: str, config: PMatchConfig) -> PMatch:
+        model = cls(config)
+        model.load_official_state_dict(state, source)
         return model
 
     @classmethod
@@ -184,9 +213,7 @@ class PMatch(nn.Module):
         obj = read_checkpoint(path)
         official = _official_state(obj)
         if official is not None:
-            model = cls.from_preset("official")
-            model.load_official_state_dict(official, str(path))
-            return model
+            return cls._from_official_state(official, str(path), get_preset("official"))
         return cls.from_checkpoint_dict(obj, str(path))
 
     def checkpoint_dict(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -274,9 +301,13 @@ class PMatch(nn.Module):
         """Dense matching of RGB batches in ``[0, 1]``.
 
         Args:
-            image0: ``(B, 3, H0, W0)``, image1: ``(B, 3, H1, W1)``; sides multiples of 8.
-            symmetric: also predict image 1 -> image 0 (batched with the forward direction when
-                both images have one size).
+            image0: ``(B, 3, H0, W0)`` query images; sides multiples of 8.
+            image1: ``(B, 3, H1, W1)`` support images; sides multiples of 8.
+            symmetric: also predict image 1 -> image 0, as ``config.reverse_pass`` says (batched
+                with the forward direction when both images have one size).
+
+        Returns:
+            The per-scale predictions of each direction and the stride-8 similarity.
         """
         for name, image in (("image0", image0), ("image1", image1)):
             if image.ndim != 4 or image.shape[1] != 3 or image.shape[2] % 8 or image.shape[3] % 8:
@@ -289,12 +320,43 @@ class PMatch(nn.Module):
             pyramid0, pyramid1 = _halves(self.encode(torch.cat([image0, image1])))
         else:
             pyramid0, pyramid1 = self.encode(image0), self.encode(image1)
-        t0, t1 = attend_and_stack(self.pmim_transformer, self.matching_transformer, pyramid0, pyramid1)
-        similarity = similarity_logits(t0, t1, self.config.global_matcher.temperature)
-        emb01, emb10 = self.global_matcher.embeddings(
-            similarity, tuple(pyramid0[8].shape[-2:]), tuple(pyramid1[8].shape[-2:]), symmetric)
         if not symmetric:
-            return PMatchOutput(self.decode(pyramid0, pyramid1, emb01), None, similarity)
+            direction, similarity = self._one_way(pyramid0, pyramid1)
+            return PMatchOutput(direction, None, similarity)
+        if self.config.reverse_pass == "swapped":
+            return self._swapped_passes(pyramid0, pyramid1, same_size)
+        return self._shared_pass(pyramid0, pyramid1, same_size)
+
+    def _one_way(self, source: dict[int, torch.Tensor], support: dict[int, torch.Tensor]
+                 ) -> tuple[DenseDirection, torch.Tensor]:
+        """T, L, CFGM and the refiners with ``source`` as the query; the pyramids are not modified."""
+        source, support = dict(source), dict(support)
+        tokens_source, tokens_support = attend_and_stack(self.pmim_transformer, self.matching_transformer,
+                                                         source, support)
+        similarity = self.global_matcher.similarity(tokens_source, tokens_support)
+        embedding, _ = self.global_matcher.embeddings(
+            similarity, tuple(source[8].shape[-2:]), tuple(support[8].shape[-2:]), symmetric=False)
+        return self.decode(source, support, embedding), similarity
+
+    def _swapped_passes(self, pyramid0: dict[int, torch.Tensor], pyramid1: dict[int, torch.Tensor],
+                        same_size: bool) -> PMatchOutput:
+        """Both directions as two one-way passes (image 0, then image 1 as the query), as the release."""
+        if not same_size:
+            (forward, similarity), (backward, reverse) = (self._one_way(pyramid0, pyramid1),
+                                                          self._one_way(pyramid1, pyramid0))
+            return PMatchOutput(forward, backward, similarity, reverse)
+        both, similarities = self._one_way(_cat_pyramids(pyramid0, pyramid1), _cat_pyramids(pyramid1, pyramid0))
+        forward, backward = _split_direction(both)
+        similarity, reverse = similarities.chunk(2)
+        return PMatchOutput(forward, backward, similarity, reverse)
+
+    def _shared_pass(self, pyramid0: dict[int, torch.Tensor], pyramid1: dict[int, torch.Tensor],
+                     same_size: bool) -> PMatchOutput:
+        """Both directions from one pass through L and one similarity, softmaxed along each axis."""
+        t0, t1 = attend_and_stack(self.pmim_transformer, self.matching_transformer, pyramid0, pyramid1)
+        similarity = self.global_matcher.similarity(t0, t1)
+        emb01, emb10 = self.global_matcher.embeddings(
+            similarity, tuple(pyramid0[8].shape[-2:]), tuple(pyramid1[8].shape[-2:]), symmetric=True)
         if same_size:
             both = self.decode(_cat_pyramids(pyramid0, pyramid1), _cat_pyramids(pyramid1, pyramid0),
                                torch.cat([emb01, emb10]))
@@ -312,14 +374,17 @@ class PMatch(nn.Module):
         """Dense matches of one pair or a batch of pairs.
 
         Args:
-            image0, image1: images or batches (see :mod:`pmatch_sfm.images`); the two batches
-                must have one length, and images within a batch one size.
+            image0: an image or a batch (see :mod:`pmatch_sfm.images`) of query images.
+            image1: the support images, as many as ``image0``; images within a batch share one size.
             symmetric: also compute image 1 -> image 0.
             working_size: long side (pixels) the images are resized to, keeping the aspect ratio
-                and rounding sides to multiples of 8; default ``config.working_size``.
+                and rounding sides to multiples of 8; default ``config.fixed_working_size`` (both
+                images stretched to it) where set, else ``config.working_size``.
             upsample_size: long side of a second pass that re-runs the stride-1 refiner on the
-                images resized to it; ``0``: no pass. Default ``config.upsample_size``, applied only
-                where it is larger than the working size.
+                images resized to it; ``0``: no pass. Default ``config.fixed_upsample_size`` where
+                set, else ``config.upsample_size``, applied only where it is larger than the
+                working size.
+
         Returns:
             A :class:`MatchResult`; its pixel conversions refer to the ORIGINAL images.
         """
@@ -328,42 +393,56 @@ class PMatch(nn.Module):
         if batch0.shape[0] != batch1.shape[0]:
             raise ValueError(f"got {batch0.shape[0]} image0 but {batch1.shape[0]} image1: "
                              "pass one image1 per image0")
-        long_side = self.config.working_size if working_size is None else working_size
-        upsample_size = self._resolve_upsample_size(upsample_size, long_side)
+        if upsample_size is not None and upsample_size < 0:
+            raise ValueError(f"upsample_size must be a positive long side or 0 for no pass, got {upsample_size}")
         size0, size1 = tuple(batch0.shape[-2:]), tuple(batch1.shape[-2:])
         was_training = self.training
         self.eval()
         try:
-            work0 = image_io.resize(batch0, image_io.working_size(size0, long_side))
-            work1 = image_io.resize(batch1, image_io.working_size(size1, long_side))
+            work0, work1 = self._resize_pair(batch0, batch1, self._working_shape(working_size))
             out = self(work0, work1, symmetric=symmetric)
             directions = [(out.forward.warps[1], out.forward.certainty_logits[1])]
+            coarse = [out.forward.certainty_logits[8]]
             if symmetric:
                 directions.append((out.backward.warps[1], out.backward.certainty_logits[1]))
-            if upsample_size:
-                directions = self._upsample_pass(batch0, batch1, directions, upsample_size)
+                coarse.append(out.backward.certainty_logits[8])
+            upsample_shape = self._upsample_shape(upsample_size, working_size)
+            if upsample_shape is not None:
+                directions = self._upsample_pass(batch0, batch1, directions, upsample_shape)
         finally:
             self.train(was_training)
-        dense = [self._to_result_layout(w, c) for w, c in directions]
+        dense = [self._to_result_layout(w, c, c8) for (w, c), c8 in zip(directions, coarse, strict=True)]
         backward = dense[1] if symmetric else (None, None)
         return MatchResult(dense[0][0], dense[0][1], backward[0], backward[1], size0, size1)
 
-    def _resolve_upsample_size(self, upsample_size: int | None, long_side: int) -> int:
-        """The long side of the upsample pass to run, ``0`` for none (see :meth:`match`)."""
-        if upsample_size is None:
-            default = self.config.upsample_size
-            return default if default is not None and default > long_side else 0
-        if upsample_size < 0:
-            raise ValueError(f"upsample_size must be a positive long side or 0 for no pass, got {upsample_size}")
-        return upsample_size
+    def _working_shape(self, working_size: int | None) -> tuple[int, int] | int:
+        """``(H, W)`` both images are stretched to, or the long side each is resized to."""
+        if working_size is None and self.config.fixed_working_size is not None:
+            return tuple(self.config.fixed_working_size)
+        return self.config.working_size if working_size is None else working_size
+
+    def _upsample_shape(self, upsample_size: int | None, working_size: int | None) -> tuple[int, int] | int | None:
+        """Like :meth:`_working_shape` for the upsample pass; ``None``: no pass (see :meth:`match`)."""
+        if upsample_size is not None:
+            return upsample_size or None
+        if self.config.fixed_upsample_size is not None:
+            return tuple(self.config.fixed_upsample_size)
+        default = self.config.upsample_size
+        long_side = self.config.working_size if working_size is None else working_size
+        return default if default is not None and default > long_side else None
+
+    def _resize_pair(self, batch0: torch.Tensor, batch1: torch.Tensor,
+                     shape: tuple[int, int] | int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both batches at ``shape``: a fixed ``(H, W)``, or a long side with each aspect ratio kept."""
+        def target(batch: torch.Tensor) -> tuple[int, int]:
+            return shape if isinstance(shape, tuple) else image_io.working_size(tuple(batch.shape[-2:]), shape)
+        return tuple(image_io.resize(b, target(b), self.config.resize_filter) for b in (batch0, batch1))
 
     def _upsample_pass(self, batch0: torch.Tensor, batch1: torch.Tensor,
                        directions: list[tuple[torch.Tensor, torch.Tensor]],
-                       long_side: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """Re-run the stride-1 refiner at a larger working size."""
-        hi0 = image_io.resize(batch0, image_io.working_size(tuple(batch0.shape[-2:]), long_side))
-        hi1 = image_io.resize(batch1, image_io.working_size(tuple(batch1.shape[-2:]), long_side))
-        norm0, norm1 = self.normalize(hi0), self.normalize(hi1)
+                       shape: tuple[int, int] | int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Re-run the stride-1 refiner on the images at ``shape`` (see :meth:`_resize_pair`)."""
+        norm0, norm1 = (self.normalize(b) for b in self._resize_pair(batch0, batch1, shape))
         pairs = ((norm0, norm1), (norm1, norm0))[:len(directions)]
         refined = []
         for (warp, certainty), (source, support) in zip(directions, pairs, strict=True):
@@ -374,12 +453,20 @@ class PMatch(nn.Module):
                                             tuple(support.shape[-2:])))
         return refined
 
-    @staticmethod
-    def _to_result_layout(warp: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B,2,h,w)`` warp and ``(B,1,h,w)`` logits -> ``(B,h,w,2)`` warp, ``(B,h,w)`` certainty."""
+    def _to_result_layout(self, warp: torch.Tensor, logits: torch.Tensor,
+                          coarse_logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B,2,h,w)`` warp and logits ``(B,1,h,w)`` -> ``(B,h,w,2)`` warp, ``(B,h,w)`` certainty.
+
+        ``coarse_logits`` ``(B,1,h/8,w/8)`` are the stride-8 certainty logits; see
+        ``config.coarse_certainty_factor`` and ``config.clamp_warp``.
+        """
+        factor = self.config.coarse_certainty_factor
+        if factor:
+            coarse = F.interpolate(coarse_logits, size=logits.shape[-2:], mode="bilinear", align_corners=False)
+            logits = logits - factor * coarse * (coarse < 0)
         warp = warp.permute(0, 2, 3, 1).float()
         certainty = torch.sigmoid(logits[:, 0].float()) * inside_image(warp)
-        return warp, certainty
+        return (warp.clamp(-1.0, 1.0) if self.config.clamp_warp else warp), certainty
 
     def sample(self, result: MatchResult, num: int = 5000, **kwargs: Any) -> SparseMatches:
         """Spatially balanced sample of confident matches; see :func:`sampling.sample_matches`."""

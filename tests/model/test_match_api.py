@@ -22,14 +22,14 @@ def apply_h(h: np.ndarray, points: torch.Tensor) -> torch.Tensor:
 
 
 def oracle_forward(h01: np.ndarray):
-    """A stand-in for PMatch.forward that returns the exact homography warp at every scale."""
+    """A stand-in for PMatch.forward: the exact homography warp at stride 1, certain everywhere."""
     def direction(source: torch.Tensor, src_size, dst_size, h) -> DenseDirection:
         b, _, hh, ww = source.shape
         pixels = normalized_to_pixels(normalized_grid(hh, ww), src_size)
         warp = pixels_to_normalized(apply_h(h, pixels), dst_size).permute(2, 0, 1)
         warp = warp.unsqueeze(0).expand(b, -1, -1, -1)
         logits = torch.full((b, 1, hh, ww), 10.0)
-        return DenseDirection({1: warp}, {1: logits})
+        return DenseDirection({1: warp}, {1: logits, 8: logits[..., ::8, ::8]})
 
     def forward(image0, image1, symmetric=False):
         fwd = direction(image0, SIZE0, SIZE1, h01)
