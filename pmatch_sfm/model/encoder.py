@@ -29,6 +29,7 @@ class BasicBlock(nn.Module):
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C_in, H, W)`` -> ``(B, C_out, H / stride, W / stride)``."""
         y = F.relu(self.bn1(self.conv1(x)))
         y = self.bn2(self.conv2(y))
         shortcut = x if self.downsample is None else self.downsample(x)
@@ -87,6 +88,7 @@ class ResNetFPN(nn.Module):
         return {2: out2, 4: out4, 8: out8}
 
     def forward(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Features ``{2, 4, 8: (B, C_s, H / s, W / s)}`` of normalised images ``(B, 3, H, W)``."""
         return self.pyramid(self.stem(image))
 
 

@@ -68,6 +68,7 @@ class FourierEmbedding(nn.Module):
         self.proj = nn.Conv2d(2, dim, 1)
 
     def forward(self, batch: int, height: int, width: int) -> torch.Tensor:
+        """The embedding ``(batch, E, height, width)`` of a ``height x width`` grid."""
         grid = normalized_grid(height, width, device=self.proj.weight.device,
                                dtype=self.proj.weight.dtype)
         grid = grid.permute(2, 0, 1).unsqueeze(0).expand(batch, -1, -1, -1)
@@ -85,6 +86,7 @@ class RRB(nn.Module):
         self.conv3 = nn.Conv2d(out_dim, out_dim, 3, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C_in, H, W)`` -> ``(B, C_out, H, W)``."""
         x = self.conv1(x)
         return F.relu(x + self.conv3(F.relu(self.bn(self.conv2(x)))))
 
@@ -98,6 +100,7 @@ class CAB(nn.Module):
         self.conv2 = nn.Conv2d(out_dim, out_dim, 1)
 
     def forward(self, context: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
+        """``context + gate * new``, both ``(B, C, H, W)``, the gate ``(B, C, 1, 1)``."""
         pooled = torch.cat([context, new], dim=1).mean(dim=(2, 3), keepdim=True)
         gate = torch.sigmoid(self.conv2(F.relu(self.conv1(pooled))))
         return context + gate * new
@@ -120,6 +123,7 @@ class CoarseDecoder(nn.Module):
         self.terminal_module = nn.Conv2d(hidden_dim, 3, 1)
 
     def forward(self, feature: torch.Tensor, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Certainty logit ``(B, 1, H, W)`` and warp ``(B, 2, H, W)`` of ``feature`` and ``embedding``."""
         x = self.rrb_d(torch.cat([self.feat_input_module(feature), embedding], dim=1))
         x = self.rrb_u(self.cab(torch.zeros_like(x), x))
         out = self.terminal_module(x)
@@ -164,7 +168,10 @@ class GlobalMatcher(nn.Module):
 
         Args:
             similarity: ``(B, N0, N1)`` logits of :func:`similarity_logits`.
-            hw0, hw1: stride-8 grid sizes of images 0 and 1.
+            hw0: stride-8 grid size ``(h0, w0)`` of image 0.
+            hw1: stride-8 grid size ``(h1, w1)`` of image 1.
+            symmetric: also embed image 1's grid (softmax over image 0's positions).
+
         Returns:
             ``(B, E, h0, w0)`` and ``(B, E, h1, w1)`` (or ``None``) coarse embeddings.
         """

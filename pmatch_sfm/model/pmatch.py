@@ -246,6 +246,7 @@ class PMatch(nn.Module):
 
     @property
     def device(self) -> torch.device:
+        """The device of the parameters."""
         return next(self.parameters()).device
 
     # ------------------------------------------------------------------ network
@@ -279,8 +280,9 @@ class PMatch(nn.Module):
         """Decoder D then the refiners at strides 8, 4, 2, 1 for one direction.
 
         Args:
-            source, support: feature pyramids (``encode`` output, stride 8 replaced by the
+            source: the query's feature pyramid (``encode`` output, stride 8 replaced by the
                 coarse feature concat[attention output, FPN feature]).
+            support: the support's pyramid, likewise.
             embedding: ``(B, E, h, w)`` coarse embedding of the source stride-8 grid.
         """
         support_hw = tuple(support[1].shape[-2:])

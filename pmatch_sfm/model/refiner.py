@@ -33,6 +33,7 @@ class DepthwiseBlock(nn.Sequential):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C_in, H, W)`` -> ``(B, C_out, H, W)``."""
         conv, norm, _, pointwise = self
         if self.training or not isinstance(norm, nn.BatchNorm2d):  # pMIM swaps in per-view norms
             return super().forward(x)
@@ -59,6 +60,7 @@ def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.T
         support: ``(B, C, Hs, Ws)`` support features.
         warp: ``(B, 2, H, W)`` normalised support coordinates of each source pixel.
         radius: the window spans ``(2r+1)^2`` support pixels (of the support feature map).
+
     Returns:
         ``(B, (2r+1)^2, H, W)``, offsets in row-major order (dy outer, dx inner).
     """
@@ -94,8 +96,11 @@ def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.T
 
 
 def _rowwise_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``(P, C), (P, C) -> (P,)``. A batched matmul is fastest without autograd; with autograd,
-    multiply-and-sum has a much cheaper backward (both measured on CPU)."""
+    """``(P, C), (P, C) -> (P,)``.
+
+    A batched matmul is fastest without autograd; with autograd, multiply-and-sum has a much
+    cheaper backward (both measured on CPU).
+    """
     if torch.is_grad_enabled() and (a.requires_grad or b.requires_grad):
         return (a * b).sum(-1)
     return torch.bmm(a.unsqueeze(1), b.unsqueeze(2)).view(-1)
@@ -121,10 +126,13 @@ class ConvRefiner(nn.Module):
 
     def forward(self, source: torch.Tensor, support: torch.Tensor,
                 warp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """
+        """Certainty delta and displacement of each source pixel.
+
         Args:
-            source: ``(B, C, H, W)``; support: ``(B, C, Hs, Ws)``;
+            source: ``(B, C, H, W)`` source features.
+            support: ``(B, C, Hs, Ws)`` support features.
             warp: ``(B, 2, H, W)`` current normalised support coordinates (treated as constant).
+
         Returns:
             certainty logit delta ``(B, 1, H, W)`` and displacement ``(B, 2, H, W)`` (in units
             that the caller scales by ``stride / (4 * support size)``).
@@ -160,4 +168,5 @@ class PretextRefiner(nn.Module):
         self.out_conv = nn.Conv2d(hidden_dim, 3, 1)
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        """``(B, C, H, W)`` -> ``(B, 3, H, W)``."""
         return self.out_conv(self.hidden_blocks(self.block1(feature)))

@@ -34,10 +34,12 @@ class MatchResult:
 
     @property
     def batch_size(self) -> int:
+        """Number of pairs."""
         return self.warp0to1.shape[0]
 
     @property
     def symmetric(self) -> bool:
+        """Whether the result holds both directions."""
         return self.warp1to0 is not None
 
     def __getitem__(self, index: int) -> MatchResult:
@@ -56,6 +58,7 @@ class MatchResult:
 
         Args:
             direction: ``"0to1"`` or ``"1to0"``.
+
         Returns:
             ``(source, target)``: ``source (h, w, 2)`` pixel centres of the source working grid
             in original source pixels, ``target (B, h, w, 2)`` their matches in original target

@@ -57,8 +57,10 @@ def cycle_errors(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def _candidates(result: MatchResult, max_cycle_error: float | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """All dense correspondences of a one-pair result: pixels ``(M,2)``, ``(M,2)``, scores ``(M,)``;
-    scores of matches that fail the forward-backward check are 0."""
+    """All dense correspondences of a one-pair result: pixels ``(M,2)``, ``(M,2)``, scores ``(M,)``.
+
+    Scores of matches that fail the forward-backward check are 0.
+    """
     directions = ["0to1", "1to0"] if result.symmetric else ["0to1"]
     certainties = [result.certainty0to1, result.certainty1to0][:len(directions)]
     if result.symmetric and max_cycle_error is not None:
@@ -98,11 +100,12 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
             this many pixels of the result's grid (the working resolution, or the larger one of
             an ``upsample_size`` pass, which makes the same value stricter) are never sampled;
             ``None`` turns the check off. A one-direction result has no check.
-        balanced: weight candidates by the inverse density of their 4-D cell (``bins`` cells per
-            image side); otherwise sample uniformly among confident candidates. Balancing
+        balanced: weight candidates by the inverse density of their 4-D cell; otherwise sample uniformly among confident candidates. Balancing
             favours the regions where few candidates pass, so it is less precise, but the spread
             matters more for poses (small-v0.10: 5 points of pose AUC@5; see the model card).
+        bins: cells per image side of the balancing.
         seed: seed of the sampling generator; the same seed gives the same matches.
+
     Returns:
         :class:`SparseMatches` on the CPU, pixel coordinates of the original images.
     """

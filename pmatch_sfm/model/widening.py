@@ -27,8 +27,11 @@ def _architecture(config: PMatchConfig) -> PMatchConfig:
 
 
 def check_widening(source: PMatchConfig, target: PMatchConfig) -> None:
-    """Raise ``ValueError`` unless ``target`` differs from ``source`` only by refiners with a
-    correlation window where ``source`` has none or a smaller one."""
+    """Raise ``ValueError`` unless ``target`` can hold ``source``'s weights unchanged.
+
+    ``target`` may differ from ``source`` only by refiners with a correlation window where
+    ``source`` has none or a smaller one.
+    """
     same_elsewhere = dataclasses.replace(_architecture(target), refiners=source.refiners)
     if same_elsewhere != _architecture(source):
         raise ValueError("widening only adds correlation windows to refiners; the encoder, transformer "
@@ -50,6 +53,7 @@ def widen(model: PMatch, config: PMatchConfig, seed: int = 0) -> PMatch:
         config: ``model.config`` with correlation windows added to some refiners (see
             :func:`check_widening`); its inference defaults are taken from ``model``.
         seed: seed of the fresh initialisation of the new channels.
+
     Returns:
         The widened model, in eval mode, with ``model``'s metadata plus ``"widened_from"``.
     """
