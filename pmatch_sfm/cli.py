@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +16,7 @@ from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
+from .storage import DiskFullError, check_output_file, check_output_folder, is_disk_full
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -106,6 +110,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
 def _run_match(args: argparse.Namespace) -> int:
     from .matching.pair import load_model, match_pair
 
+    check_output_folder(args.output)
     model = load_model(args.weights, args.device)
     summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
                          threshold=args.threshold, max_cycle_error=args.max_cycle_error,
@@ -182,6 +187,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints,
                           adjustment=AdjustmentConfig() if args.adjust_keypoints else None),
         ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
+    check_output_folder(args.output)
     try:
         summary = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,
                               overwrite=args.overwrite)
@@ -246,9 +252,12 @@ def _run_localize(args: argparse.Namespace) -> int:
         except ValueError as error:
             raise ValueError(f"--thresholds takes 'metres,degrees' items, got {item!r}") from error
         thresholds.append((metres, degrees))
+    check_output_file(args.output)
     queries = discover_images(args.queries)
     if not queries.names:
         raise ValueError(f"no query images under {args.queries}")
+    if args.register:
+        check_output_folder(args.register, "--register")
     model = load_model(args.weights, args.device)
     matcher = PMatchPairMatcher(model, Path("/"), DenseMatchingConfig(num_matches=args.num_matches))
     cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
@@ -292,15 +301,27 @@ def _run_export(args: argparse.Namespace) -> int:
 
     from .matching.pair import load_model
     from .sfm.export import PMatchDense, export_mvs
+    from .sfm.image_set import RUN_FOLDER_MARKER
+    from .sfm.mapping import read_model
 
     source = args.source
-    model_dir = source / "sparse" / "0" if (source / "sparse" / "0").is_dir() else source
+    is_run = (source / RUN_FOLDER_MARKER).is_file()
+    model_dir = source / "sparse" / "0" if is_run else source
+    if is_run and not model_dir.is_dir():
+        raise FileNotFoundError(f"the run folder {source} has no model yet ({model_dir} is missing): finish "
+                                "`pmatch-sfm reconstruct` into it first, or pass a COLMAP model folder")
+    read_model(model_dir)
     images = args.images
     if images is None:
         summary = source / "summary.json"
+        if not is_run:
+            raise ValueError(f"{source} is a COLMAP model, not a reconstruct run folder: pass --images "
+                             "(the folder of its images)")
         if not summary.is_file():
-            raise ValueError(f"{source} is not a reconstruct run folder: pass --images")
+            raise FileNotFoundError(f"the run folder {source} has no summary.json, which names its image folder: "
+                                    "rerun the same `pmatch-sfm reconstruct` command to finish it, or pass --images")
         images = Path(json.loads(summary.read_text())["image_root"])
+    check_output_folder(args.output)
     dense = PMatchDense(load_model(args.weights, args.device)) if args.pairs_per_image > 0 else None
     summary = export_mvs(model_dir, images, args.output, dense, pairs_per_image=max(args.pairs_per_image, 1))
     print(f"workspace for {summary['images']} images -> {args.output} (PLY: {summary['ply']})")
@@ -502,14 +523,70 @@ def _add_verbose_everywhere(subparsers: argparse._SubParsersAction) -> None:
                 _add_verbose_everywhere(action)
 
 
+USAGE_ERRORS = (FileNotFoundError, ValueError, KeyError, CheckpointMismatchError)
+"""Errors in what the user passed: exit code 2. Other failures exit with 1."""
+
+
+def describe_error(error: Exception) -> tuple[int, str]:
+    """The exit code and the one-line message of an error that ends a command.
+
+    Args:
+        error: what stopped the command.
+
+    Returns:
+        ``(code, message)``: 2 for usage errors (:data:`USAGE_ERRORS`), 1 for other failures.
+    """
+    detail = (error.strerror if isinstance(error, DiskFullError) else str(error)).strip()
+    detail = " ".join(detail.split("\n")[0].split()) or type(error).__name__
+    if is_disk_full(error):
+        return 1, f"the disk is full: {detail}; free some space, then rerun the same command to resume"
+    if isinstance(error, USAGE_ERRORS):
+        return 2, detail
+    if isinstance(error, OSError):
+        return 1, detail
+    return 1, f"{type(error).__name__}: {detail} (rerun with -v for the traceback)"
+
+
+@contextlib.contextmanager
+def _termination_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into ``KeyboardInterrupt`` while a command runs, so its clean-up still happens."""
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave the signal alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``pmatch-sfm`` command line.
+
+    Args:
+        argv: the arguments (``None``: ``sys.argv[1:]``).
+
+    Returns:
+        The exit code: 0 on success, 1 for a failure, 2 for a usage error, 130 when interrupted.
+        Errors are one line on standard error; ``-v`` shows the traceback of unexpected ones.
+    """
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
     try:
-        return args.run(args)
-    except (FileNotFoundError, ValueError, KeyError, CheckpointMismatchError) as error:
-        print(f"pmatch-sfm {args.command}: error: {error}", file=sys.stderr)
-        return 2
+        with _termination_as_interrupt():
+            return args.run(args)
+    except KeyboardInterrupt:
+        print(f"pmatch-sfm {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    except Exception as error:
+        code, message = describe_error(error)
+        if args.verbose and code == 1:
+            raise
+        print(f"pmatch-sfm {args.command}: error: {message}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

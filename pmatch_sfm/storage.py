@@ -1,9 +1,14 @@
-"""Disk space: checks before writing, and recognising a full disk in the errors of libraries."""
+"""Where results go: output paths, free disk space, and a full disk in library errors.
+
+Output paths are checked before any work starts, free space before each large write, and the
+errors of the libraries that write (HDF5, SQLite) are recognised when the disk filled up anyway.
+"""
 
 from __future__ import annotations
 
 import errno
 import shutil
+import tempfile
 from pathlib import Path
 
 WRITE_MARGIN = 16 * 2**20
@@ -54,3 +59,53 @@ def is_disk_full(error: BaseException) -> bool:
         return True
     text = str(error).lower()
     return any(message in text for message in _FULL_DISK_MESSAGES)
+
+
+def check_output_folder(path: Path, option: str = "-o") -> Path:
+    """Create the output folder ``path`` if needed and check that files can be written in it.
+
+    Args:
+        path: the folder.
+        option: the command-line option that named it, for the message.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ValueError: ``path`` is not a folder, cannot be created, or is not writable; the message
+            says which and asks for another path.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{option} {path} is not a folder; name a new or an existing folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise ValueError(f"{option} {path} cannot be written ({reason}); choose another folder") from error
+    return path
+
+
+def check_output_file(path: Path, option: str = "-o") -> Path:
+    """Check that the output file ``path`` can be written, creating its folder if needed.
+
+    Args:
+        path: the file; an existing regular file is replaced later.
+        option: the command-line option that named it, for the message.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ValueError: ``path`` is a folder or another non-regular file, or its folder cannot be
+            created or written.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{option} {path} is a folder; name a file in it, e.g. {path / 'poses.txt'}")
+    if path.exists() and not path.is_file():
+        raise ValueError(f"{option} {path} is not a regular file; name a file in a folder")
+    check_output_folder(path.parent, option)
+    return path

@@ -6,8 +6,11 @@ point nearest to its database-side end (within ``match_radius`` pixels; the quer
 by the same offset), and estimate the pose
 from the 2-D-3-D correspondences with pycolmap's LO-RANSAC and refinement. With covisibility
 clustering, the retrieved images are split into groups that share 3-D points, a pose is estimated
-per group and the one with most inliers kept. A query without a pose is reported with the reason;
-it never inherits a neighbour's pose.
+per group and the one with most inliers kept. A pose is reported only when the evidence supports
+it (:func:`rejection`): enough inliers, a large enough share of the correspondences, inliers
+spread over the image, all in front of the camera with a small reprojection error; unrelated
+photos and noise images get correspondences and even a RANSAC pose, but fail these checks. A
+query without a pose is reported with the reason; it never inherits a neighbour's pose.
 
 Poses are world-to-camera (``x_cam = R X + t``) as COLMAP writes them; a poses file has one line
 ``name qw qx qy qz tx ty tz`` per query (the format of hloc and of visual localization benchmarks).
@@ -41,11 +44,18 @@ RECALL_THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 class LocalizeConfig:
     """Localization options.
 
+    The acceptance thresholds were measured on the bundled example scene (see the model card):
+    held-out views of the scene and unrelated photos or noise images lie far apart on each.
+
     Attributes:
         top_k: model images retrieved per query.
         match_radius: a match's database end must be this close (px) to a triangulated keypoint.
         ransac_max_error: inlier reprojection threshold of the pose RANSAC (px).
         min_inliers: fewer inliers than this is a failure.
+        min_inlier_ratio: inliers as a share of the 2-D-3-D correspondences, at least.
+        min_coverage: share of the cells of a :data:`COVERAGE_GRID` grid over the query image
+            that hold an inlier, at least.
+        max_reprojection_error: median reprojection error of the inliers (px), at most.
         covisibility_clustering: estimate one pose per group of co-visible retrieved images.
     """
 
@@ -53,6 +63,9 @@ class LocalizeConfig:
     match_radius: float = 3.0
     ransac_max_error: float = 12.0
     min_inliers: int = 12
+    min_inlier_ratio: float = 0.0
+    min_coverage: float = 0.0
+    max_reprojection_error: float = 12.0
     covisibility_clustering: bool = False
 
     def __post_init__(self) -> None:
@@ -60,6 +73,8 @@ class LocalizeConfig:
             raise ValueError(f"top_k must be at least 1, got {self.top_k}")
         if not self.match_radius > 0:
             raise ValueError(f"match_radius must be positive, got {self.match_radius}")
+        if not (0 <= self.min_inlier_ratio <= 1 and 0 <= self.min_coverage <= 1):
+            raise ValueError("min_inlier_ratio and min_coverage are shares in [0, 1]")
 
 
 @dataclass
@@ -76,6 +91,9 @@ class QueryResult:
     matches: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     failure: str | None = None
+    inlier_ratio: float = 0.0
+    coverage: float = 0.0
+    reprojection_error: float | None = None
     inlier_points3D: list[int] = field(default_factory=list)
     inlier_points2D: list[list[float]] = field(default_factory=list)
 
@@ -191,6 +209,77 @@ def covisible_groups(names: Sequence[str], observed: dict[str, np.ndarray]) -> l
     return list(groups.values())
 
 
+COVERAGE_GRID = 8
+"""The query image is divided into this many cells per side to measure how inliers spread."""
+
+
+def coverage(points: np.ndarray, width: int, height: int, grid: int = COVERAGE_GRID) -> float:
+    """The share of the cells of a ``grid`` x ``grid`` division of the image that hold a point.
+
+    Args:
+        points: ``(N, 2)`` pixel coordinates.
+        width: the image width.
+        height: the image height.
+        grid: cells per side.
+
+    Returns:
+        A share in [0, 1].
+    """
+    if len(points) == 0:
+        return 0.0
+    cells = np.floor(points / [width, height] * grid).clip(0, grid - 1).astype(int)
+    return len(np.unique(cells[:, 1] * grid + cells[:, 0])) / grid**2
+
+
+def pose_support(pose: pycolmap.Rigid3d, camera: pycolmap.Camera, points2d: np.ndarray,
+                 points3d: np.ndarray) -> tuple[float, float]:
+    """How well a pose explains its inliers: the share in front of the camera and the median error.
+
+    Args:
+        pose: world-to-camera pose.
+        camera: the query camera.
+        points2d: ``(N, 2)`` inlier pixel coordinates.
+        points3d: ``(N, 3)`` their world points.
+
+    Returns:
+        ``(in_front, reprojection_error)``: the share of points with positive depth, and the
+        median reprojection error in pixels of those.
+    """
+    in_camera = pose * points3d
+    front = in_camera[:, 2] > 0
+    if not front.any():
+        return 0.0, float("inf")
+    errors = np.linalg.norm(camera.img_from_cam(in_camera[front]) - points2d[front], axis=1)
+    return float(front.mean()), float(np.median(errors))
+
+
+def rejection(result: QueryResult, in_front: float, config: LocalizeConfig) -> str | None:
+    """Why the pose of ``result`` is not supported by its evidence, or ``None`` if it is.
+
+    Args:
+        result: the query with its inlier count, inlier ratio, coverage and reprojection error.
+        in_front: the share of inliers in front of the camera.
+        config: the thresholds.
+
+    Returns:
+        The reason, as the query's failure.
+    """
+    if result.inliers < config.min_inliers:
+        return f"only {result.inliers} inliers (at least {config.min_inliers} needed)"
+    if result.inlier_ratio < config.min_inlier_ratio:
+        return (f"only {result.inlier_ratio:.0%} of {result.correspondences} correspondences are inliers "
+                f"(at least {config.min_inlier_ratio:.0%} needed)")
+    if result.coverage < config.min_coverage:
+        return (f"the inliers cover {result.coverage:.0%} of the image grid (at least {config.min_coverage:.0%} "
+                "needed)")
+    if in_front < 1.0:
+        return f"{1 - in_front:.0%} of the inliers lie behind the camera"
+    if result.reprojection_error > config.max_reprojection_error:
+        return (f"median reprojection error {result.reprojection_error:.1f} px (at most "
+                f"{config.max_reprojection_error:g} needed)")
+    return None
+
+
 def _estimate(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.Camera,
               config: LocalizeConfig) -> dict | None:
     options = pycolmap.AbsolutePoseEstimationOptions()
@@ -233,21 +322,27 @@ def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retriev
         estimate = _estimate(q, xyz, camera, config) if len(ids) >= 4 else None
         if estimate is not None and (best is None or estimate["num_inliers"] > best[0]["num_inliers"]):
             best = (estimate, q, ids)
-        result.correspondences = max(result.correspondences, len(ids))
+            result.correspondences = len(ids)
+        elif best is None:
+            result.correspondences = max(result.correspondences, len(ids))
     result.seconds = round(time.perf_counter() - start, 3)
     if best is None:
         result.failure = ("no match reached a triangulated model point" if result.correspondences == 0
                           else "pose estimation failed")
         return result
     estimate, q, ids = best
+    pose, mask = estimate["cam_from_world"], np.asarray(estimate["inlier_mask"], bool)
     result.inliers = int(estimate["num_inliers"])
-    if result.inliers < config.min_inliers:
-        result.failure = f"only {result.inliers} inliers (at least {config.min_inliers} needed)"
+    result.inlier_ratio = round(result.inliers / len(ids), 4)
+    result.coverage = round(coverage(q[mask], camera.width, camera.height), 4)
+    xyz = np.array([model.point3D(int(i)).xyz for i in ids[mask]], np.float64).reshape(-1, 3)
+    in_front, error = pose_support(pose, camera, q[mask], xyz)
+    result.reprojection_error = round(error, 3)
+    result.failure = rejection(result, in_front, config)
+    if result.failure:
         return result
-    pose = estimate["cam_from_world"]
     x, y, z, w = np.asarray(pose.rotation.quat, float)  # pycolmap stores (x, y, z, w)
     result.qvec, result.tvec = [w, x, y, z], np.asarray(pose.translation, float).tolist()
-    mask = np.asarray(estimate["inlier_mask"], bool)
     result.inlier_points3D, result.inlier_points2D = ids[mask].tolist(), q[mask].tolist()
     return result
 
@@ -259,18 +354,28 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
     """Localize every query; writes ``output`` (poses) and ``output`` with ``.json`` (per-query log).
 
     Args:
-        model_dir: a COLMAP model; image_root: its images (names as in the model).
+        model_dir: a COLMAP model.
+        image_root: its images (names as in the model); relative paths are taken from the
+            current folder.
         queries: query image files; their names are relative to ``query_root`` when given.
-        matcher: matches pairs of image file paths (query first).
+        output: the poses file to write.
+        matcher: matches pairs of absolute image file paths (query first).
         descriptors: global descriptors ``(n, D)`` of image files, e.g.
             :func:`.retrieval.global_descriptors`.
+        config: retrieval, matching and acceptance settings.
+        intrinsics: query name -> camera (``None``: ``shared_camera`` or EXIF).
+        shared_camera: one camera for every query (``None``: EXIF).
+        query_root: the folder query names are relative to (``None``: file names).
+
+    Returns:
+        One result per query, in order; a query without a supported pose has its ``failure``.
     """
     model = read_model(model_dir)
     keypoints = triangulated_keypoints(model)
     names = sorted(keypoints)
     if not names:
         raise ValueError(f"{model_dir} has no registered image with 3-D points")
-    database_paths = {n: Path(image_root) / n for n in names}
+    database_paths = {n: (Path(image_root) / n).resolve() for n in names}
     missing = [n for n in names if not database_paths[n].is_file()]
     if missing:
         raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
@@ -280,7 +385,8 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
     if repeated:
         raise ValueError(f"query names must be unique and differ from the model's images: {repeated[:3]} "
                          "(pass query_root, or rename the queries)")
-    query_descriptors = descriptors(list(queries))
+    queries = [Path(q).resolve() for q in queries]
+    query_descriptors = descriptors(queries)
     similarity = query_descriptors @ database_descriptors.T
     results = []
     for index, (path, name) in enumerate(tqdm(list(zip(queries, query_names, strict=True)), desc="localizing",
