@@ -296,6 +296,10 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     if len(images.names) < 2:
         raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
                                   f"({len(images.skipped)} skipped); a reconstruction needs at least 2")
+    spaced = [n for n in images.names if any(c.isspace() for c in n)]
+    if config.matcher == "sift" and spaced:
+        raise ValueError(f"COLMAP's SIFT matching reads pairs files that cannot hold names with spaces, such as "
+                         f"{spaced[0]!r}: rename those images, or match with pmatch")
     images_fp = _fingerprint(images.names, [(images.sizes[n], images.digests[n]) for n in images.names])
 
     @functools.cache

@@ -123,3 +123,30 @@ def test_global_descriptors_are_cached_and_rank_a_view_above_an_unrelated_image(
     monkeypatch.setattr(retrieval, "image_descriptor", lambda *a: pytest.fail("recomputed a cached descriptor"))
     np.testing.assert_array_equal(retrieval.global_descriptors(small_model, tmp_path, names, tmp_path / "cache.h5"),
                                   first)
+
+
+def test_run_folders_inside_the_image_folder_are_not_searched(tmp_path):
+    root = tmp_path / "images"
+    for folder in (root / "a", root / "old run" / "pictures", root / "b" / "nested run"):
+        folder.mkdir(parents=True)
+    for path in (root / "a" / "1.png", root / "2.png", root / "old run" / "pictures" / "top_view.png",
+                 root / "b" / "nested run" / "3.png"):
+        cv2.imwrite(str(path), textured_image(96, 128, seed=len(str(path))))
+    (root / "old run" / "stages.json").write_text("{}")
+    (root / "b" / "nested run" / "stages.json").write_text("{}")
+    assert discover_images(root).names == ["2.png", "a/1.png"]
+
+
+def test_names_with_spaces_are_reconstructed(tmp_path, scene_views):
+    from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
+    from pmatch_sfm.sfm.synthetic import write_scene
+    from tests.sfm.conftest import Oracle
+    image_dir, _ = write_scene(scene_views, tmp_path / "my scene")
+    for path in image_dir.iterdir():
+        path.rename(path.with_name(path.name.replace("_", " ")))
+    names = sorted(p.name for p in image_dir.iterdir())
+    summary = reconstruct(image_dir, tmp_path / "out", matcher=Oracle(dict(zip(names, scene_views, strict=True))))
+    assert summary["registered_images"] == 6 and summary["skipped_images"] == {}
+    assert (tmp_path / "out" / "pairs.txt").read_text().splitlines()[0] == "view 00.jpg\tview 01.jpg"
+    with pytest.raises(ValueError, match="cannot hold names with spaces"):  # COLMAP's own pairs files
+        reconstruct(image_dir, tmp_path / "sift", ReconstructConfig(matcher="sift"))

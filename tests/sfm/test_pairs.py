@@ -46,5 +46,13 @@ def test_pairs_file_round_trip_and_errors(tmp_path):
         read_pairs(tmp_path / "bad.txt")
     with pytest.raises(FileNotFoundError):
         read_pairs(tmp_path / "missing.txt")
-    with pytest.raises(ValueError, match="spaces"):
-        write_pairs(tmp_path / "p.txt", [("a b.jpg", "c.jpg")])
+    with pytest.raises(ValueError, match="tabs or line breaks"):
+        write_pairs(tmp_path / "p.txt", [("a\tb.jpg", "c.jpg")])
+
+
+def test_names_with_spaces_go_into_a_tab_separated_pairs_file(tmp_path):
+    pairs = [("my photos/a b.jpg", "c.jpg"), ("c.jpg", " d .jpg")]
+    path = write_pairs(tmp_path / "pairs.txt", pairs)
+    assert path.read_text() == "my photos/a b.jpg\tc.jpg\nc.jpg\t d .jpg\n"
+    assert read_pairs(path, known=["my photos/a b.jpg", "c.jpg", " d .jpg"]) == pairs
+    assert write_pairs(tmp_path / "plain.txt", [("a.jpg", "b.jpg")]).read_text() == "a.jpg b.jpg\n"  # COLMAP's
