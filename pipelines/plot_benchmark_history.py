@@ -10,7 +10,7 @@ lines are the accuracy targets of the shipped weights (model card), and COLMAP S
 where a benchmark ran it too.
 
     python -m pipelines.plot_benchmark_history -o stall.png \\
-        --point 8750 benchmark_results/v0.7_2026-12-14/benchmark.json pmatch small-v0.7 \\
+        --point 12750 OLDER_RUN/benchmark.json pmatch small-v0.9 \\
         --point 13950 benchmark_results/v0.10_2026-12-15/benchmark.json pmatch small-v0.10
 
 Needs matplotlib (``pip install -e ".[train]"``).
