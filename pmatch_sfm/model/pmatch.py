@@ -202,10 +202,19 @@ class PMatch(nn.Module):
         return model
 
     @classmethod
-    def from_pretrained(cls, name_or_path: str | Path | None = None) -> PMatch:
+    def from_pretrained(cls, name_or_path: str | Path | None = None, *,
+                        official_settings: str | None = None) -> PMatch:
         """Shipped weights by name (``None`` = the default), or a local checkpoint file.
 
-        A local file may be one of our checkpoints or an official release state_dict.
+        Args:
+            name_or_path: a shipped name, or a file: one of our checkpoints or an official
+                release state_dict.
+            official_settings: for an official file, the inference settings of
+                :meth:`load_official` (default ``"megadepth"``); an error for our checkpoints,
+                which carry their own.
+
+        Returns:
+            The model, on the CPU.
         """
         from ..weights import resolve_weights  # local import: keeps model/ free of package data
 
@@ -213,7 +222,11 @@ class PMatch(nn.Module):
         obj = read_checkpoint(path)
         official = _official_state(obj)
         if official is not None:
-            return cls._from_official_state(official, str(path), get_preset("official"))
+            config = with_official_settings(get_preset("official"), official_settings or DEFAULT_OFFICIAL_SETTINGS)
+            return cls._from_official_state(official, str(path), config)
+        if official_settings is not None:
+            raise ValueError(f"{path} is a pmatch-sfm checkpoint, which carries its own inference settings; "
+                             "official settings apply only to the authors' checkpoint files")
         return cls.from_checkpoint_dict(obj, str(path))
 
     def checkpoint_dict(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:

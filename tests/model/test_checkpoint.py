@@ -46,6 +46,16 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
     path = tmp_path / "pmatch_scannet.pth"
     torch.save(official.official_state_dict(), path)
     assert PMatch.from_pretrained(path).config == official.config
+    scannet = PMatch.from_pretrained(path, official_settings="scannet")
+    assert scannet.config.fixed_working_size == (480, 640)
+    assert PMatch.load_official(path, settings="any-size").config.fixed_working_size is None
+    torch.testing.assert_close(scannet.official_state_dict(), official.official_state_dict())
+    with pytest.raises(ValueError, match="unknown official settings"):
+        PMatch.load_official(path, settings="indoor")
+    own = tmp_path / "own.pth"
+    PMatch.from_preset("small").save_checkpoint(own)
+    with pytest.raises(ValueError, match="carries its own inference settings"):
+        PMatch.from_pretrained(own, official_settings="scannet")
 
     monkeypatch.setattr(shipped, "WEIGHTS_DIR", tmp_path)
     with pytest.raises(FileNotFoundError, match="not in this installation"):
