@@ -100,9 +100,10 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
             this many pixels of the result's grid (the working resolution, or the larger one of
             an ``upsample_size`` pass, which makes the same value stricter) are never sampled;
             ``None`` turns the check off. A one-direction result has no check.
-        balanced: weight candidates by the inverse density of their 4-D cell; otherwise sample uniformly among confident candidates. Balancing
-            favours the regions where few candidates pass, so it is less precise, but the spread
-            matters more for poses (small-v0.10: 5 points of pose AUC@5; see the model card).
+        balanced: weight candidates by the inverse density of their 4-D cell; otherwise sample
+            uniformly among confident candidates. Balancing favours the regions where few
+            candidates pass, so it is less precise, but the spread matters more for poses
+            (small-v0.10: 5 points of pose AUC@5; see the model card).
         bins: cells per image side of the balancing.
         seed: seed of the sampling generator; the same seed gives the same matches.
 
