@@ -258,6 +258,9 @@ def _run_localize(args: argparse.Namespace) -> int:
         raise ValueError(f"no query images under {args.queries}")
     if args.register:
         check_output_folder(args.register, "--register")
+    intrinsics = read_intrinsics(args.intrinsics) if args.intrinsics else None
+    shared_camera = parse_camera(args.camera.split(), "--camera") if args.camera else None
+    truth = read_poses(args.ground_truth) if args.ground_truth else None
     model = load_model(args.weights, args.device)
     matcher = PMatchPairMatcher(model, Path("/"), DenseMatchingConfig(num_matches=args.num_matches))
     cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
@@ -268,16 +271,14 @@ def _run_localize(args: argparse.Namespace) -> int:
                        matcher, descriptors,
                        LocalizeConfig(top_k=args.top_k, match_radius=args.radius,
                                       covisibility_clustering=args.covisibility_clustering),
-                       intrinsics=read_intrinsics(args.intrinsics) if args.intrinsics else None,
-                       shared_camera=parse_camera(args.camera.split(), "--camera") if args.camera else None,
-                       query_root=args.queries.resolve())
+                       intrinsics=intrinsics, shared_camera=shared_camera, query_root=args.queries.resolve())
     localized = sum(r.qvec is not None for r in results)
     print(f"{localized}/{len(results)} queries localized -> {args.output} (log: {args.output.with_suffix('.json')})")
     if args.register:
         register_queries(args.model, results, args.register)
         print(f"  model with the queries: {args.register}")
-    if args.ground_truth:
-        metrics = evaluate_poses(read_poses(args.output), read_poses(args.ground_truth), thresholds)
+    if truth is not None:
+        metrics = evaluate_poses(read_poses(args.output), truth, thresholds)
         print("  " + ", ".join(f"{k} {v:.3g}" for k, v in metrics.items()))
     return 0 if localized else 1
 
@@ -539,7 +540,9 @@ def describe_error(error: Exception) -> tuple[int, str]:
     detail = (error.strerror if isinstance(error, DiskFullError) else str(error)).strip()
     detail = " ".join(detail.split("\n")[0].split()) or type(error).__name__
     if is_disk_full(error):
-        return 1, f"the disk is full: {detail}; free some space, then rerun the same command to resume"
+        if not isinstance(error, DiskFullError):
+            detail = f"the disk is full ({detail})"
+        return 1, f"{detail}; free some space, then rerun the same command to resume"
     if isinstance(error, USAGE_ERRORS):
         return 2, detail
     if isinstance(error, OSError):

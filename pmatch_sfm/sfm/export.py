@@ -34,6 +34,7 @@ from tqdm import tqdm
 from ..images import load_image
 from ..matching.h5 import pair_key
 from ..model.pmatch import PMatch
+from ..storage import WRITE_MARGIN, require_free_space
 from .mapping import read_model
 
 logger = logging.getLogger(__name__)
@@ -98,6 +99,8 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
     if missing:
         raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
     output.mkdir(parents=True, exist_ok=True)
+    images_bytes = sum((Path(image_root) / n).stat().st_size for n in names)
+    require_free_space(output, 2 * images_bytes + WRITE_MARGIN, "the undistorted images")
     pycolmap.undistort_images(str(output), str(model_dir), str(image_root), output_type="COLMAP")
     ply = output / "sparse_points.ply"
     model.export_PLY(str(ply))
@@ -110,6 +113,8 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
     with h5py.File(path, "w") as f:
         for name0, name1, count in tqdm(pairs, desc="dense correspondences", unit="pair"):
             warp01, cert01, warp10, cert10 = dense(output / "images" / name0, output / "images" / name1)
+            # HDF5 cannot recover from a disk that fills up while it writes: check first.
+            require_free_space(output, warp01.nbytes + warp10.nbytes + WRITE_MARGIN, f"the dense field of {name0}")
             group = f.create_group(pair_key(name0, name1))
             group.create_dataset("warp0to1", data=warp01.astype(np.float32), compression="gzip")
             group.create_dataset("certainty0to1", data=cert01.astype(np.float16), compression="gzip")

@@ -44,8 +44,10 @@ RECALL_THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 class LocalizeConfig:
     """Localization options.
 
-    The acceptance thresholds were measured on the bundled example scene (see the model card):
-    held-out views of the scene and unrelated photos or noise images lie far apart on each.
+    The acceptance thresholds come from the bundled example scene with the shipped weights:
+    views held out of the model localize with thousands of inliers, nearly all correspondences,
+    over two thirds of the grid and under 1 px, while unrelated photos and noise images reach at
+    most a few dozen inliers on a few grid cells; each threshold sits between the two.
 
     Attributes:
         top_k: model images retrieved per query.
@@ -62,10 +64,10 @@ class LocalizeConfig:
     top_k: int = 10
     match_radius: float = 3.0
     ransac_max_error: float = 12.0
-    min_inliers: int = 12
-    min_inlier_ratio: float = 0.0
-    min_coverage: float = 0.0
-    max_reprojection_error: float = 12.0
+    min_inliers: int = 100
+    min_inlier_ratio: float = 0.3
+    min_coverage: float = 0.25
+    max_reprojection_error: float = 4.0
     covisibility_clustering: bool = False
 
     def __post_init__(self) -> None:
@@ -412,10 +414,24 @@ def write_poses(path: Path, results: Sequence[QueryResult]) -> Path:
 
 
 def read_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Name -> world-to-camera ``(R, t)`` of a poses file."""
+    """Name -> world-to-camera ``(R, t)`` of a poses file.
+
+    Args:
+        path: lines ``name qw qx qy qz tx ty tz``; a name may hold spaces (the last seven fields
+            are the pose).
+
+    Returns:
+        The poses by query name.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: naming a line that is not a pose.
+    """
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"poses file not found: {path}")
     poses = {}
     for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        fields = line.split()
+        fields = line.strip().rsplit(maxsplit=7)
         if not fields or fields[0].startswith("#"):
             continue
         if len(fields) != 8:

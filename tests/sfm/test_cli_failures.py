@@ -8,7 +8,6 @@ import signal
 
 import pytest
 
-from pmatch_sfm import storage
 from pmatch_sfm.cli import main
 from pmatch_sfm.matching import dense
 from pmatch_sfm.sfm import reconstruct as reconstruct_module
@@ -57,10 +56,10 @@ def test_bad_arguments_are_rejected_before_any_matching(oracle_cli, tmp_path, ca
 def test_a_full_disk_before_matching_is_one_line_and_the_rerun_resumes(oracle_cli, tmp_path, capsys, monkeypatch):
     image_dir, oracle = oracle_cli
     usage = shutil.disk_usage(tmp_path)
-    monkeypatch.setattr(storage.shutil, "disk_usage", lambda path: usage._replace(free=600_000))
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage._replace(free=600_000))  # a 600 KB disk
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out")]) == 1
     line = one_line_error(capsys)
-    assert "disk is full" in line and "rerun the same command" in line
+    assert "not enough free space" in line and "free some space, then rerun the same command" in line
     monkeypatch.undo()
     monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: oracle)
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out")]) == 0

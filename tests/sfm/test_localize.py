@@ -111,3 +111,34 @@ def test_poses_file_round_trip(tmp_path):
     np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
     assert abs(np.rad2deg(np.arccos((np.trace(rotation) - 1) / 2)) - 45.0) < 1e-4
     np.testing.assert_allclose(t, [1, 2, 3])
+
+
+def test_random_correspondences_get_no_pose_and_the_log_says_why(localization_setup, tmp_path):
+    """What an unrelated photo or a noise image gives: matches that tie to model points at random."""
+    from pmatch_sfm.sfm.tracks import PairMatches
+    model_dir, image_dir, queries, _, intrinsics, _ = localization_setup
+
+    def random_matcher(pairs):
+        rng = np.random.default_rng(0)
+        out = []
+        for a, b in pairs:
+            query_points, model_points = (rng.random((2, 5000, 2)) * [320, 240]).astype(np.float32)
+            out.append(PairMatches(a, b, query_points, model_points, rng.random(5000).astype(np.float32)))
+        return out
+    results = localize(model_dir, image_dir, queries, tmp_path / "poses.txt", random_matcher, constant_descriptors,
+                       LocalizeConfig(top_k=3), intrinsics=intrinsics)
+    assert all(r.qvec is None for r in results)
+    assert (tmp_path / "poses.txt").read_text() == ""
+    log = json.loads((tmp_path / "poses.json").read_text())
+    assert all(entry["correspondences"] > 500 and entry["inliers"] >= 12 for entry in log)  # RANSAC found a pose
+    assert all(entry["failure"].startswith("only") for entry in log)  # ... which the evidence does not support
+
+
+def test_each_acceptance_threshold_rejects_on_its_own(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, intrinsics, _ = localization_setup
+    strict = {"min_inliers": (10_000, "inliers (at least 10000"), "min_inlier_ratio": (0.99, "are inliers"),
+              "min_coverage": (0.95, "of the image grid"), "max_reprojection_error": (0.01, "reprojection error")}
+    for name, (value, said) in strict.items():
+        results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", oracle, constant_descriptors,
+                           LocalizeConfig(top_k=3, **{name: value}), intrinsics=intrinsics)
+        assert results[0].qvec is None and said in results[0].failure, name
