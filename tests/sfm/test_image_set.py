@@ -127,13 +127,13 @@ def test_global_descriptors_are_cached_and_rank_a_view_above_an_unrelated_image(
 
 def test_run_folders_inside_the_image_folder_are_not_searched(tmp_path):
     root = tmp_path / "images"
-    for folder in (root / "a", root / "old run" / "pictures", root / "b" / "nested run"):
+    for folder in (root / "a", root / "old_run" / "pictures", root / "b" / "nested_run"):
         folder.mkdir(parents=True)
-    for path in (root / "a" / "1.png", root / "2.png", root / "old run" / "pictures" / "top_view.png",
-                 root / "b" / "nested run" / "3.png"):
+    for path in (root / "a" / "1.png", root / "2.png", root / "old_run" / "pictures" / "top_view.png",
+                 root / "b" / "nested_run" / "3.png"):
         cv2.imwrite(str(path), textured_image(96, 128, seed=len(str(path))))
-    (root / "old run" / "stages.json").write_text("{}")
-    (root / "b" / "nested run" / "stages.json").write_text("{}")
+    (root / "old_run" / "stages.json").write_text("{}")
+    (root / "b" / "nested_run" / "stages.json").write_text("{}")
     assert discover_images(root).names == ["2.png", "a/1.png"]
 
 
