@@ -6,17 +6,21 @@ Our format is a ``torch.save`` dictionary::
      "metadata": {...}}
 
 The official release (``pmatch_mega.pth``, ``pmatch_scannet.pth``) is a flat state_dict whose
-names differ from ours only by the prefixes in :data:`OFFICIAL_PREFIXES`. Every load is strict:
-a mismatch raises :class:`CheckpointMismatchError` listing the differing keys.
+names differ from ours only by the prefixes in :data:`OFFICIAL_PREFIXES`. :func:`load_weights_file`
+reads either into a :class:`WeightsFile` (config and state under our names); every load into a
+model is strict: a mismatch raises :class:`CheckpointMismatchError` listing the differing keys.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from .config import DEFAULT_OFFICIAL_SETTINGS, PMatchConfig, config_from_dict, get_preset, with_official_settings
 
 FORMAT_NAME = "pmatch-sfm"
 FORMAT_VERSION = 1
@@ -110,3 +114,65 @@ def validate_own_checkpoint(obj: Any, source: str) -> dict[str, Any]:
         if key not in obj:
             raise ValueError(f"{source} lacks its {key!r} entry")
     return dict(obj)
+
+
+@dataclass(frozen=True)
+class WeightsFile:
+    """What a weights file holds, in this package's terms.
+
+    Attributes:
+        config: the network's configuration (for an official file: the ``official`` preset with
+            the chosen inference settings).
+        state_dict: the tensors under this package's names.
+        metadata: our checkpoints' metadata (empty for official files).
+        official: whether the file is one of the authors' releases.
+        source: where it was read from, for error messages.
+    """
+
+    config: PMatchConfig
+    state_dict: dict[str, torch.Tensor]
+    metadata: dict[str, Any]
+    official: bool
+    source: str
+
+
+def official_state(obj: Any) -> dict[str, torch.Tensor] | None:
+    """The official state_dict in ``obj`` (flat, or wrapped as ``{"state_dict": ...}``), else ``None``."""
+    if isinstance(obj, Mapping) and "state_dict" in obj and is_official_state_dict(obj["state_dict"]):
+        obj = obj["state_dict"]
+    return dict(obj) if is_official_state_dict(obj) else None
+
+
+def parse_weights(obj: Any, source: str, official_settings: str | None = None) -> WeightsFile:
+    """Interpret a loaded checkpoint object: one of ours, or an official release state_dict.
+
+    Args:
+        obj: what ``torch.load`` returned.
+        source: where it came from, for error messages.
+        official_settings: for an official state_dict, the name of its inference settings
+            (:data:`config.OFFICIAL_SETTINGS`; default ``"megadepth"``); an error for our
+            checkpoints, which carry their own.
+
+    Raises:
+        ValueError: neither format, a format version we cannot read, unknown settings, or
+            settings given for one of our checkpoints.
+    """
+    state = official_state(obj)
+    if state is not None:
+        config = with_official_settings(get_preset("official"), official_settings or DEFAULT_OFFICIAL_SETTINGS)
+        try:
+            renamed = from_official_names(state)
+        except KeyError as error:
+            raise ValueError(f"{source}: {error.args[0]}") from None
+        return WeightsFile(config, renamed, {}, True, source)
+    checkpoint = validate_own_checkpoint(obj, source)
+    if official_settings is not None:
+        raise ValueError(f"{source} is a pmatch-sfm checkpoint, which carries its own inference settings; "
+                         "official settings apply only to the authors' checkpoint files")
+    return WeightsFile(config_from_dict(checkpoint["config"]), dict(checkpoint["state_dict"]),
+                       dict(checkpoint.get("metadata", {})), False, source)
+
+
+def load_weights_file(path: str | Path, official_settings: str | None = None) -> WeightsFile:
+    """:func:`read_checkpoint` then :func:`parse_weights` of a file."""
+    return parse_weights(read_checkpoint(path), str(path), official_settings)

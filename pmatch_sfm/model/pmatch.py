@@ -14,18 +14,18 @@ from .. import images as image_io
 from ..coordinates import inside_image
 from .attention import FeatureTransformer, sine_positional_encoding
 from .checkpoint import (
+    WeightsFile,
     check_state_dict,
-    from_official_names,
-    is_official_state_dict,
+    load_weights_file,
     make_checkpoint,
+    official_state,
+    parse_weights,
     read_checkpoint,
     to_official_names,
-    validate_own_checkpoint,
 )
 from .config import (
     DEFAULT_OFFICIAL_SETTINGS,
     PMatchConfig,
-    config_from_dict,
     config_to_dict,
     get_preset,
     with_official_settings,
@@ -94,13 +94,6 @@ def normalize_image(image: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) 
     return ((image - mean) / std).contiguous(memory_format=torch.channels_last)
 
 
-def _official_state(obj: Any) -> dict[str, torch.Tensor] | None:
-    """The official state_dict in ``obj`` (flat, or wrapped as ``{"state_dict": ...}``), else ``None``."""
-    if isinstance(obj, dict) and "state_dict" in obj and is_official_state_dict(obj["state_dict"]):
-        obj = obj["state_dict"]
-    return obj if is_official_state_dict(obj) else None
-
-
 def attend_and_stack(pmim_transformer: FeatureTransformer, matching_transformer: FeatureTransformer,
                      pyramid0: dict[int, torch.Tensor], pyramid1: dict[int, torch.Tensor]
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -159,18 +152,22 @@ class PMatch(nn.Module):
         return cls(get_preset(name))
 
     @classmethod
+    def from_weights(cls, weights: WeightsFile) -> PMatch:
+        """Build the model a :class:`WeightsFile` describes and load its tensors strictly."""
+        model = cls(weights.config)
+        model.load_state_dict_strict(weights.state_dict, weights.source)
+        model.metadata = dict(weights.metadata)
+        return model
+
+    @classmethod
     def from_checkpoint(cls, path: str | Path) -> PMatch:
-        """Load one of our checkpoint files (config + weights), strictly."""
-        return cls.from_checkpoint_dict(read_checkpoint(path), str(path))
+        """Load a checkpoint file (ours, or an official one with its default settings), strictly."""
+        return cls.from_weights(load_weights_file(path))
 
     @classmethod
     def from_checkpoint_dict(cls, checkpoint: dict[str, Any], source: str = "checkpoint") -> PMatch:
-        """Build a model from a checkpoint dictionary of our format, strictly."""
-        ckpt = validate_own_checkpoint(checkpoint, source)
-        model = cls(config_from_dict(ckpt["config"]))
-        model.load_state_dict_strict(ckpt["state_dict"], source)
-        model.metadata = dict(ckpt.get("metadata", {}))
-        return model
+        """Build a model from a loaded checkpoint dictionary (ours, or an official state_dict), strictly."""
+        return cls.from_weights(parse_weights(checkpoint, source))
 
     @classmethod
     def load_official(cls, path: str | Path, settings: str = DEFAULT_OFFICIAL_SETTINGS) -> PMatch:
@@ -188,18 +185,12 @@ class PMatch(nn.Module):
         Returns:
             The model, on the CPU.
         """
-        config = with_official_settings(get_preset("official"), settings)
-        state = _official_state(read_checkpoint(path))
-        if state is None:
+        with_official_settings(get_preset("official"), settings)  # unknown names fail before reading
+        obj = read_checkpoint(path)
+        if official_state(obj) is None:
             raise ValueError(f"{path} is not an official PMatch state_dict "
                              "(no 'loftr.backbone.conv1.weight' tensor)")
-        return cls._from_official_state(state, str(path), config)
-
-    @classmethod
-    def _from_official_state(cls, state: dict[str, torch.Tensor], source: str, config: PMatchConfig) -> PMatch:
-        model = cls(config)
-        model.load_official_state_dict(state, source)
-        return model
+        return cls.from_weights(parse_weights(obj, str(path), settings))
 
     @classmethod
     def from_pretrained(cls, name_or_path: str | Path | None = None, *,
@@ -218,16 +209,7 @@ class PMatch(nn.Module):
         """
         from ..weights import resolve_weights  # local import: keeps model/ free of package data
 
-        path = resolve_weights(name_or_path)
-        obj = read_checkpoint(path)
-        official = _official_state(obj)
-        if official is not None:
-            config = with_official_settings(get_preset("official"), official_settings or DEFAULT_OFFICIAL_SETTINGS)
-            return cls._from_official_state(official, str(path), config)
-        if official_settings is not None:
-            raise ValueError(f"{path} is a pmatch-sfm checkpoint, which carries its own inference settings; "
-                             "official settings apply only to the authors' checkpoint files")
-        return cls.from_checkpoint_dict(obj, str(path))
+        return cls.from_weights(load_weights_file(resolve_weights(name_or_path), official_settings))
 
     def checkpoint_dict(self, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
         """This model (config, weights, metadata) as a checkpoint dictionary of our format."""
@@ -250,12 +232,8 @@ class PMatch(nn.Module):
         return to_official_names(self.state_dict())
 
     def load_official_state_dict(self, state: dict[str, torch.Tensor], source: str = "state_dict") -> None:
-        """Load a state_dict given under the official tensor names, strictly."""
-        try:
-            renamed = from_official_names(state)
-        except KeyError as error:
-            raise ValueError(f"{source}: {error.args[0]}") from None
-        self.load_state_dict_strict(renamed, source)
+        """Load a state_dict given under the official tensor names, strictly (this model's config stays)."""
+        self.load_state_dict_strict(parse_weights(state, source).state_dict, source)
 
     @property
     def device(self) -> torch.device:
