@@ -380,6 +380,22 @@ class PMatch(nn.Module):
 
         Returns:
             A :class:`MatchResult`; its pixel conversions refer to the ORIGINAL images.
+
+        Example:
+            >>> import cv2, numpy as np
+            >>> model = PMatch.from_pretrained()  # the shipped weights, offline
+            >>> noise = np.random.default_rng(0).random((30, 40, 3))
+            >>> smooth = cv2.resize(noise, (200, 150), interpolation=cv2.INTER_CUBIC)
+            >>> texture = (smooth.clip(0, 1) * 255).astype(np.uint8)
+            >>> image0, image1 = texture[:, :160], texture[:, 16:176]  # image 1: image 0 moved 16 px left
+            >>> result = model.match(image0, image1, working_size=160, upsample_size=0)
+            >>> result.warp0to1.shape  # (pairs, working height, working width, xy)
+            torch.Size([1, 152, 160, 2])
+            >>> source, target = result.pixels("0to1")  # original-image pixels, COLMAP convention
+            >>> confident = result.certainty0to1[0] > 0.5
+            >>> shift = float((source[..., 0] - target[0, ..., 0])[confident].median())
+            >>> 14 < shift < 18  # 16 px, the small weights' dense warp to about a pixel
+            True
         """
         batch0 = image_io.images_to_batch(image0).to(self.device)
         batch1 = image_io.images_to_batch(image1).to(self.device)
@@ -462,5 +478,19 @@ class PMatch(nn.Module):
         return (warp.clamp(-1.0, 1.0) if self.config.clamp_warp else warp), certainty
 
     def sample(self, result: MatchResult, num: int = 5000, **kwargs: Any) -> SparseMatches:
-        """Spatially balanced sample of confident matches; see :func:`sampling.sample_matches`."""
+        """Spatially balanced sample of confident matches; see :func:`sampling.sample_matches`.
+
+        Example:
+            >>> import cv2, numpy as np
+            >>> model = PMatch.from_pretrained()
+            >>> noise = np.random.default_rng(0).random((30, 40, 3))
+            >>> smooth = cv2.resize(noise, (200, 150), interpolation=cv2.INTER_CUBIC)
+            >>> texture = (smooth.clip(0, 1) * 255).astype(np.uint8)
+            >>> result = model.match(texture[:, :160], texture[:, 16:176], working_size=160, upsample_size=0)
+            >>> matches = model.sample(result, 200, seed=0)  # the same seed gives the same matches
+            >>> len(matches), matches.keypoints0.shape, matches.scores.shape
+            (200, torch.Size([200, 2]), torch.Size([200]))
+            >>> round(float((matches.keypoints0 - matches.keypoints1)[:, 0].median()))  # pixels
+            16
+        """
         return sample_matches(result, num, **kwargs)
