@@ -14,7 +14,7 @@ from . import __version__
 from .log import configure_logging
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
-from .model.config import PRESETS, get_preset
+from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from .storage import DiskFullError, check_output_file, check_output_folder, is_disk_full
 
@@ -22,6 +22,9 @@ from .storage import DiskFullError, check_output_file, check_output_folder, is_d
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     """``--weights`` and ``--device``, shared by every command that runs PMatch."""
     p.add_argument("--weights", help="shipped weights name or checkpoint path (default: shipped default)")
+    p.add_argument("--official-settings", choices=sorted(OFFICIAL_SETTINGS),
+                   help="inference settings of one of the authors' checkpoints given as --weights "
+                        f"(default: {DEFAULT_OFFICIAL_SETTINGS}; see docs/official-checkpoints.md)")
     p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
 
 
@@ -111,7 +114,7 @@ def _run_match(args: argparse.Namespace) -> int:
     from .matching.pair import load_model, match_pair
 
     check_output_folder(args.output)
-    model = load_model(args.weights, args.device)
+    model = load_model(args.weights, args.device, args.official_settings)
     summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
                          threshold=args.threshold, max_cycle_error=args.max_cycle_error,
                          working_size=args.working_size,
@@ -178,7 +181,8 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     pairing = (PairingConfig(method=args.pairs, window=args.window, loop_closure=args.loop_closure, top_k=args.top_k)
                if args.pairs in PAIRING_METHODS else PairingConfig(pairs_file=args.pairs))
     config = ReconstructConfig(
-        matcher=args.matcher, weights=args.weights, device=args.device,
+        matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
+        device=args.device,
         camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
         matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
                                      max_cycle_error=args.max_cycle_error, working_size=args.working_size,
@@ -261,7 +265,7 @@ def _run_localize(args: argparse.Namespace) -> int:
     intrinsics = read_intrinsics(args.intrinsics) if args.intrinsics else None
     shared_camera = parse_camera(args.camera.split(), "--camera") if args.camera else None
     truth = read_poses(args.ground_truth) if args.ground_truth else None
-    model = load_model(args.weights, args.device)
+    model = load_model(args.weights, args.device, args.official_settings)
     matcher = PMatchPairMatcher(model, Path("/"), DenseMatchingConfig(num_matches=args.num_matches))
     cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
 
@@ -323,7 +327,8 @@ def _run_export(args: argparse.Namespace) -> int:
                                     "rerun the same `pmatch-sfm reconstruct` command to finish it, or pass --images")
         images = Path(json.loads(summary.read_text())["image_root"])
     check_output_folder(args.output)
-    dense = PMatchDense(load_model(args.weights, args.device)) if args.pairs_per_image > 0 else None
+    dense = (PMatchDense(load_model(args.weights, args.device, args.official_settings))
+             if args.pairs_per_image > 0 else None)
     summary = export_mvs(model_dir, images, args.output, dense, pairs_per_image=max(args.pairs_per_image, 1))
     print(f"workspace for {summary['images']} images -> {args.output} (PLY: {summary['ply']})")
     if dense is not None:

@@ -131,3 +131,24 @@ def test_a_run_stopped_before_its_first_validation_reports_no_best_checkpoint(tm
     (tmp_path / "best.pth").write_bytes(b"")
     _report_best(tmp_path / "best.pth")
     assert capsys.readouterr().out.strip() == f"best checkpoint: {tmp_path / 'best.pth'}"
+
+
+def test_official_settings_reach_the_loader_and_are_refused_for_our_weights(small_model, pair_files, tmp_path,
+                                                                             capsys, monkeypatch):
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    args = ["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"), "--weights", str(weights)]
+    assert main([*args, "--official-settings", "scannet"]) == 2
+    assert "carries its own inference settings" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--official-settings", "indoor"])
+    assert "invalid choice: 'indoor'" in capsys.readouterr().err
+
+    from pmatch_sfm import PMatch
+    requested = []
+
+    def from_pretrained(name, official_settings=None):
+        requested.append((name, official_settings))
+        raise ValueError("stop here")
+    monkeypatch.setattr(PMatch, "from_pretrained", from_pretrained)
+    main([*args, "--official-settings", "any-size"])
+    assert requested == [(str(weights), "any-size")]

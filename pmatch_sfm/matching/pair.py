@@ -94,8 +94,14 @@ def _read_homography(path: Path) -> np.ndarray:
     return homography
 
 
-def load_model(weights: str | None, device: str | None) -> PMatch:
-    """The matcher for the command line: shipped weights by name, or a checkpoint path."""
-    model = PMatch.from_pretrained(weights)
+def load_model(weights: str | None, device: str | None, official_settings: str | None = None) -> PMatch:
+    """The matcher for the command line: shipped weights by name, or a checkpoint path.
+
+    Args:
+        weights: see :meth:`PMatch.from_pretrained` (``None``: the shipped default).
+        device: a torch device (``None``: CUDA where available, else the CPU).
+        official_settings: inference settings of an official checkpoint (``None``: its default).
+    """
+    model = PMatch.from_pretrained(weights, official_settings=official_settings)
     target = device or ("cuda" if torch.cuda.is_available() else "cpu")
     return model.to(target).eval()

@@ -103,6 +103,7 @@ class ReconstructConfig:
 
     matcher: str = "pmatch"
     weights: str | None = None
+    official_settings: str | None = None
     device: str | None = None
     camera: CameraConfig = field(default_factory=CameraConfig)
     pairing: PairingConfig = field(default_factory=PairingConfig)
@@ -305,10 +306,12 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     @functools.cache
     def model():
         from ..matching.pair import load_model
-        return load_model(config.weights, config.device)
+        return load_model(config.weights, config.device, config.official_settings)
 
     # The shipped default by its versioned name, so a new default invalidates cached matches.
     weights_id = config.weights or DEFAULT_WEIGHTS
+    if config.official_settings:
+        weights_id += f"@{config.official_settings}"
     pairs_path = output / "pairs.txt"
     pairs_fp = _fingerprint(images_fp, asdict(config.pairing), weights_id,
                             Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
