@@ -476,8 +476,7 @@ def _run_widen(args: argparse.Namespace) -> int:
 def _run_validate(args: argparse.Namespace) -> int:
     import json
 
-    import torch
-
+    from .devices import resolve_device
     from .training.finetune import FinetuneConfig, load_matcher, stored_finetune_config, validate, validation_pairs
     from .training.loop import load_stage_config
     from .weights import resolve_weights
@@ -490,7 +489,7 @@ def _run_validate(args: argparse.Namespace) -> int:
         if config is None:
             raise ValueError(f"{weights} records no finetuning config: pass --config (e.g. cpu-small)")
         jobs.append((weights, path, _with_image_size(config, args.image_size)))
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = resolve_device(args.device)
     pairs: dict[FinetuneConfig, list] = {}
     for weights, path, config in jobs:
         if config not in pairs:

@@ -9,9 +9,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from .. import visualize
+from ..devices import resolve_device
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
@@ -103,5 +103,4 @@ def load_model(weights: str | None, device: str | None, official_settings: str |
         official_settings: inference settings of an official checkpoint (``None``: its default).
     """
     model = PMatch.from_pretrained(weights, official_settings=official_settings)
-    target = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    return model.to(target).eval()
+    return model.to(resolve_device(device)).eval()

@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..configuration import from_dict
+from ..devices import resolve_device
 from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
 from ..model.pmatch import SCALES, DenseDirection, PMatch
@@ -274,5 +275,4 @@ def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,
         device: torch device; default CUDA when available.
         max_minutes: stop (after checkpointing) once this much wall time has passed.
     """
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    return train(run_dir, config, FinetuneTask(config, init), device, max_minutes)
+    return train(run_dir, config, FinetuneTask(config, init), resolve_device(device), max_minutes)

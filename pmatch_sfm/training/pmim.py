@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..devices import resolve_device
 from ..model.config import PMatchConfig, config_from_dict, config_to_dict, get_preset
 from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack, normalize_image
 from ..model.refiner import ConvRefiner, DepthwiseBlock, PretextRefiner
@@ -270,8 +271,7 @@ class PretrainTask:
 def pretrain(run_dir: Path, config: PretrainConfig, device: str | None = None,
              max_minutes: float | None = None) -> Path:
     """Train (or resume) a pMIM run in ``run_dir``; returns the path of its ``best.pth``."""
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    return train(run_dir, config, PretrainTask(config), device, max_minutes)
+    return train(run_dir, config, PretrainTask(config), resolve_device(device), max_minutes)
 
 
 # ------------------------------------------------------------------------------------- transfer
