@@ -232,7 +232,7 @@ def pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image:
 def rendered_pose_pairs(count: int) -> list[tuple]:
     """``count`` fixed rendered-scene pairs ``(image0, image1, K0, K1, R, t)``, 480x640, at least
     20% co-visible, textured with the benchmark photos."""
-    from pmatch_sfm.training.planar_scenes import correspondence, render, sample_cameras, sample_scene
+    from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
 
     photos = _benchmark_photos()
     pairs = []
@@ -264,11 +264,11 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     PMatch runs as ``pmatch-sfm reconstruct`` does (its own pair matcher, with the method's
     settings); ``adjust_keypoints`` switches the merging's keypoint adjustment.
     """
+    from pmatch_sfm.rendering import sample_scene
     from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
     from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
     from pmatch_sfm.sfm.tracks import MergeConfig
-    from pmatch_sfm.training.planar_scenes import sample_scene
 
     merge = MergeConfig(adjustment=AdjustmentConfig() if adjust_keypoints else None)
     rows = []

@@ -3,7 +3,7 @@
 Cameras, rigs, frames and images come from pycolmap's image reader (EXIF focal lengths set
 ``has_prior_focal_length``); keypoints are in COLMAP pixels (top-left pixel centre at
 (0.5, 0.5)); two-view geometries come from pycolmap's RANSAC verification, never from
-placeholders (shared/docs/SFM_NOTES.md).
+placeholders (pycolmap 4.2.1 silently skips geometries written without a configuration).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import logging
 import tempfile
 from pathlib import Path
 
-import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import numpy as np
 import pycolmap
 

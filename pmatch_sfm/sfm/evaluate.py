@@ -16,7 +16,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import numpy as np
 import pycolmap
 

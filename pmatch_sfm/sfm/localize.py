@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import numpy as np
 import pycolmap
 from tqdm import tqdm

@@ -12,7 +12,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import pycolmap
 from tqdm import tqdm
 

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2  # noqa: F401  (imported before pycolmap: see shared/docs/SFM_NOTES.md)
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import h5py
 import numpy as np
 import pycolmap

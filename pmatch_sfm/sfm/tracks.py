@@ -8,8 +8,8 @@ mapping fails. Per image:
 1. every observation of the image (from all its pairs, both sides) falls into a square cell of
    ``cell_size`` pixels;
 2. each occupied cell becomes one keypoint, placed at the score-weighted average of its
-   observations (snapping to the cell centre costs an order of magnitude in pose accuracy,
-   see shared/docs/SFM_NOTES.md);
+   observations (snapping to the cell centre would cost pose accuracy; the merging's effect is
+   measured by ``python -m pipelines.benchmark_merging``);
 3. only the ``max_keypoints`` cells with the largest total score are kept;
 4. each observation is re-assigned to the nearest kept keypoint within ``radius`` pixels (its
    own cell's or a neighbour's); observations with none are dropped;

@@ -7,9 +7,9 @@ import pycolmap
 import pytest
 
 from pmatch_sfm.matching.h5 import pair_key
+from pmatch_sfm.rendering import correspondence
 from pmatch_sfm.sfm.export import best_pairs, export_mvs
 from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
-from pmatch_sfm.training.planar_scenes import correspondence
 
 
 @pytest.fixture

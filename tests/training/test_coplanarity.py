@@ -2,8 +2,8 @@
 
 import numpy as np
 
+from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
 from pmatch_sfm.training.coplanarity import coplanar_matrix, normals_from_points
-from pmatch_sfm.training.planar_scenes import correspondence, render, sample_cameras, sample_scene
 from tests.conftest import textured_image
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from pmatch_sfm.coordinates import pixels_to_normalized
+from pmatch_sfm.rendering import Camera, correspondence, render, sample_cameras, sample_scene
 from pmatch_sfm.training.datasets import (
     ColmapPairs,
     MegaDepthPairs,
@@ -15,7 +16,6 @@ from pmatch_sfm.training.datasets import (
     warp_from_depth,
     write_colmap_array,
 )
-from pmatch_sfm.training.planar_scenes import Camera, correspondence, render, sample_cameras, sample_scene
 from tests.conftest import textured_image
 
 SIZE = (48, 64)
@@ -175,8 +175,8 @@ def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
 def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
     """Depth data: plane ids from the co-planarity rule follow the renderer's planes, and the truth
     at each stride (from depth at the cells' centres) is the renderer's at those centres."""
+    from pmatch_sfm.rendering import downscaled
     from pmatch_sfm.training.datasets import View, pair_sample
-    from pmatch_sfm.training.planar_scenes import _downscaled
     from pmatch_sfm.training.supervision import truths_from_sample
 
     views, depth, poses = rendered
@@ -196,7 +196,7 @@ def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
         assert truth.warp.shape == (1, SIZE[0] // stride, SIZE[1] // stride, 2)
         assert truth.valid.float().mean() > 0.7 * truths[1].valid.float().mean()
         assert (truth.plane[truth.valid] >= 0).float().mean() > 0.7
-        exact, exact_valid = correspondence(render(rectangles, _downscaled(views[0].camera, stride)), views[1])
+        exact, exact_valid = correspondence(render(rectangles, downscaled(views[0].camera, stride)), views[1])
         exact = pixels_to_normalized(torch.from_numpy(exact), SIZE).float()
         both = truth.valid[0] & torch.from_numpy(exact_valid)
         assert both.sum() > 0.9 * truth.valid.sum()
