@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from pmatch_sfm.matching.dense import pair_seed
+from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.rendering import sample_scene
 from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
-from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches
+from pmatch_sfm.sfm.tracks import MergeConfig
 
 
 def main() -> None:

@@ -28,10 +28,10 @@ import torch
 from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
 from pmatch_sfm.matching.dense import DenseMatchingConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
+from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
-from pmatch_sfm.sfm.tracks import PairMatches
 
 
 class Method(Protocol):

@@ -24,7 +24,6 @@ from tqdm import tqdm
 from ..images import load_image
 from ..model.pmatch import PMatch
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
-from ..sfm.tracks import Pair, PairMatches
 from ..storage import WRITE_MARGIN, require_free_space
 from .h5 import (
     UnreadableFileError,
@@ -37,6 +36,7 @@ from .h5 import (
     write_group,
 )
 from .subpixel import SubpixelConfig, local_affine, refine_matches
+from .types import Pair, PairMatches
 
 logger = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tracks import Pair
+from ..matching.types import Pair
 
 
 def unique_pairs(pairs: Iterable[Pair]) -> list[Pair]:

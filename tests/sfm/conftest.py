@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.rendering import View, sample_scene
 from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
-from pmatch_sfm.sfm.tracks import PairMatches
 from tests.conftest import textured_image
 
 

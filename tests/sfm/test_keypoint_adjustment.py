@@ -8,10 +8,11 @@ import pytest
 
 from pmatch_sfm.matching.dense import read_matches
 from pmatch_sfm.matching.h5 import stored_pairs, write_group
+from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig, WarpLinks, adjust_keypoints
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
-from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches, merge_matches
+from pmatch_sfm.sfm.tracks import MergeConfig, merge_matches
 
 
 def affine_map(matrix, shift):

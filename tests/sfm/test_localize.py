@@ -73,7 +73,7 @@ def test_query_without_overlap_is_reported_never_given_a_pose(localization_setup
     model_dir, image_dir, queries, oracle, intrinsics, truth = localization_setup
 
     def nothing_matches(pairs):
-        from pmatch_sfm.sfm.tracks import PairMatches
+        from pmatch_sfm.matching.types import PairMatches
         empty = np.zeros((0, 2), np.float32)
         return [PairMatches(a, b, empty, empty, np.zeros(0, np.float32)) for a, b in pairs]
     results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", nothing_matches,
@@ -115,7 +115,7 @@ def test_poses_file_round_trip(tmp_path):
 
 def test_random_correspondences_get_no_pose_and_the_log_says_why(localization_setup, tmp_path):
     """What an unrelated photo or a noise image gives: matches that tie to model points at random."""
-    from pmatch_sfm.sfm.tracks import PairMatches
+    from pmatch_sfm.matching.types import PairMatches
     model_dir, image_dir, queries, _, intrinsics, _ = localization_setup
 
     def random_matcher(pairs):

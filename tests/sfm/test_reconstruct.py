@@ -11,10 +11,11 @@ import pytest
 
 from pmatch_sfm.cli import main
 from pmatch_sfm.matching.dense import match_pairs, merge_match_files, shard_of
+from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.sfm.mapping import MappingConfig
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
-from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches
+from pmatch_sfm.sfm.tracks import MergeConfig
 
 
 def database_contents(path):

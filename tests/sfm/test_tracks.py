@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from pmatch_sfm.sfm.tracks import MergeConfig, PairMatches, cluster_observations, merge_matches, one_to_one
+from pmatch_sfm.matching.types import PairMatches
+from pmatch_sfm.sfm.tracks import MergeConfig, cluster_observations, merge_matches, one_to_one
 
 
 def pair(a, b, k0, k1, s=None):

@@ -1,0 +1,38 @@
+"""What a pair matcher produces: image pairs by name and their raw matches."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Pair = tuple[str, str]
+"""Two image names (relative to the image root), in matching order."""
+
+
+@dataclass(frozen=True)
+class PairMatches:
+    """Raw matches of one pair: ``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``scores (N,)``.
+
+    ``affine (N, 2, 2)``, when the matcher knows it, is the local affine map of its warp from
+    image 0 to image 1 at each match: ``affine[n] @ (dx, dy)`` is how far the match in image 1
+    moves when ``keypoints0[n]`` moves by ``(dx, dy)`` (both in the pixels of the keypoints).
+    """
+
+    name0: str
+    name1: str
+    keypoints0: np.ndarray
+    keypoints1: np.ndarray
+    scores: np.ndarray
+    affine: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.scores)
+        if self.keypoints0.shape != (n, 2) or self.keypoints1.shape != (n, 2):
+            raise ValueError(f"pair {self.name0} - {self.name1}: keypoints {self.keypoints0.shape} and "
+                             f"{self.keypoints1.shape} do not match {n} scores")
+        if self.affine is not None and self.affine.shape != (n, 2, 2):
+            raise ValueError(f"pair {self.name0} - {self.name1}: affine maps {self.affine.shape} do not "
+                             f"match {n} scores; expected ({n}, 2, 2)")
+        if self.name0 == self.name1:
+            raise ValueError(f"pair {self.name0} - {self.name1} matches an image with itself")
