@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from pipelines.benchmark import pose_rows
-
-from .two_view import K, project, random_points, y_rotation
+from tests.two_view import K, project, random_points, y_rotation
 
 
 class _KnownMatches:
