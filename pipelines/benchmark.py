@@ -44,6 +44,7 @@ import pycolmap
 import torch
 
 import pmatch_sfm
+from pmatch_sfm.log import set_colmap_verbosity
 from pmatch_sfm.metrics import (
     auc,
     corner_error,
@@ -383,6 +384,7 @@ def main() -> None:
     if args.pose_pairs < 1:
         parser.error(f"--pose-pairs must be at least 1, got {args.pose_pairs}")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    set_colmap_verbosity(False)  # COLMAP's warnings only, as the command line shows them
     torch.set_num_threads(args.threads)
     methods = build_methods(args.methods)
     results: dict[str, list[dict]] = {}
