@@ -215,6 +215,128 @@ def synchronised_batchnorm(model: nn.Module, device: str) -> nn.Module:
     return nn.SyncBatchNorm.convert_sync_batchnorm(model) if device.startswith("cuda") else model
 
 
+@dataclass
+class _Run:
+    """The mutable state of a run, which ``last.pth`` stores.
+
+    Attributes:
+        core: the bare model (validated and saved).
+        model: ``core`` or its DistributedDataParallel wrapper (optimised).
+        optimizer: its optimizer.
+        average: the exponential moving average of the weights (rank 0 only), or ``None``.
+        step: steps done.
+        best_score: the task's score of ``best.pth`` so far.
+    """
+
+    core: nn.Module
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+    average: WeightAverage | None
+    step: int
+    best_score: float
+
+
+def _saved_state(last: Path, config: Any, world: int) -> dict[str, Any] | None:
+    """``last.pth``'s content, checked against this launch's config and number of ranks (``None``: new run)."""
+    if not last.is_file():
+        return None
+    saved = read_checkpoint(last)
+    _check_resume(saved["train_config"], config)
+    if saved.get("world_size", 1) != world:
+        raise ValueError(f"{last} was trained on {saved.get('world_size', 1)} process(es), this launch has "
+                         f"{world}: the global batch and data order would change; relaunch with as many")
+    return saved
+
+
+def _start(task: Task, schedule: Schedule, saved: dict[str, Any] | None, device: str, world: int,
+           lead: bool) -> _Run:
+    """The model, optimizer and weight average of a new or resumed run."""
+    core = task.build(saved["model"] if saved else None).to(device).train()
+    if world > 1:
+        core = synchronised_batchnorm(core, device)
+        model = DistributedDataParallel(core, device_ids=[torch.device(device).index] if device.startswith("cuda")
+                                        else None)
+    else:
+        model = core
+    optimizer = _optimizer(model, schedule)
+    step, best_score = 0, -math.inf
+    if saved is not None:
+        optimizer.load_state_dict(saved["optimizer"])
+        step, best_score = saved["step"], saved["best_score"]
+    average = None
+    if lead and schedule.weight_average_decay > 0:  # resumed, or started from the current weights
+        average = WeightAverage(core, schedule.weight_average_decay, (saved or {}).get("weight_average"))
+    return _Run(core, model, optimizer, average, step, best_score)
+
+
+def _save_last(path: Path, run: _Run, task: Task, config: Any, world: int) -> None:
+    """Write ``last.pth`` atomically (a kill mid-write leaves the previous one intact)."""
+    partial = path.with_suffix(".pth.partial")
+    torch.save({"model": task.state(run.core), "optimizer": run.optimizer.state_dict(), "step": run.step,
+                "best_score": run.best_score, "world_size": world, "train_config": to_dict(config),
+                "weight_average": run.average.state_dict() if run.average is not None else None}, partial)
+    os.replace(partial, path)
+
+
+def _loader(task: Task, schedule: Schedule, start: int, rank: int, world: int) -> DataLoader:
+    """Batches of steps ``start`` to ``schedule.steps`` for this rank (see :class:`StepShards`)."""
+    return DataLoader(task.dataset, batch_size=schedule.batch_size,
+                      sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
+                      num_workers=schedule.workers, persistent_workers=schedule.workers > 0,
+                      worker_init_fn=_lower_priority if schedule.workers else None)
+
+
+def _optimisation_step(run: _Run, task: Task, batch: dict[str, torch.Tensor], schedule: Schedule,
+                       generator: torch.Generator, autocast: bool) -> tuple[dict[str, float], float]:
+    """One step of ``run`` on ``batch``: the loss's log entries and the gradient norm before clipping."""
+    for group in run.optimizer.param_groups:
+        group["lr"] = learning_rate(run.step, schedule)
+    with torch.autocast("cuda", dtype=torch.bfloat16, enabled=autocast):
+        loss, logs = task.loss(run.model, batch, run.step, generator)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), schedule.grad_clip)
+    run.optimizer.step()
+    if run.average is not None:
+        run.average.update(run.core)
+    run.step += 1
+    return logs, float(grad_norm)
+
+
+def _validate(run: _Run, task: Task, best: Path, schedule: Schedule, config: Any) -> tuple[dict[str, Any], bool]:
+    """Validate the trained weights (and their average); write ``best.pth`` if one beats it.
+
+    Returns:
+        The log entry, and whether ``best.pth`` was written.
+    """
+    candidates = {"trained": (run.core, task.validate(run.core))}
+    if run.average is not None:
+        candidates["average"] = (run.average.model, task.validate(run.average.model))
+    entry = {"step": run.step, "validation": candidates["trained"][1],
+             **({"validation_average": candidates["average"][1]} if run.average is not None else {})}
+    for name, (_, metrics) in candidates.items():
+        logger.info("step %d validation (%s weights) %s", run.step, name, metrics)
+    name, (model_to_keep, metrics) = max(candidates.items(), key=lambda item: task.score(item[1][1]))
+    if task.score(metrics) <= run.best_score:
+        return entry, False
+    run.best_score = task.score(metrics)
+    task.save_best(model_to_keep, best, {
+        "step": run.step, "validation": metrics, "weights": name,
+        "weight_average_decay": schedule.weight_average_decay if name == "average" else None,
+        "train_config": to_dict(config)})
+    return entry, True
+
+
+def _out_of_time(began: float, max_minutes: float | None, world: int, device: str) -> bool:
+    """Whether ``max_minutes`` have passed since ``began``, agreed by every rank."""
+    out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
+    if world > 1:  # every rank stops at the same step
+        flag = torch.tensor(float(out_of_time), device=device)
+        dist.all_reduce(flag)
+        out_of_time = bool(flag.item() > 0)
+    return out_of_time
+
+
 def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: float | None = None) -> Path:
     """Run (or resume) the optimisation of ``task`` in ``run_dir``; returns ``best.pth``.
 
@@ -226,98 +348,41 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
     lead = rank == 0
     run_dir.mkdir(parents=True, exist_ok=True)
     last, best = run_dir / "last.pth", run_dir / "best.pth"
-    saved = read_checkpoint(last) if last.is_file() else None
-    if saved is not None:
-        _check_resume(saved["train_config"], config)
-        if saved.get("world_size", 1) != world:
-            raise ValueError(f"{last} was trained on {saved.get('world_size', 1)} process(es), this launch has "
-                             f"{world}: the global batch and data order would change; relaunch with as many")
-    model = task.build(saved["model"] if saved else None).to(device).train()
-    if world > 1:
-        model = synchronised_batchnorm(model, device)
-    core = model  # the bare model: validated and saved; `model` may be its DDP wrapper
-    if world > 1:
-        model = DistributedDataParallel(model, device_ids=[torch.device(device).index] if device.startswith("cuda")
-                                        else None)
-    optimizer = _optimizer(model, schedule)
-    start, best_score = 0, -math.inf
-    if saved is not None:
-        optimizer.load_state_dict(saved["optimizer"])
-        start, best_score = saved["step"], saved["best_score"]
-    average = None
-    if lead and schedule.weight_average_decay > 0:  # resumed, or started from the current weights
-        average = WeightAverage(core, schedule.weight_average_decay, (saved or {}).get("weight_average"))
-    loader = DataLoader(task.dataset, batch_size=schedule.batch_size,
-                        sampler=StepShards(start, schedule.steps, schedule.batch_size, rank, world),
-                        num_workers=schedule.workers, persistent_workers=schedule.workers > 0,
-                        worker_init_fn=_lower_priority if schedule.workers else None)
+    run = _start(task, schedule, _saved_state(last, config, world), device, world, lead)
     generator = torch.Generator(device=device)
     autocast = schedule.mixed_precision and device.startswith("cuda")
-    progress = tqdm(total=schedule.steps, initial=start, disable=not lead, unit="step", dynamic_ncols=True)
+    progress = tqdm(total=schedule.steps, initial=run.step, disable=not lead, unit="step", dynamic_ncols=True)
     began = window = time.perf_counter()
-
-    def save(step: int) -> None:
-        """Write ``last.pth`` atomically (a kill mid-write leaves the previous one intact)."""
-        partial = last.with_suffix(".pth.partial")
-        torch.save({"model": task.state(core), "optimizer": optimizer.state_dict(), "step": step,
-                    "best_score": best_score, "world_size": world, "train_config": to_dict(config),
-                    "weight_average": average.state_dict() if average is not None else None}, partial)
-        os.replace(partial, last)
-
     if lead:
-        _truncate_log(run_dir / "log.jsonl", start)
+        _truncate_log(run_dir / "log.jsonl", run.step)
     with (run_dir / "log.jsonl").open("a") if lead else open(os.devnull, "w") as log:
         def record(entry: dict[str, Any]) -> None:
             log.write(json.dumps(entry) + "\n")
             log.flush()
 
-        for step, batch in enumerate(loader, start=start):
-            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(step, schedule)
+        for batch in _loader(task, schedule, run.step, rank, world):
+            step = run.step
             generator.manual_seed((schedule.seed * 1_000_003 + step) * world + rank)
-            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=autocast):
-                loss, logs = task.loss(model, batch, step, generator)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), schedule.grad_clip)
-            optimizer.step()
-            if average is not None:
-                average.update(core)
-            done = step + 1
+            logs, grad_norm = _optimisation_step(run, task, {k: v.to(device, non_blocking=True)
+                                                             for k, v in batch.items()}, schedule, generator, autocast)
             progress.update(1)
             progress.set_postfix(loss=f"{logs['total']:.3f}", refresh=False)
-            if done % schedule.log_every == 0 and lead:
+            if run.step % schedule.log_every == 0 and lead:
                 seconds = (time.perf_counter() - window) / schedule.log_every
                 window = time.perf_counter()
-                record({"step": done, "lr": learning_rate(step, schedule), "grad_norm": float(grad_norm),
+                record({"step": run.step, "lr": learning_rate(step, schedule), "grad_norm": grad_norm,
                         "seconds_per_step": seconds, **logs})
-                logger.info("step %d loss %.4f (%.2f s/step)", done, logs["total"], seconds)
-            if lead and (done % schedule.validate_every == 0 or done == schedule.steps):
-                candidates = {"trained": (core, task.validate(core))}
-                if average is not None:
-                    candidates["average"] = (average.model, task.validate(average.model))
-                record({"step": done, "validation": candidates["trained"][1],
-                        **({"validation_average": candidates["average"][1]} if average is not None else {})})
-                for name, (_, metrics) in candidates.items():
-                    logger.info("step %d validation (%s weights) %s", done, name, metrics)
-                name, (model_to_keep, metrics) = max(candidates.items(), key=lambda item: task.score(item[1][1]))
-                if task.score(metrics) > best_score:
-                    best_score = task.score(metrics)
-                    task.save_best(model_to_keep, best, {
-                        "step": done, "validation": metrics, "weights": name,
-                        "weight_average_decay": schedule.weight_average_decay if name == "average" else None,
-                        "train_config": to_dict(config)})
-                    save(done)  # keep last.pth's best score in step with best.pth
-            out_of_time = max_minutes is not None and time.perf_counter() - began > 60 * max_minutes
-            if world > 1:  # every rank stops at the same step
-                flag = torch.tensor(float(out_of_time), device=device)
-                dist.all_reduce(flag)
-                out_of_time = bool(flag.item() > 0)
-            if lead and (done % schedule.checkpoint_every == 0 or done == schedule.steps or out_of_time):
-                save(done)
+                logger.info("step %d loss %.4f (%.2f s/step)", run.step, logs["total"], seconds)
+            if lead and (run.step % schedule.validate_every == 0 or run.step == schedule.steps):
+                entry, improved = _validate(run, task, best, schedule, config)
+                record(entry)
+                if improved:
+                    _save_last(last, run, task, config, world)  # keep last.pth's best score in step with best.pth
+            out_of_time = _out_of_time(began, max_minutes, world, device)
+            if lead and (run.step % schedule.checkpoint_every == 0 or run.step == schedule.steps or out_of_time):
+                _save_last(last, run, task, config, world)
             if out_of_time:
-                logger.info("stopping at step %d after %.0f minutes", done, max_minutes)
+                logger.info("stopping at step %d after %.0f minutes", run.step, max_minutes)
                 break
     progress.close()
     return best
