@@ -20,7 +20,7 @@ def test_readme_command_runs_on_the_bundled_example(tmp_path):
 
 @pytest.mark.slow
 def test_shipped_weights_register_the_example_within_half_a_degree(tmp_path):
-    """Issue 7's target; small-v0.10 with the sub-pixel refinement, shared cameras and the keypoint
+    """The accuracy target; small-v0.10 with the sub-pixel refinement, shared cameras and the keypoint
     adjustment measured 0.050 deg (README command) and 0.051 deg (benchmark run); small-v0.9 0.080
     and 0.072 deg."""
     assert main(["reconstruct", str(EXAMPLE / "images"), "-o", str(tmp_path / "out"),
