@@ -10,6 +10,8 @@ from pmatch_sfm.matching.dense import read_matches
 from pmatch_sfm.matching.h5 import pair_key, stored_pairs
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import reconstruct
+from pmatch_sfm.sfm.synthetic import write_scene
+from tests.sfm.conftest import Oracle
 
 
 class Recording:
@@ -23,13 +25,31 @@ class Recording:
         return self.matcher(pairs)
 
 
-def test_a_replaced_image_rematches_exactly_its_pairs(scene_dir, tmp_path):
-    image_dir, _, oracle = scene_dir
-    reconstruct(image_dir, tmp_path / "out", matcher=oracle)
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, scene_views):
+    """A finished run of the rendered scene: ``(scene folder, run folder, views by name)``."""
+    root = tmp_path_factory.mktemp("finished")
+    image_dir, _ = write_scene(scene_views, root / "scene")
+    views = dict(zip(sorted(p.name for p in image_dir.iterdir()), scene_views, strict=True))
+    reconstruct(image_dir, root / "out", matcher=Oracle(views))
+    return root / "scene", root / "out", views
+
+
+@pytest.fixture
+def run_copy(finished, tmp_path):
+    """``(image_dir, run folder, oracle)``: a copy of the finished run and its images to change."""
+    scene, out, views = finished
+    shutil.copytree(scene, tmp_path / "scene")
+    shutil.copytree(out, tmp_path / "out")
+    return tmp_path / "scene" / "images", tmp_path / "out", Oracle(views)
+
+
+def test_a_replaced_image_rematches_exactly_its_pairs(run_copy):
+    image_dir, out, oracle = run_copy
     # Another photo under the same name, of the same size.
     shutil.copyfile(image_dir / "view_01.jpg", image_dir / "view_00.jpg")
     recording = Recording(oracle)
-    summary = reconstruct(image_dir, tmp_path / "out", matcher=recording)
+    summary = reconstruct(image_dir, out, matcher=recording)
     names = sorted(p.name for p in image_dir.iterdir())
     assert sorted(recording.pairs) == [p for p in exhaustive_pairs(names) if "view_00.jpg" in p]
     assert summary["seconds"]["merging"] > 0 and summary["seconds"]["mapping"] > 0  # not "done earlier"
@@ -67,11 +87,8 @@ def _truncate(path):
 
 
 @pytest.mark.parametrize("damage", [_corrupt_data, _corrupt_header, _truncate])
-def test_a_damaged_match_file_is_noticed_on_rerun_and_only_the_lost_pairs_are_matched_again(scene_dir, tmp_path,
-                                                                                           damage):
-    image_dir, _, oracle = scene_dir
-    out = tmp_path / "out"
-    reconstruct(image_dir, out, matcher=oracle)
+def test_a_damaged_match_file_is_noticed_on_rerun_and_only_the_lost_pairs_are_matched_again(run_copy, damage):
+    image_dir, out, oracle = run_copy
     names = sorted(p.name for p in image_dir.iterdir())
     pairs = exhaustive_pairs(names)
     reference = read_matches(out / "matches.h5", pairs)
