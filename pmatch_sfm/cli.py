@@ -4,19 +4,54 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from . import __version__
 from .log import configure_logging
+from .matching.dense import DenseMatchingConfig
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
+from .sfm.image_set import CameraConfig
+from .sfm.localize import LocalizeConfig
+from .sfm.mapping import MappingConfig
+from .sfm.reconstruct import EXHAUSTIVE_LIMIT, PAIRING_METHODS, PairingConfig, ReconstructConfig
+from .sfm.tracks import MergeConfig
 from .storage import DiskFullError, check_output_file, check_output_folder, is_disk_full
+
+Config = TypeVar("Config")
+
+
+def default_of(cls: type, name: str) -> Any:
+    """The default value of field ``name`` of the config dataclass ``cls`` (for help texts).
+
+    Args:
+        cls: a dataclass.
+        name: one of its fields with a plain default.
+
+    Returns:
+        The default.
+    """
+    return next(f.default for f in dataclasses.fields(cls) if f.name == name)
+
+
+def with_given(config: Config, **options: Any) -> Config:
+    """``config`` with the fields the user gave on the command line replaced (``None``: not given).
+
+    Args:
+        config: the stage's config with its defaults.
+        **options: field name -> the parsed option value, ``None`` where the option was not given.
+
+    Returns:
+        The config to run.
+    """
+    return dataclasses.replace(config, **{name: value for name, value in options.items() if value is not None})
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,8 +132,10 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("image0", type=Path)
     p.add_argument("image1", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    p.add_argument("--num", type=int, default=5000, help="number of sampled matches (default 5000)")
-    p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty (default 0.05)")
+    p.add_argument("--num", type=int,
+                   help=f"number of sampled matches (default {default_of(DenseMatchingConfig, 'num_matches')})")
+    p.add_argument("--threshold", type=float,
+                   help=f"minimum certainty (default {default_of(DenseMatchingConfig, 'threshold')})")
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
     _add_upsample_argument(p)
@@ -115,10 +152,10 @@ def _run_match(args: argparse.Namespace) -> int:
 
     check_output_folder(args.output)
     model = load_model(args.weights, args.device, args.official_settings)
-    summary = match_pair(args.image0, args.image1, args.output, model, num=args.num,
-                         threshold=args.threshold, max_cycle_error=args.max_cycle_error,
-                         working_size=args.working_size,
-                         upsample_size=args.upsample_size, subpixel=args.subpixel, seed=args.seed,
+    config = with_given(DenseMatchingConfig(max_cycle_error=args.max_cycle_error, subpixel=args.subpixel),
+                        num_matches=args.num, threshold=args.threshold, working_size=args.working_size,
+                        upsample_size=args.upsample_size)
+    summary = match_pair(args.image0, args.image1, args.output, model, config, seed=args.seed,
                          homography=args.homography)
     print(f"{summary.num_matches} matches (mean certainty {summary.mean_certainty:.2f}) "
           f"in {summary.seconds:.2f} s -> {summary.matches}")
@@ -137,60 +174,86 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                               "-> mapping. Rerunning with the same output folder resumes.")
     p.add_argument("images", type=Path, help="folder of images (searched recursively)")
     p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
-    p.add_argument("--matcher", choices=("pmatch", "sift"), default="pmatch",
-                   help="pmatch (default) or COLMAP's SIFT as a baseline through the same stages")
+    p.add_argument("--matcher", choices=("pmatch", "sift"),
+                   help=f"pmatch or COLMAP's SIFT as a baseline through the same stages "
+                   f"(default {default_of(ReconstructConfig, 'matcher')})")
     _add_model_arguments(p)
-    p.add_argument("--pairs", default="auto",
-                   help="auto (default: exhaustive up to 60 images, else retrieval), exhaustive, sequential, "
-                   "retrieval, or a pairs file (one 'name0 name1' per line)")
-    p.add_argument("--window", type=int, default=5, help="sequential pairing: frames apart (default 5)")
-    p.add_argument("--loop-closure", type=int, default=0, help="sequential pairing: extra far pairs per frame")
-    p.add_argument("--top-k", type=int, default=20, help="retrieval pairing: neighbours per image (default 20)")
-    p.add_argument("--num-matches", type=int, default=5000, help="matches sampled per pair (default 5000)")
-    p.add_argument("--threshold", type=float, default=0.05, help="minimum certainty of a match (default 0.05)")
+    p.add_argument("--pairs",
+                   help=f"auto (exhaustive up to {EXHAUSTIVE_LIMIT} images, else retrieval), exhaustive, sequential, "
+                   "retrieval, or a pairs file (one 'name0 name1' per line; tab-separated where a name has "
+                   f"spaces) (default {default_of(PairingConfig, 'method')})")
+    p.add_argument("--window", type=int,
+                   help=f"sequential pairing: frames apart (default {default_of(PairingConfig, 'window')})")
+    p.add_argument("--loop-closure", type=int, help="sequential pairing: extra far pairs per frame "
+                   f"(default {default_of(PairingConfig, 'loop_closure')})")
+    p.add_argument("--top-k", type=int,
+                   help=f"retrieval pairing: neighbours per image (default {default_of(PairingConfig, 'top_k')})")
+    p.add_argument("--num-matches", type=int,
+                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
+    p.add_argument("--threshold", type=float,
+                   help=f"minimum certainty of a match (default {default_of(DenseMatchingConfig, 'threshold')})")
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
     _add_upsample_argument(p)
     _add_subpixel_argument(p)
-    p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (default 1)")
-    p.add_argument("--cell-size", type=float, default=2.0, help="keypoint merging cell in pixels (default 2)")
-    p.add_argument("--radius", type=float, default=2.0, help="re-assignment radius in pixels (default 2)")
-    p.add_argument("--max-keypoints", type=int, default=30000, help="keypoints per image at most (default 30000)")
+    p.add_argument("--batch-size", type=int,
+                   help=f"pairs per forward pass (default {default_of(DenseMatchingConfig, 'batch_size')})")
+    p.add_argument("--cell-size", type=float,
+                   help=f"keypoint merging cell in pixels (default {default_of(MergeConfig, 'cell_size')})")
+    p.add_argument("--radius", type=float,
+                   help=f"re-assignment radius in pixels (default {default_of(MergeConfig, 'radius')})")
+    p.add_argument("--max-keypoints", type=int,
+                   help=f"keypoints per image at most (default {default_of(MergeConfig, 'max_keypoints')})")
     p.add_argument("--adjust-keypoints", action=argparse.BooleanOptionalAction, default=True,
                    help="move merged keypoints to agree with each pair's local warp (default: on)")
-    p.add_argument("--camera-mode", default="auto", choices=("auto", "single", "per-folder", "per-image"),
-                   help="auto (default): one camera per group of images with the same size and EXIF focal length "
-                   "(or none); per-image is COLMAP's own default")
-    p.add_argument("--camera-model", default="SIMPLE_RADIAL", help="COLMAP camera model (default SIMPLE_RADIAL)")
-    p.add_argument("--camera-params", default="", help="known intrinsics, comma-separated, in the model's order")
-    p.add_argument("--ransac-max-error", type=float, default=4.0, help="verification inlier threshold, px")
-    p.add_argument("--mapper", default="incremental", choices=("incremental", "global", "hierarchical"))
+    p.add_argument("--camera-mode", choices=("auto", "single", "per-folder", "per-image"),
+                   help="auto: one camera per group of images with the same size and EXIF focal length "
+                   f"(or none); per-image is COLMAP's own default (default {default_of(CameraConfig, 'mode')})")
+    p.add_argument("--camera-model",
+                   help=f"COLMAP camera model (default {default_of(CameraConfig, 'model')})")
+    p.add_argument("--camera-params", help="known intrinsics, comma-separated, in the model's order")
+    p.add_argument("--ransac-max-error", type=float, help="verification inlier threshold, px "
+                   f"(default {default_of(ReconstructConfig, 'ransac_max_error')})")
+    p.add_argument("--mapper", choices=("incremental", "global", "hierarchical"),
+                   help=f"(default {default_of(MappingConfig, 'mapper')})")
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
     p.set_defaults(run=_run_reconstruct)
 
 
-def _run_reconstruct(args: argparse.Namespace) -> int:
-    from .matching.dense import DenseMatchingConfig
-    from .sfm.image_set import CameraConfig
-    from .sfm.keypoint_adjustment import AdjustmentConfig
-    from .sfm.mapping import MappingConfig
-    from .sfm.reconstruct import PAIRING_METHODS, PairingConfig, ReconstructConfig, ReconstructionError, reconstruct
-    from .sfm.tracks import MergeConfig
+def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
+    """The :class:`ReconstructConfig` of parsed ``reconstruct`` options: the defaults, with what was given.
 
-    pairing = (PairingConfig(method=args.pairs, window=args.window, loop_closure=args.loop_closure, top_k=args.top_k)
-               if args.pairs in PAIRING_METHODS else PairingConfig(pairs_file=args.pairs))
-    config = ReconstructConfig(
-        matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
-        device=args.device,
-        camera=CameraConfig(args.camera_mode, args.camera_model, args.camera_params), pairing=pairing,
-        matching=DenseMatchingConfig(num_matches=args.num_matches, threshold=args.threshold,
-                                     max_cycle_error=args.max_cycle_error, working_size=args.working_size,
-                                     upsample_size=args.upsample_size, batch_size=args.batch_size,
-                                     subpixel=args.subpixel),
-        merge=MergeConfig(cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints,
-                          adjustment=AdjustmentConfig() if args.adjust_keypoints else None),
-        ransac_max_error=args.ransac_max_error, mapping=MappingConfig(mapper=args.mapper))
+    Args:
+        args: ``reconstruct``'s parsed command line.
+
+    Returns:
+        The config to run.
+    """
+    file_given = args.pairs is not None and args.pairs not in PAIRING_METHODS
+    pairing = with_given(PairingConfig(), method=None if file_given else args.pairs,
+                         pairs_file=args.pairs if file_given else None, window=args.window,
+                         loop_closure=args.loop_closure, top_k=args.top_k)
+    merge = with_given(MergeConfig(), cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints)
+    if not args.adjust_keypoints:
+        merge = dataclasses.replace(merge, adjustment=None)
+    defaults = ReconstructConfig()
+    return with_given(
+        defaults, matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
+        device=args.device, ransac_max_error=args.ransac_max_error,
+        camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
+        pairing=pairing, merge=merge, mapping=with_given(defaults.mapping, mapper=args.mapper),
+        # --max-cycle-error and --subpixel always have a value: their 'off' is None.
+        matching=with_given(dataclasses.replace(defaults.matching, max_cycle_error=args.max_cycle_error,
+                                                subpixel=args.subpixel),
+                            num_matches=args.num_matches, threshold=args.threshold, working_size=args.working_size,
+                            upsample_size=args.upsample_size, batch_size=args.batch_size))
+
+
+def _run_reconstruct(args: argparse.Namespace) -> int:
+    from .sfm.reconstruct import ReconstructionError, reconstruct
+
+    config = reconstruct_config(args)
     check_output_folder(args.output)
     try:
         summary = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,
@@ -222,9 +285,12 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="poses file (name qw qx qy qz tx ty tz)")
     p.add_argument("--intrinsics", type=Path, help="query cameras: lines 'name MODEL W H params...' (hloc format)")
     p.add_argument("--camera", help="one camera for every query: 'MODEL W H params...' (default: from EXIF)")
-    p.add_argument("--top-k", type=int, default=10, help="model images retrieved per query (default 10)")
-    p.add_argument("--radius", type=float, default=3.0, help="px between a match and a model keypoint (default 3)")
-    p.add_argument("--num-matches", type=int, default=5000, help="matches sampled per pair (default 5000)")
+    p.add_argument("--top-k", type=int,
+                   help=f"model images retrieved per query (default {default_of(LocalizeConfig, 'top_k')})")
+    p.add_argument("--radius", type=float, help="px between a match and a model keypoint "
+                   f"(default {default_of(LocalizeConfig, 'match_radius')})")
+    p.add_argument("--num-matches", type=int,
+                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
     p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
@@ -235,11 +301,10 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_localize(args: argparse.Namespace) -> int:
-    from .matching.dense import DenseMatchingConfig, PMatchPairMatcher
+    from .matching.dense import PMatchPairMatcher
     from .matching.pair import load_model
     from .sfm.image_set import discover_images
     from .sfm.localize import (
-        LocalizeConfig,
         evaluate_poses,
         localize,
         parse_camera,
@@ -266,15 +331,15 @@ def _run_localize(args: argparse.Namespace) -> int:
     shared_camera = parse_camera(args.camera.split(), "--camera") if args.camera else None
     truth = read_poses(args.ground_truth) if args.ground_truth else None
     model = load_model(args.weights, args.device, args.official_settings)
-    matcher = PMatchPairMatcher(model, Path("/"), DenseMatchingConfig(num_matches=args.num_matches))
+    matcher = PMatchPairMatcher(model, Path("/"), with_given(DenseMatchingConfig(), num_matches=args.num_matches))
     cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
 
     def descriptors(paths):
         return global_descriptors(model, Path("/"), [str(Path(p).resolve()) for p in paths], cache)
     results = localize(args.model, args.images, [(args.queries / n).resolve() for n in queries.names], args.output,
                        matcher, descriptors,
-                       LocalizeConfig(top_k=args.top_k, match_radius=args.radius,
-                                      covisibility_clustering=args.covisibility_clustering),
+                       with_given(LocalizeConfig(covisibility_clustering=args.covisibility_clustering),
+                                  top_k=args.top_k, match_radius=args.radius),
                        intrinsics=intrinsics, shared_camera=shared_camera, query_root=args.queries.resolve())
     localized = sum(r.qvec is not None for r in results)
     print(f"{localized}/{len(results)} queries localized -> {args.output} (log: {args.output.with_suffix('.json')})")

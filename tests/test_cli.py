@@ -152,3 +152,19 @@ def test_official_settings_reach_the_loader_and_are_refused_for_our_weights(smal
     monkeypatch.setattr(PMatch, "from_pretrained", from_pretrained)
     main([*args, "--official-settings", "any-size"])
     assert requested == [(str(weights), "any-size")]
+
+
+def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_given():
+    from pmatch_sfm.cli import build_parser, reconstruct_config
+    from pmatch_sfm.sfm.reconstruct import ReconstructConfig
+
+    def parse(*options):
+        return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+    assert parse() == ReconstructConfig()
+    config = parse("--num-matches", "3000", "--subpixel", "off", "--max-cycle-error", "off", "--pairs", "my pairs.txt",
+                   "--no-adjust-keypoints", "--camera-mode", "single")
+    matching = config.matching
+    assert (matching.num_matches, matching.subpixel, matching.max_cycle_error) == (3000, None, None)
+    assert config.matching.threshold == ReconstructConfig().matching.threshold
+    assert (config.pairing.pairs_file, config.pairing.method) == ("my pairs.txt", "auto")
+    assert config.merge.adjustment is None and config.camera.mode == "single"

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..model.pmatch import PMatch
-from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
+from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, DEFAULT_NUM_MATCHES, DEFAULT_THRESHOLD, check_max_cycle_error
 from ..storage import WRITE_MARGIN, require_free_space
 from .h5 import (
     UnreadableFileError,
@@ -64,8 +64,8 @@ class DenseMatchingConfig:
             (:mod:`pmatch_sfm.matching.subpixel`; ``None``: off).
     """
 
-    num_matches: int = 5000
-    threshold: float = 0.05
+    num_matches: int = DEFAULT_NUM_MATCHES
+    threshold: float = DEFAULT_THRESHOLD
     max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR
     working_size: int | None = None
     upsample_size: int | None = None

@@ -15,9 +15,9 @@ from ..devices import resolve_device
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
-from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from .dense import DenseMatchingConfig
 from .h5 import write_pair_matches
-from .subpixel import SubpixelConfig, refine_matches
+from .subpixel import refine_matches
 
 logger = logging.getLogger(__name__)
 
@@ -37,28 +37,38 @@ class PairSummary:
     homography_median_error: float | None = None
 
 
-def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, *, num: int = 5000,
-               threshold: float = 0.05, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
-               working_size: int | None = None, upsample_size: int | None = None,
-               subpixel: SubpixelConfig | None = SubpixelConfig(), seed: int = 0,
-               homography: Path | None = None) -> PairSummary:
+def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: DenseMatchingConfig | None = None,
+               *, seed: int = 0, homography: Path | None = None) -> PairSummary:
     """Match ``image0`` with ``image1`` and write the results into ``output``.
 
     Writes ``matches.h5`` (layout in :mod:`pmatch_sfm.matching.h5`, replaced if present),
     ``matches.png`` (side by side, coloured by certainty), ``certainty.png`` (both directions),
-    ``warped.png`` (image 1 warped into image 0's frame) and ``summary.json``. ``subpixel``
-    refines the sampled matches photometrically (:mod:`.subpixel`; ``None``: off). With a
-    ground-truth ``homography`` (a text file, 3 x 3, image-0 to image-1 pixels in COLMAP's
-    convention) the summary also reports the matches' end-point errors.
+    ``warped.png`` (image 1 warped into image 0's frame) and ``summary.json``.
+
+    Args:
+        image0: the first image file.
+        image1: the second image file.
+        output: the folder to write into (created).
+        model: the matcher.
+        config: how the pair is matched, as in :func:`.dense.match_pairs` (the images are used at
+            their full size: ``max_load_side`` and ``batch_size`` do not apply).
+        seed: the sampling seed.
+        homography: a ground-truth homography (a text file, 3 x 3, image-0 to image-1 pixels in
+            COLMAP's convention); the summary then reports the matches' end-point errors.
+
+    Returns:
+        What was written, with the timing and, given a homography, the accuracy.
     """
+    config = config or DenseMatchingConfig()
     gt_homography = _read_homography(homography) if homography else None
     rgb0, rgb1 = load_image(image0), load_image(image1)
     start = time.perf_counter()
-    result = model.match(rgb0, rgb1, symmetric=True, working_size=working_size,
-                         upsample_size=upsample_size)
-    matches = model.sample(result, num, threshold=threshold, max_cycle_error=max_cycle_error, seed=seed)
-    if subpixel is not None:
-        matches = refine_matches(rgb0, rgb1, matches, result, subpixel)
+    result = model.match(rgb0, rgb1, symmetric=True, working_size=config.working_size,
+                         upsample_size=config.upsample_size)
+    matches = model.sample(result, config.num_matches, threshold=config.threshold,
+                           max_cycle_error=config.max_cycle_error, seed=seed)
+    if config.subpixel is not None:
+        matches = refine_matches(rgb0, rgb1, matches, result, config.subpixel)
     seconds = time.perf_counter() - start
     output.mkdir(parents=True, exist_ok=True)
     h5_path = output / "matches.h5"

@@ -34,7 +34,7 @@ from .encoder import ResNetFPN
 from .global_matcher import GlobalMatcher
 from .refiner import ConvRefiner
 from .result import MatchResult, SparseMatches
-from .sampling import sample_matches
+from .sampling import DEFAULT_NUM_MATCHES, sample_matches
 
 SCALES = (8, 4, 2, 1)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -477,7 +477,7 @@ class PMatch(nn.Module):
         certainty = torch.sigmoid(logits[:, 0].float()) * inside_image(warp)
         return (warp.clamp(-1.0, 1.0) if self.config.clamp_warp else warp), certainty
 
-    def sample(self, result: MatchResult, num: int = 5000, **kwargs: Any) -> SparseMatches:
+    def sample(self, result: MatchResult, num: int = DEFAULT_NUM_MATCHES, **kwargs: Any) -> SparseMatches:
         """Spatially balanced sample of confident matches; see :func:`sampling.sample_matches`.
 
         Example:

@@ -24,6 +24,10 @@ from .result import MatchResult, SparseMatches
 # (benchmark_results/cycle_check_small-v0.4_2026-12-14.md); 1.0 was a little more precise but
 # starts to thin out the candidates.
 DEFAULT_MAX_CYCLE_ERROR = 2.0
+DEFAULT_NUM_MATCHES = 5000
+"""Matches sampled per pair unless asked otherwise."""
+DEFAULT_THRESHOLD = 0.05
+"""Certainty below which a dense match is never sampled, unless asked otherwise."""
 
 
 def check_max_cycle_error(value: float | None) -> None:
@@ -86,7 +90,7 @@ def _cell_density(kpts0: torch.Tensor, kpts1: torch.Tensor, size0: tuple[int, in
     return counts[inverse]
 
 
-def sample_matches(result: MatchResult, num: int, *, threshold: float = 0.05,
+def sample_matches(result: MatchResult, num: int, *, threshold: float = DEFAULT_THRESHOLD,
                    max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR, balanced: bool = True,
                    bins: int = 32, seed: int = 0) -> SparseMatches:
     """Sample up to ``num`` matches of one pair.
