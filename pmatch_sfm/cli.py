@@ -148,7 +148,8 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_match(args: argparse.Namespace) -> int:
-    from .matching.pair import load_model, match_pair
+    from .matching.pair import match_pair
+    from .model.pmatch import load_model
 
     check_output_folder(args.output)
     model = load_model(args.weights, args.device, args.official_settings)
@@ -302,7 +303,7 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
 
 def _run_localize(args: argparse.Namespace) -> int:
     from .matching.dense import PMatchPairMatcher
-    from .matching.pair import load_model
+    from .model.pmatch import load_model
     from .sfm.image_set import discover_images
     from .sfm.localize import (
         evaluate_poses,
@@ -369,7 +370,7 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
 def _run_export(args: argparse.Namespace) -> int:
     import json
 
-    from .matching.pair import load_model
+    from .model.pmatch import load_model
     from .sfm.export import PMatchDense, export_mvs
     from .sfm.image_set import RUN_FOLDER_MARKER
     from .sfm.mapping import read_model

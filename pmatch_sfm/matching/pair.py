@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from .. import visualize
-from ..devices import resolve_device
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
@@ -102,15 +101,3 @@ def _read_homography(path: Path) -> np.ndarray:
     if homography.shape != (3, 3):
         raise ValueError(f"{path} must hold a 3 x 3 matrix, got shape {homography.shape}")
     return homography
-
-
-def load_model(weights: str | None, device: str | None, official_settings: str | None = None) -> PMatch:
-    """The matcher for the command line: shipped weights by name, or a checkpoint path.
-
-    Args:
-        weights: see :meth:`PMatch.from_pretrained` (``None``: the shipped default).
-        device: a torch device (``None``: CUDA where available, else the CPU).
-        official_settings: inference settings of an official checkpoint (``None``: its default).
-    """
-    model = PMatch.from_pretrained(weights, official_settings=official_settings)
-    return model.to(resolve_device(device)).eval()

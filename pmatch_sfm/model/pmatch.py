@@ -12,6 +12,7 @@ from torch import nn
 
 from .. import images as image_io
 from ..coordinates import inside_image
+from ..devices import resolve_device
 from .attention import FeatureTransformer, sine_positional_encoding
 from .checkpoint import (
     WeightsFile,
@@ -494,3 +495,15 @@ class PMatch(nn.Module):
             16
         """
         return sample_matches(result, num, **kwargs)
+
+
+def load_model(weights: str | None, device: str | None, official_settings: str | None = None) -> PMatch:
+    """The matcher ready to run: shipped weights by name, or a checkpoint path, on a device, in eval mode.
+
+    Args:
+        weights: see :meth:`PMatch.from_pretrained` (``None``: the shipped default).
+        device: a torch device (``None``: CUDA where available, else the CPU).
+        official_settings: inference settings of an official checkpoint (``None``: its default).
+    """
+    model = PMatch.from_pretrained(weights, official_settings=official_settings)
+    return model.to(resolve_device(device)).eval()

@@ -305,7 +305,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
 
     @functools.cache
     def model():
-        from ..matching.pair import load_model
+        from ..model.pmatch import load_model
         return load_model(config.weights, config.device, config.official_settings)
 
     # The shipped default by its versioned name, so a new default invalidates cached matches.
