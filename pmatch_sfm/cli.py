@@ -19,7 +19,7 @@ from .model.checkpoint import CheckpointMismatchError
 from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from .sfm.image_set import CameraConfig
-from .sfm.localize import LocalizeConfig
+from .sfm.localize import LocalizeConfig, recall_thresholds_spelling
 from .sfm.mapping import MappingConfig
 from .sfm.reconstruct import EXHAUSTIVE_LIMIT, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .sfm.tracks import MergeConfig
@@ -295,8 +295,8 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
     p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
-    p.add_argument("--thresholds", default="0.25,2 0.5,5 5,10",
-                   help="recall thresholds 'metres,degrees ...' (default '0.25,2 0.5,5 5,10')")
+    p.add_argument("--thresholds", default=recall_thresholds_spelling(),
+                   help=f"recall thresholds 'metres,degrees ...' (default '{recall_thresholds_spelling()}')")
     _add_model_arguments(p)
     p.set_defaults(run=_run_localize)
 
@@ -309,19 +309,14 @@ def _run_localize(args: argparse.Namespace) -> int:
         evaluate_poses,
         localize,
         parse_camera,
+        parse_recall_thresholds,
         read_intrinsics,
         read_poses,
         register_queries,
     )
     from .sfm.retrieval import global_descriptors
 
-    thresholds = []
-    for item in args.thresholds.split():
-        try:
-            metres, degrees = (float(v) for v in item.split(","))
-        except ValueError as error:
-            raise ValueError(f"--thresholds takes 'metres,degrees' items, got {item!r}") from error
-        thresholds.append((metres, degrees))
+    thresholds = parse_recall_thresholds(args.thresholds)
     check_output_file(args.output)
     queries = discover_images(args.queries)
     if not queries.names:
@@ -368,30 +363,10 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    import json
-
     from .model.pmatch import load_model
-    from .sfm.export import PMatchDense, export_mvs
-    from .sfm.image_set import RUN_FOLDER_MARKER
-    from .sfm.mapping import read_model
+    from .sfm.export import PMatchDense, export_mvs, model_and_images
 
-    source = args.source
-    is_run = (source / RUN_FOLDER_MARKER).is_file()
-    model_dir = source / "sparse" / "0" if is_run else source
-    if is_run and not model_dir.is_dir():
-        raise FileNotFoundError(f"the run folder {source} has no model yet ({model_dir} is missing): finish "
-                                "`pmatch-sfm reconstruct` into it first, or pass a COLMAP model folder")
-    read_model(model_dir)
-    images = args.images
-    if images is None:
-        summary = source / "summary.json"
-        if not is_run:
-            raise ValueError(f"{source} is a COLMAP model, not a reconstruct run folder: pass --images "
-                             "(the folder of its images)")
-        if not summary.is_file():
-            raise FileNotFoundError(f"the run folder {source} has no summary.json, which names its image folder: "
-                                    "rerun the same `pmatch-sfm reconstruct` command to finish it, or pass --images")
-        images = Path(json.loads(summary.read_text())["image_root"])
+    model_dir, images = model_and_images(args.source, args.images)
     check_output_folder(args.output)
     dense = (PMatchDense(load_model(args.weights, args.device, args.official_settings))
              if args.pairs_per_image > 0 else None)

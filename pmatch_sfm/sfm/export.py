@@ -20,6 +20,7 @@ Writes into the output folder:
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -35,6 +36,7 @@ from ..images import load_image
 from ..matching.h5 import pair_key
 from ..model.pmatch import PMatch
 from ..storage import WRITE_MARGIN, require_free_space
+from .image_set import RUN_FOLDER_MARKER
 from .mapping import read_model
 
 logger = logging.getLogger(__name__)
@@ -85,6 +87,39 @@ def best_pairs(model: pycolmap.Reconstruction, per_image: int = 2, min_shared: i
         chosen.update({pair: count for count, pair in sorted(candidates, reverse=True)[:per_image]})
     ordered = sorted(chosen.items(), key=lambda item: -item[1])
     return [(model.image(a).name, model.image(b).name, count) for (a, b), count in ordered]
+
+
+def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Path]:
+    """The model folder and image folder to export from a run folder or a COLMAP model folder.
+
+    Args:
+        source: a ``pmatch-sfm reconstruct`` run folder (its ``sparse/0`` is used) or a COLMAP
+            model folder.
+        images: the model's image folder; ``None``: the run's, from its ``summary.json``.
+
+    Returns:
+        ``(model folder, image folder)``.
+
+    Raises:
+        FileNotFoundError: the run has no model or no summary yet, or ``source`` holds no model.
+        ValueError: ``source`` is a model folder and ``images`` was not given.
+    """
+    is_run = (source / RUN_FOLDER_MARKER).is_file()
+    model_dir = source / "sparse" / "0" if is_run else source
+    if is_run and not model_dir.is_dir():
+        raise FileNotFoundError(f"the run folder {source} has no model yet ({model_dir} is missing): finish "
+                                "`pmatch-sfm reconstruct` into it first, or pass a COLMAP model folder")
+    read_model(model_dir)
+    if images is not None:
+        return model_dir, images
+    summary = source / "summary.json"
+    if not is_run:
+        raise ValueError(f"{source} is a COLMAP model, not a reconstruct run folder: pass --images "
+                         "(the folder of its images)")
+    if not summary.is_file():
+        raise FileNotFoundError(f"the run folder {source} has no summary.json, which names its image folder: "
+                                "rerun the same `pmatch-sfm reconstruct` command to finish it, or pass --images")
+    return model_dir, Path(json.loads(summary.read_text())["image_root"])
 
 
 def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatcher | None, *,

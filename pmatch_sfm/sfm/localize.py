@@ -445,6 +445,33 @@ def read_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 Pose = tuple[np.ndarray, np.ndarray]
 
 
+def parse_recall_thresholds(text: str) -> list[tuple[float, float]]:
+    """Recall thresholds written as ``'metres,degrees metres,degrees ...'``.
+
+    Args:
+        text: the thresholds, e.g. ``"0.25,2 0.5,5 5,10"``.
+
+    Returns:
+        ``(metres, degrees)`` pairs, in order.
+
+    Raises:
+        ValueError: an item is not two comma-separated numbers.
+    """
+    thresholds = []
+    for item in text.split():
+        try:
+            metres, degrees = (float(v) for v in item.split(","))
+        except ValueError as error:
+            raise ValueError(f"recall thresholds are 'metres,degrees' items, got {item!r}") from error
+        thresholds.append((metres, degrees))
+    return thresholds
+
+
+def recall_thresholds_spelling(thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> str:
+    """The text :func:`parse_recall_thresholds` reads back as ``thresholds``."""
+    return " ".join(f"{metres:g},{degrees:g}" for metres, degrees in thresholds)
+
+
 def evaluate_poses(estimated: dict[str, Pose], truth: dict[str, Pose],
                    thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict[str, float]:
     """Recall (%) of queries within each (distance, degrees) threshold, and median errors.
