@@ -51,6 +51,7 @@ from ..matching.dense import (
 )
 from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
+from ..matching.types import Pair
 from ..storage import WRITE_MARGIN, require_free_space
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from ..weights import resolve_weights
@@ -263,10 +264,192 @@ def _room_for(output: Path, nbytes: int, what: str) -> None:
     require_free_space(output, nbytes + WRITE_MARGIN, what)
 
 
+@dataclass
+class _Run:
+    """What the stages of one :func:`reconstruct` call share.
+
+    Attributes:
+        output: the run folder.
+        config: the settings of every stage.
+        stages: the record of finished stages.
+        images: the input images.
+        rank: this process's rank under torchrun (0 otherwise).
+        world_size: the number of processes.
+        overwrite: recompute every stage.
+        model: the PMatch model, loaded at its first use.
+        weights_id: the weights by versioned name (and official settings), for the fingerprints.
+    """
+
+    output: Path
+    config: ReconstructConfig
+    stages: _Stages
+    images: ImageSet
+    rank: int
+    world_size: int
+    overwrite: bool
+    model: Callable[[], Any]
+    weights_id: str
+
+
+def image_stage(image_root: Path, output: Path, config: ReconstructConfig, stages: _Stages) -> ImageSet:
+    """The usable images under ``image_root`` (``output`` and other run folders excluded).
+
+    Raises:
+        ReconstructionError: fewer than 2 usable images.
+        ValueError: names with spaces for COLMAP's SIFT matching, whose pairs files cannot hold them.
+    """
+    start = time.perf_counter()
+    images = discover_images(image_root, exclude=output)
+    stages.seconds["images"] = round(time.perf_counter() - start, 3)
+    if len(images.names) < 2:
+        raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
+                                  f"({len(images.skipped)} skipped); a reconstruction needs at least 2")
+    spaced = [n for n in images.names if any(c.isspace() for c in n)]
+    if config.matcher == "sift" and spaced:
+        raise ValueError(f"COLMAP's SIFT matching reads pairs files that cannot hold names with spaces, such as "
+                         f"{spaced[0]!r}: rename those images, or match with pmatch")
+    return images
+
+
+def _images_fingerprint(images: ImageSet) -> str:
+    return _fingerprint(images.names, [(images.sizes[n], images.digests[n]) for n in images.names])
+
+
+def pair_stage(run: _Run) -> tuple[list[Pair], str]:
+    """Choose the pairs (rank 0) into ``pairs.txt``; every rank reads them back.
+
+    Returns:
+        The pairs and the stage's fingerprint.
+    """
+    config, pairs_path = run.config, run.output / "pairs.txt"
+    fingerprint = _fingerprint(_images_fingerprint(run.images), asdict(config.pairing), run.weights_id,
+                               Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
+                               and Path(config.pairing.pairs_file).is_file() else None)
+
+    def work() -> None:
+        from .retrieval import global_descriptors
+        chosen = choose_pairs(run.images, config.pairing,
+                              lambda: global_descriptors(run.model(), run.images.root, run.images.names,
+                                                         run.output / "global_descriptors.h5"))
+        pairing.write_pairs(pairs_path, chosen)
+    if run.rank == 0:
+        run.stages.run("pairs", fingerprint, [pairs_path], work)
+    if run.world_size > 1:
+        _barrier()  # the other ranks read the pairs rank 0 chose
+    pairs = pairing.read_pairs(pairs_path, known=run.images.names)
+    if not pairs:
+        raise ReconstructionError("no image pairs to match; check the pairs file or the pairing method")
+    return pairs, fingerprint
+
+
+def sift_database_stage(run: _Run, pairs_fp: str) -> str:
+    """COLMAP's SIFT extraction, matching and verification into ``database.db``; returns the fingerprint."""
+    config = run.config
+    fingerprint = _fingerprint(pairs_fp, "sift", asdict(config.camera), config.ransac_max_error, config.min_inliers)
+    run.stages.run("database", fingerprint, [run.output / "database.db"],
+                   lambda: _sift_database(run.output / "database.db", run.images, config.camera,
+                                          run.output / "pairs.txt", config))
+    return fingerprint
+
+
+def matching_stage(run: _Run, pairs: list[Pair], pairs_fp: str, matcher: PairMatcher | None) -> str | None:
+    """Match the pairs into ``matches.h5`` (sharded under torchrun); returns the fingerprint.
+
+    Returns ``None`` on the ranks other than 0, whose part ends with their shard.
+    """
+    config, matches_path = run.config, run.output / "matches.h5"
+    images = run.images
+    # The match file is keyed by the matcher's settings only: its pairs carry the content hashes
+    # of their images, so other pairs or replaced images reuse what still holds.
+    settings_fp = _fingerprint(run.weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
+                               "custom matcher" if matcher is not None else "pmatch")
+    pair_matcher = matcher or _LazyPMatch(run.model, images.root, config.matching)
+    if run.world_size > 1:
+        _sharded_matching(pairs, run.output, pair_matcher, images, config, run.rank, run.world_size, settings_fp,
+                          run.overwrite)
+        if run.rank != 0:
+            return None
+    fingerprint = _fingerprint(pairs_fp, settings_fp)
+    run.stages.run("matching", fingerprint, [matches_path],
+                   lambda: match_pairs(pairs, matches_path, pair_matcher, sizes=images.sizes, digests=images.digests,
+                                       batch_size=config.matching.batch_size,
+                                       overwrite=run.overwrite and run.world_size == 1, fingerprint=settings_fp),
+                   is_intact=lambda: pending_pairs(pairs, matches_path, settings_fp, images.sizes,
+                                                   images.digests) == 0)
+    return fingerprint
+
+
+def merging_stage(run: _Run, pairs: list[Pair], match_fp: str) -> str:
+    """Merge the matches into per-image keypoints and tracks (``tracks.h5``); returns the fingerprint."""
+    matches_path, tracks_path = run.output / "matches.h5", run.output / "tracks.h5"
+    fingerprint = _fingerprint(match_fp, asdict(run.config.merge))
+
+    def work() -> None:
+        _room_for(run.output, matches_path.stat().st_size, "the merged tracks")
+        write_tracks(tracks_path, merge_matches(read_matches(matches_path, pairs), run.config.merge))
+    run.stages.run("merging", fingerprint, [tracks_path], work)
+    return fingerprint
+
+
+def database_stage(run: _Run, merge_fp: str) -> str:
+    """Cameras, keypoints, matches and verified geometries in ``database.db``; returns the fingerprint."""
+    config, database, tracks_path = run.config, run.output / "database.db", run.output / "tracks.h5"
+    fingerprint = _fingerprint(merge_fp, asdict(config.camera), config.ransac_max_error, config.min_inliers)
+
+    def work() -> None:
+        # Keypoints, matches and verified inlier matches: about three times the tracks.
+        _room_for(run.output, 3 * tracks_path.stat().st_size, "the COLMAP database")
+        ids = import_image_set(database, run.images, config.camera)
+        write_matches(database, ids, read_tracks(tracks_path, run.images.names))
+        verify(database, max_error=config.ransac_max_error, min_inliers=config.min_inliers)
+    run.stages.run("database", fingerprint, [database], work)
+    return fingerprint
+
+
+def verified_pairs(database: Path, min_inliers: int, tried: int) -> int:
+    """Pairs of ``database`` with at least ``min_inliers`` verified inliers.
+
+    Raises:
+        ReconstructionError: none (``tried`` pairs were matched).
+    """
+    with pycolmap.Database.open(str(database)) as db:
+        verified = sum(1 for _, geometry in zip(*db.read_two_view_geometries(), strict=True)
+                       if len(geometry.inlier_matches) >= min_inliers)
+    if verified == 0:
+        raise ReconstructionError(f"no image pair passed geometric verification ({tried} pairs tried): the "
+                                  "images do not overlap, or the matches are wrong")
+    return verified
+
+
+def mapping_stage(run: _Run, db_fp: str, verified: int) -> list[pycolmap.Reconstruction]:
+    """Sparse models in ``sparse/<i>``, largest first (read back when the stage is done).
+
+    Raises:
+        ReconstructionError: no model could be initialised.
+    """
+    database, sparse = run.output / "database.db", run.output / "sparse"
+    models: list[pycolmap.Reconstruction] = []
+
+    def work() -> None:
+        _room_for(run.output, database.stat().st_size, "the sparse models")
+        models.extend(run_mapping(database, run.images.root, sparse, run.config.mapping))
+    remove_scratch_folders(run.output)  # left by a mapping that was killed
+    if not run.stages.run("mapping", _fingerprint(db_fp, asdict(run.config.mapping)), [sparse / "0"], work):
+        models.extend(read_model(p) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
+    if not models:
+        raise ReconstructionError(f"mapping found no model: {verified} verified pairs, but none could "
+                                  "initialise a reconstruction (too little overlap or parallax)")
+    return models
+
+
 def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = ReconstructConfig(), *,
                 ground_truth: Path | None = None, overwrite: bool = False,
                 matcher: PairMatcher | None = None) -> dict[str, Any]:
     """Run every stage; returns (and writes) ``summary.json``.
+
+    The stages (images, pairs, matching, merging, database, mapping, report) are the functions
+    above; each skips its work when ``stages.json`` records it as done with the same inputs and
+    settings (its fingerprint chains those of the stages before it).
 
     Args:
         image_root: folder of images (searched recursively).
@@ -278,7 +461,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         matcher: a pair matcher to use instead of PMatch (tests use a ground-truth oracle).
 
     Returns:
-        The summary.
+        The summary (under torchrun, ranks other than 0 return their rank and shard).
 
     Raises:
         ReconstructionError: fewer than 2 usable images, no verified pair, or no model.
@@ -291,107 +474,28 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     output.mkdir(parents=True, exist_ok=True)
     stages = _Stages(output, overwrite)
     rank, world_size = _distributed()
-    start = time.perf_counter()
-    images = discover_images(image_root, exclude=output)
-    stages.seconds["images"] = round(time.perf_counter() - start, 3)
-    if len(images.names) < 2:
-        raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
-                                  f"({len(images.skipped)} skipped); a reconstruction needs at least 2")
-    spaced = [n for n in images.names if any(c.isspace() for c in n)]
-    if config.matcher == "sift" and spaced:
-        raise ValueError(f"COLMAP's SIFT matching reads pairs files that cannot hold names with spaces, such as "
-                         f"{spaced[0]!r}: rename those images, or match with pmatch")
-    images_fp = _fingerprint(images.names, [(images.sizes[n], images.digests[n]) for n in images.names])
-
-    @functools.cache
-    def model():
-        from ..model.pmatch import load_model
-        return load_model(config.weights, config.device, config.official_settings)
-
+    images = image_stage(image_root, output, config, stages)
     # The shipped default by its versioned name, so a new default invalidates cached matches.
-    weights_id = config.weights or DEFAULT_WEIGHTS
-    if config.official_settings:
-        weights_id += f"@{config.official_settings}"
-    pairs_path = output / "pairs.txt"
-    pairs_fp = _fingerprint(images_fp, asdict(config.pairing), weights_id,
-                            Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
-                            and Path(config.pairing.pairs_file).is_file() else None)
-
-    def pair_stage() -> None:
-        from .retrieval import global_descriptors
-        chosen = choose_pairs(images, config.pairing,
-                              lambda: global_descriptors(model(), images.root, images.names,
-                                                         output / "global_descriptors.h5"))
-        pairing.write_pairs(pairs_path, chosen)
-    if rank == 0:
-        stages.run("pairs", pairs_fp, [pairs_path], pair_stage)
-    if world_size > 1:
-        _barrier()  # the other ranks read the pairs rank 0 chose
-    pairs = pairing.read_pairs(pairs_path, known=images.names)
-    if not pairs:
-        raise ReconstructionError("no image pairs to match; check the pairs file or the pairing method")
-
-    database = output / "database.db"
+    weights_id = (config.weights or DEFAULT_WEIGHTS) + (f"@{config.official_settings}" if config.official_settings
+                                                        else "")
+    model = functools.cache(lambda: _load_matcher(config))
+    run = _Run(output, config, stages, images, rank, world_size, overwrite, model, weights_id)
+    pairs, pairs_fp = pair_stage(run)
     if config.matcher == "sift":
-        db_fp = _fingerprint(pairs_fp, "sift", asdict(config.camera), config.ransac_max_error, config.min_inliers)
-        stages.run("database", db_fp, [database],
-                   lambda: _sift_database(database, images, config.camera, pairs_path, config))
+        db_fp = sift_database_stage(run, pairs_fp)
     else:
-        matches_path = output / "matches.h5"
-        # The match file is keyed by the matcher's settings only: its pairs carry the content
-        # hashes of their images, so other pairs or replaced images reuse what still holds.
-        settings_fp = _fingerprint(weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
-                                   "custom matcher" if matcher is not None else "pmatch")
-        match_fp = _fingerprint(pairs_fp, settings_fp)
-        pair_matcher = matcher or _LazyPMatch(model, images.root, config.matching)
-        if world_size > 1:
-            _sharded_matching(pairs, output, pair_matcher, images, config, rank, world_size, settings_fp, overwrite)
-            if rank != 0:
-                return {"rank": rank, "matched_shard": str(output / f"matches.rank{rank}.h5")}
-        stages.run("matching", match_fp, [matches_path],
-                   lambda: match_pairs(pairs, matches_path, pair_matcher, sizes=images.sizes, digests=images.digests,
-                                       batch_size=config.matching.batch_size,
-                                       overwrite=overwrite and world_size == 1, fingerprint=settings_fp),
-                   is_intact=lambda: pending_pairs(pairs, matches_path, settings_fp, images.sizes,
-                                                   images.digests) == 0)
-        tracks_path = output / "tracks.h5"
-        merge_fp = _fingerprint(match_fp, asdict(config.merge))
+        match_fp = matching_stage(run, pairs, pairs_fp, matcher)
+        if match_fp is None:
+            return {"rank": rank, "matched_shard": str(output / f"matches.rank{rank}.h5")}
+        db_fp = database_stage(run, merging_stage(run, pairs, match_fp))
+    verified = verified_pairs(output / "database.db", config.min_inliers, len(pairs))
+    models = mapping_stage(run, db_fp, verified)
+    return _report(output, images, pairs, verified, models, stages.seconds, config, ground_truth)
 
-        def merge_stage() -> None:
-            _room_for(output, matches_path.stat().st_size, "the merged tracks")
-            write_tracks(tracks_path, merge_matches(read_matches(matches_path, pairs), config.merge))
-        stages.run("merging", merge_fp, [tracks_path], merge_stage)
-        db_fp = _fingerprint(merge_fp, asdict(config.camera), config.ransac_max_error, config.min_inliers)
 
-        def database_stage() -> None:
-            # Keypoints, matches and verified inlier matches: about three times the tracks.
-            _room_for(output, 3 * tracks_path.stat().st_size, "the COLMAP database")
-            ids = import_image_set(database, images, config.camera)
-            write_matches(database, ids, read_tracks(tracks_path, images.names))
-            verify(database, max_error=config.ransac_max_error, min_inliers=config.min_inliers)
-        stages.run("database", db_fp, [database], database_stage)
-
-    with pycolmap.Database.open(str(database)) as db:
-        verified = sum(1 for _, geometry in zip(*db.read_two_view_geometries(), strict=True)
-                       if len(geometry.inlier_matches) >= config.min_inliers)
-    if verified == 0:
-        raise ReconstructionError(f"no image pair passed geometric verification ({len(pairs)} pairs tried): the "
-                                  "images do not overlap, or the matches are wrong")
-
-    sparse = output / "sparse"
-    models: list[pycolmap.Reconstruction] = []
-
-    def mapping_stage() -> None:
-        _room_for(output, database.stat().st_size, "the sparse models")
-        models.extend(run_mapping(database, images.root, sparse, config.mapping))
-    remove_scratch_folders(output)  # left by a mapping that was killed
-    if not stages.run("mapping", _fingerprint(db_fp, asdict(config.mapping)), [sparse / "0"], mapping_stage):
-        models.extend(read_model(p) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
-    if not models:
-        raise ReconstructionError(f"mapping found no model: {verified} verified pairs, but none could "
-                                  "initialise a reconstruction (too little overlap or parallax)")
-    summary = _report(output, images, pairs, verified, models, stages.seconds, config, ground_truth)
-    return summary
+def _load_matcher(config: ReconstructConfig) -> Any:
+    from ..model.pmatch import load_model
+    return load_model(config.weights, config.device, config.official_settings)
 
 
 class _LazyPMatch:
