@@ -143,31 +143,31 @@ def run_match_worker(settings: str, image0: Path, image1: Path, repeats: int) ->
             "image_sizes": [list(result.size0), list(result.size1)]}
 
 
+def _timing_table(title: str, columns: list[str], rows: list[list[str]]) -> list[str]:
+    """A markdown table under a title line naming the threads and the processor."""
+    lines = [f"{title}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}", "",
+             "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return lines + ["| " + " | ".join(row) + " |" for row in rows]
+
+
 def settings_to_markdown(results: list[dict], image0: Path, image1: Path) -> str:
     fastest = min(r["seconds_per_pair"] for r in results)
-    lines = [f"official preset, match() of {image0.name} / {image1.name} (sizes {results[0]['image_sizes']}), "
-             f"symmetric, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}",
-             "",
-             "| settings | s / pair | x fastest | peak RSS MiB (+ over model) | output grid (image 0, image 1) |",
-             "|---|---|---|---|---|"]
-    for r in results:
-        grids = ", ".join("x".join(map(str, g)) for g in r["output_grid"])
-        lines.append(f"| {r['settings']} | {r['seconds_per_pair']:.2f} | {r['seconds_per_pair'] / fastest:.2f} "
-                     f"| {r['peak_rss_mib']:.0f} (+{r['peak_rss_increase_mib']:.0f}) | {grids} |")
-    return "\n".join(lines)
+    rows = [[r["settings"], f"{r['seconds_per_pair']:.2f}", f"{r['seconds_per_pair'] / fastest:.2f}",
+             f"{r['peak_rss_mib']:.0f} (+{r['peak_rss_increase_mib']:.0f})",
+             ", ".join("x".join(map(str, g)) for g in r["output_grid"])] for r in results]
+    return "\n".join(_timing_table(
+        f"official preset, match() of {image0.name} / {image1.name} (sizes {results[0]['image_sizes']}), symmetric",
+        ["settings", "s / pair", "x fastest", "peak RSS MiB (+ over model)", "output grid (image 0, image 1)"], rows))
 
 
 def to_markdown(results: list[dict], height: int, width: int) -> str:
     fastest = min(r["seconds_per_pair"] for r in results)
-    lines = [f"Symmetric pair at {height}x{width}, {torch.get_num_threads()} threads, "
-             f"{platform.processor() or platform.machine()}",
-             "",
-             "| preset | s / pair | x fastest | peak RSS MiB (+ over model) | parameters | GFLOPs / pair |",
-             "|---|---|---|---|---|---|"]
-    for r in results:
-        lines.append(f"| {r['preset']} | {r['seconds_per_pair']:.3f} | {r['seconds_per_pair'] / fastest:.1f} "
-                     f"| {r['peak_rss_mib']:.0f} (+{r['peak_rss_increase_mib']:.0f}) | {r['parameters']:,} "
-                     f"| {r['gflops_per_pair']:.1f} |")
+    rows = [[r["preset"], f"{r['seconds_per_pair']:.3f}", f"{r['seconds_per_pair'] / fastest:.1f}",
+             f"{r['peak_rss_mib']:.0f} (+{r['peak_rss_increase_mib']:.0f})", f"{r['parameters']:,}",
+             f"{r['gflops_per_pair']:.1f}"] for r in results]
+    lines = _timing_table(f"Symmetric pair at {height}x{width}",
+                          ["preset", "s / pair", "x fastest", "peak RSS MiB (+ over model)", "parameters",
+                           "GFLOPs / pair"], rows)
     lines += ["", "Share of time per stage:", "",
               "| preset | " + " | ".join(results[0]["stage_share"]) + " |",
               "|---|" + "---|" * len(results[0]["stage_share"])]

@@ -119,6 +119,11 @@ def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
                    f"(e.g. 5:0.7:0.8), or 'off' (default {default.radius}:{default.sigma}, nothing dropped)")
 
 
+def _add_num_matches_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--num-matches", type=int,
+                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
+
+
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--upsample-size", type=int,
                         help="long side of an extra stride-1 refinement pass after matching, 0 for none "
@@ -189,8 +194,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                    f"(default {default_of(PairingConfig, 'loop_closure')})")
     p.add_argument("--top-k", type=int,
                    help=f"retrieval pairing: neighbours per image (default {default_of(PairingConfig, 'top_k')})")
-    p.add_argument("--num-matches", type=int,
-                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
+    _add_num_matches_argument(p)
     p.add_argument("--threshold", type=float,
                    help=f"minimum certainty of a match (default {default_of(DenseMatchingConfig, 'threshold')})")
     _add_cycle_argument(p)
@@ -290,8 +294,7 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
                    help=f"model images retrieved per query (default {default_of(LocalizeConfig, 'top_k')})")
     p.add_argument("--radius", type=float, help="px between a match and a model keypoint "
                    f"(default {default_of(LocalizeConfig, 'match_radius')})")
-    p.add_argument("--num-matches", type=int,
-                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
+    _add_num_matches_argument(p)
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
     p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
