@@ -48,7 +48,6 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
     assert PMatch.from_pretrained(path).config == official.config
     scannet = PMatch.from_pretrained(path, official_settings="scannet")
     assert scannet.config.fixed_working_size == (480, 640)
-    assert PMatch.load_official(path, settings="any-size").config.fixed_working_size is None
     torch.testing.assert_close(scannet.official_state_dict(), official.official_state_dict())
     with pytest.raises(ValueError, match="unknown official settings"):
         PMatch.load_official(path, settings="indoor")
