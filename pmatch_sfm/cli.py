@@ -64,7 +64,7 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_max_cycle_error(text: str) -> float | None:
-    """argparse type of ``--max-cycle-error``: a positive number of pixels, or ``off`` (``None``)."""
+    """Parses ``--max-cycle-error``: a positive number of pixels, or ``off`` (``None``)."""
     if text == "off":
         return None
     try:
@@ -83,8 +83,10 @@ def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
 
 
 def parse_subpixel(text: str) -> SubpixelConfig | None:
-    """argparse type of ``--subpixel``: ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` (pixels, pixels,
-    correlation) or ``off`` (``None``)."""
+    """Parses ``--subpixel``: ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` or ``off`` (``None``).
+
+    The radius and sigma are in pixels, the discard threshold a patch correlation.
+    """
     if text == "off":
         return None
     fields = text.split(":")
@@ -103,8 +105,10 @@ def parse_subpixel(text: str) -> SubpixelConfig | None:
 
 
 def subpixel_spelling(config: SubpixelConfig | None) -> str:
-    """The ``--subpixel`` spelling of ``config`` (the inverse of :func:`parse_subpixel` for the
-    parameters it sets)."""
+    """The ``--subpixel`` spelling of ``config``.
+
+    It is the inverse of :func:`parse_subpixel` for the parameters that one sets.
+    """
     if config is None:
         return "off"
     spelling = f"{config.radius}:{config.sigma}"
@@ -546,6 +550,7 @@ def _run_validate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``pmatch-sfm`` argument parser with every subcommand."""
     parser = argparse.ArgumentParser(prog="pmatch-sfm", description="PMatch dense matching for COLMAP SfM")
     parser.add_argument("--version", action="version", version=f"pmatch-sfm {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
