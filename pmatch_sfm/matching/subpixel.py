@@ -75,8 +75,10 @@ class SubpixelConfig:
 
 
 def smoothed_grey(image: np.ndarray, sigma: float) -> np.ndarray:
-    """``(H, W)`` float32 grey level in ``[0, 1]``, smoothed by ``sigma``, of an ``(H, W, 3)`` RGB
-    or ``(H, W)`` grey uint8 or uint16 image."""
+    """``(H, W)`` float32 grey level in ``[0, 1]``, smoothed by ``sigma``.
+
+    The image is an ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 or uint16 array.
+    """
     if not isinstance(image, np.ndarray) or image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3):
         raise ValueError("expected an (H, W, 3) RGB or (H, W) grey uint8/uint16 array, got "
                          f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
@@ -100,8 +102,10 @@ def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
 
 
 def _sample(channels: torch.Tensor, points: torch.Tensor, size_hw: tuple[int, int] | None = None) -> torch.Tensor:
-    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` at ``(N, P, 2)`` COLMAP pixels of an image of
-    ``size_hw`` (default ``(h, w)``) that ``channels`` covers."""
+    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` ``channels`` at ``(N, P, 2)`` COLMAP pixels.
+
+    The pixels are those of an image of ``size_hw`` (default ``(h, w)``) that ``channels`` covers.
+    """
     grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
     return F.grid_sample(channels[None], grid[None], mode="bilinear", padding_mode="border",
                          align_corners=False)[0]
@@ -136,15 +140,33 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     """``matches`` with image-1 keypoints moved to where their patches align best with image 0's.
 
     Args:
-        image0, image1: the ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8/uint16 images matched, of
-            the sizes ``result.size0`` and ``result.size1``.
+        image0: the ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8/uint16 image 0 matched, of size
+            ``result.size0``.
+        image1: image 1 likewise, of size ``result.size1``.
         matches: sampled from ``result`` (:meth:`PMatch.sample`), COLMAP pixels of these images.
         result: the single-pair dense result, for the local affine maps.
         config: see :class:`SubpixelConfig`.
+
     Returns:
         New :class:`SparseMatches`: image-0 keypoints and scores unchanged; image-1 keypoints
         refined where the alignment was accepted, unchanged elsewhere; with
         ``config.discard_below``, only the matches that correlate at least that much.
+
+    Example:
+        >>> import numpy as np
+        >>> import torch
+        >>> from pmatch_sfm import PMatch
+        >>> model = PMatch.from_pretrained()
+        >>> rng = np.random.default_rng(0)
+        >>> texture = (np.kron(rng.random((17, 23, 3)), np.ones((8, 8, 1))) * 255).astype(np.uint8)
+        >>> image0, image1 = texture[:120, 8:168], texture[:120, :160]  # image 1: image 0 moved 8 px right
+        >>> result = model.match(image0, image1, working_size=160, upsample_size=0)
+        >>> matches = model.sample(result, 500)
+        >>> refined = refine_matches(image0, image1, matches, result)
+        >>> def median_error(m):  # distance to the true match, 8 px to the right
+        ...     return float((m.keypoints1 - m.keypoints0 - torch.tensor([8.0, 0.0])).norm(dim=1).median())
+        >>> len(refined) == len(matches) and median_error(refined) < median_error(matches)
+        True
     """
     for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
         if tuple(image.shape[:2]) != tuple(size):
