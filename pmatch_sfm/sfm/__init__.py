@@ -1,0 +1,1 @@
+"""Structure-from-motion with PMatch: images, pairs, track merging, COLMAP database, mapping, export."""

@@ -26,12 +26,12 @@ _CAMERA_MODES = {"auto": pycolmap.CameraMode.AUTO, "single": pycolmap.CameraMode
 
 
 def camera_mode(camera: CameraConfig) -> pycolmap.CameraMode:
-    """pycolmap's camera mode for ``camera.mode``."""
+    """The pycolmap camera mode for ``camera.mode``."""
     return _CAMERA_MODES[camera.mode]
 
 
 def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
-    """pycolmap's image reader options for ``camera``; a bad model or parameter list is a ValueError."""
+    """The pycolmap image reader options for ``camera``; a bad model or parameter list is a ValueError."""
     options = pycolmap.ImageReaderOptions()
     try:
         model_id = pycolmap.CameraModelId(camera.model)
@@ -119,7 +119,7 @@ def write_matches(database: Path, ids: dict[str, int], merged: MergedMatches) ->
 
 
 def two_view_options(max_error: float, min_inliers: int) -> pycolmap.TwoViewGeometryOptions:
-    """pycolmap's verification options: RANSAC inlier threshold (px) and minimum inlier count."""
+    """The pycolmap verification options: RANSAC inlier threshold (px) and minimum inlier count."""
     options = pycolmap.TwoViewGeometryOptions()
     options.ransac.max_error = max_error
     options.min_num_inliers = min_inliers
@@ -130,8 +130,10 @@ def verify(database: Path, *, max_error: float = 4.0, min_inliers: int = 15, num
     """Geometric verification (RANSAC on E, F and H) of every matched pair; returns the verified count.
 
     Args:
+        database: the COLMAP database with keypoints and matches.
         max_error: RANSAC inlier threshold in pixels.
         min_inliers: pairs with fewer inliers are not used by mapping.
+        num_threads: threads of the verification (-1: all cores).
     """
     geometry = two_view_options(max_error, min_inliers)
     verifier = pycolmap.GeometricVerifierOptions()

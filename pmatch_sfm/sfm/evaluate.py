@@ -75,6 +75,8 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
     """Compare ``model`` with ``truth`` (images matched by name).
 
     Args:
+        model: the reconstruction to score.
+        truth: the true cameras.
         max_centre_error: inlier threshold of the robust alignment in ground-truth units
             (default: 5% of the spread of the true camera centres).
     """

@@ -53,6 +53,7 @@ class PMatchDense:
         self.model = model
 
     def __call__(self, path0: Path, path1: Path) -> DenseField:
+        """The dense field of both directions of the pair, at the full resolution of each image."""
         image0, image1 = load_image(path0), load_image(path1)
         with torch.inference_mode():
             result = self.model.match(image0, image1, symmetric=True)

@@ -103,6 +103,7 @@ def adjust_keypoints(keypoints: np.ndarray, links: WarpLinks,
         keypoints: ``(K, 2)`` merged positions (pixels; any convention, used as given).
         links: raw matches between them, with indices into ``keypoints``.
         config: see :class:`AdjustmentConfig`.
+
     Returns:
         ``(K, 2)`` float32 adjusted positions; keypoints without links are unchanged.
     """

@@ -56,7 +56,9 @@ def retrieval_pairs(names: Sequence[str], descriptors: np.ndarray, top_k: int) -
     """Each image with its ``top_k`` most similar others by cosine similarity of global descriptors.
 
     Args:
+        names: the image names.
         descriptors: ``(n, D)`` one descriptor per name, any norm.
+        top_k: neighbours per image.
     """
     if len(descriptors) != len(names):
         raise ValueError(f"{len(descriptors)} descriptors for {len(names)} images")

@@ -50,8 +50,10 @@ def render_views(scene: Scene, cameras: list[Camera]) -> list[View]:
 
 def ground_truth_model(cameras: list[Camera], names: list[str],
                        points2d: list[list[np.ndarray]] | None = None) -> pycolmap.Reconstruction:
-    """A COLMAP model of the true cameras: one ``PINHOLE`` camera and one posed image per view,
-    with the keypoints ``points2d[i]`` of image ``i`` when given (no 3-D points)."""
+    """A COLMAP model of the true cameras: one ``PINHOLE`` camera and one posed image per view.
+
+    Image ``i`` gets the keypoints ``points2d[i]`` when given (no 3-D points).
+    """
     if len(cameras) != len(names):
         raise ValueError(f"{len(cameras)} cameras but {len(names)} names")
     model = pycolmap.Reconstruction()

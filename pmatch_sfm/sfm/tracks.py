@@ -91,6 +91,8 @@ def cluster_observations(points: np.ndarray, scores: np.ndarray,
     Args:
         points: ``(N, 2)`` observation positions.
         scores: ``(N,)`` positive weights.
+        config: the cell size, radius and keypoint limit.
+
     Returns:
         ``keypoints (K, 2)`` float32, ``keypoint_scores (K,)`` float32 and ``assignment (N,)``
         int64: the keypoint of each observation, -1 when it was dropped.
