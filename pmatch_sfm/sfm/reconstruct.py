@@ -468,6 +468,26 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         ValueError: a bad setting (see :func:`check_inputs`).
         FileNotFoundError: a missing input (see :func:`check_inputs`).
         pmatch_sfm.storage.DiskFullError: the disk has no room for a stage's output.
+
+    Example:
+        A tiny rendered scene (four views with their true cameras) through every stage, with
+        COLMAP's SIFT as the matcher to keep the example fast; the default matcher is PMatch
+        (the README's first command runs it on the bundled scene).
+
+        >>> import tempfile
+        >>> import numpy as np
+        >>> from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+        >>> from pmatch_sfm.training.planar_scenes import sample_scene
+        >>> rng = np.random.default_rng(0)
+        >>> photos = [(np.kron(rng.random((34, 34, 3)), np.ones((8, 8, 1))) * 255).astype(np.uint8) for _ in range(4)]
+        >>> scene = sample_scene(photos, np.random.default_rng(3), "boxes")
+        >>> views = render_views(scene, orbit_cameras(4, (240, 320), arc_deg=30, elevation_wobble_deg=8))
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     images, truth = write_scene(views, Path(folder) / "scene")
+        ...     summary = reconstruct(images, Path(folder) / "run", ReconstructConfig(matcher="sift"),
+        ...                           ground_truth=truth)
+        >>> summary["images"], summary["registered_images"] >= 3, summary["ground_truth"]["auc@5"] > 50
+        (4, True, True)
     """
     output = Path(output)
     check_inputs(config, ground_truth, matcher is not None)
