@@ -29,10 +29,9 @@ from .h5 import (
     UnreadableFileError,
     copy_readable_pairs,
     file_fingerprint,
-    group_is_valid,
     pair_key,
-    read_group,
     stored_pairs,
+    valid_arrays,
     write_group,
 )
 from .subpixel import SubpixelConfig, local_affine, refine_matches
@@ -332,9 +331,10 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
     with h5py.File(path, "r") as f:
         for name0, name1 in pairs:
             key = pair_key(name0, name1)
-            if key not in f or not group_is_valid(f[key]):
+            arrays = valid_arrays(f[key]) if key in f else None
+            if arrays is None:
                 raise KeyError(f"{path} has no valid matches for {name0} - {name1}; run the matching stage")
-            out.append(PairMatches(name0, name1, **read_group(f[key])))
+            out.append(PairMatches(name0, name1, **arrays))
     return out
 
 

@@ -120,24 +120,34 @@ def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, ke
     group.attrs["complete"] = True
 
 
-def group_is_valid(group: h5py.Group) -> bool:
-    """The group was written completely, its arrays pass their checksum and are consistent.
+def valid_arrays(group: h5py.Group) -> dict[str, np.ndarray] | None:
+    """The arrays of a stored pair (see :func:`read_group`), read once and checked.
+
+    Returns:
+        The arrays if the group was written completely, passes its checksum and is consistent
+        and finite; ``None`` otherwise.
 
     Raises:
         UnreadableFileError: the group's structure cannot be read (the file is damaged).
     """
     try:
         if not group.attrs.get("complete", False) or any(name not in group for name in ARRAYS):
-            return False
+            return None
         checksum = group.attrs.get("checksum")
         arrays = read_group(group)
     except READ_ERRORS as error:
         raise UnreadableFileError(f"{group.file.filename}: {group.name} cannot be read ({error})") from error
     if checksum is None or array_checksum(arrays) != checksum:
-        return False
+        return None
     n = len(arrays["scores"])
     shapes = {"keypoints0": (n, 2), "keypoints1": (n, 2), "scores": (n,), "affine": (n, 2, 2)}
-    return all(a.shape == shapes[name] and bool(np.isfinite(a).all()) for name, a in arrays.items())
+    consistent = all(a.shape == shapes[name] and bool(np.isfinite(a).all()) for name, a in arrays.items())
+    return arrays if consistent else None
+
+
+def group_is_valid(group: h5py.Group) -> bool:
+    """Whether :func:`valid_arrays` accepts the group."""
+    return valid_arrays(group) is not None
 
 
 def _is_current(group: h5py.Group, sizes: dict[str, tuple[int, int]] | None,
@@ -221,9 +231,10 @@ def copy_readable_pairs(source: str | Path, target: str | Path) -> int:
             for key in keys:
                 try:
                     group = f[key]
-                    if not (isinstance(group, h5py.Group) and group_is_valid(group)):
+                    arrays = valid_arrays(group) if isinstance(group, h5py.Group) else None
+                    if arrays is None:
                         continue
-                    arrays, attrs = read_group(group), dict(group.attrs)
+                    attrs = dict(group.attrs)
                 except READ_ERRORS:
                     continue
                 target_group = out.create_group(key)
