@@ -146,7 +146,7 @@ def resize(images: torch.Tensor, size_hw: tuple[int, int], resize_filter: str = 
         resize_filter: ``"bilinear"`` (antialiased) or ``"pil_bicubic"``: what PIL's
             ``Image.resize(..., Image.BICUBIC)`` does to 8-bit images, a horizontal then a vertical
             antialiased bicubic pass (a = -0.5), each rounded to 8-bit levels (measured against PIL
-            13: within one level, on 0.15% of the pixels).
+            13 on the bundled coffee pair: within one level, on at most 0.15% of the pixels).
 
     Returns:
         ``(B, C, *size_hw)`` float images in ``[0, 1]``.
