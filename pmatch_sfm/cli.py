@@ -18,12 +18,13 @@ from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
 from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
+from .sfm.export import PAIRS_PER_IMAGE
 from .sfm.image_set import CameraConfig
-from .sfm.localize import LocalizeConfig, recall_thresholds_spelling
+from .sfm.localize import RECALL_THRESHOLDS, LocalizeConfig, QueryResult, recall_thresholds_spelling
 from .sfm.mapping import MappingConfig
 from .sfm.reconstruct import EXHAUSTIVE_LIMIT, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .sfm.tracks import MergeConfig
-from .storage import DiskFullError, check_output_file, check_output_folder, is_disk_full
+from .storage import DiskFullError, check_output_folder, is_disk_full
 
 Config = TypeVar("Config")
 
@@ -302,57 +303,33 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
     p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
-    p.add_argument("--thresholds", default=recall_thresholds_spelling(),
+    p.add_argument("--thresholds",
                    help=f"recall thresholds 'metres,degrees ...' (default '{recall_thresholds_spelling()}')")
     _add_model_arguments(p)
     p.set_defaults(run=_run_localize)
 
 
 def _run_localize(args: argparse.Namespace) -> int:
-    from .matching.dense import PMatchPairMatcher
-    from .model.pmatch import load_model
-    from .sfm.image_set import discover_images
-    from .sfm.localize import (
-        evaluate_poses,
-        localize,
-        parse_camera,
-        parse_recall_thresholds,
-        read_intrinsics,
-        read_poses,
-        register_queries,
-    )
-    from .sfm.retrieval import global_descriptors
+    from .sfm.localize import localize_queries, parse_recall_thresholds
 
-    thresholds = parse_recall_thresholds(args.thresholds)
-    check_output_file(args.output)
-    queries = discover_images(args.queries)
-    if not queries.names:
-        raise ValueError(f"no query images under {args.queries}")
-    if args.register:
-        check_output_folder(args.register, "--register")
-    intrinsics = read_intrinsics(args.intrinsics) if args.intrinsics else None
-    shared_camera = parse_camera(args.camera.split(), "--camera") if args.camera else None
-    truth = read_poses(args.ground_truth) if args.ground_truth else None
-    model = load_model(args.weights, args.device, args.official_settings)
-    matcher = PMatchPairMatcher(model, Path("/"), with_given(DenseMatchingConfig(), num_matches=args.num_matches))
-    cache = args.output.parent / f"{args.output.stem}_descriptors.h5"
+    thresholds = RECALL_THRESHOLDS if args.thresholds is None else parse_recall_thresholds(args.thresholds)
+    matching = with_given(DenseMatchingConfig(), num_matches=args.num_matches)
+    config = with_given(LocalizeConfig(covisibility_clustering=args.covisibility_clustering),
+                        top_k=args.top_k, match_radius=args.radius)
 
-    def descriptors(paths):
-        return global_descriptors(model, Path("/"), [str(Path(p).resolve()) for p in paths], cache)
-    results = localize(args.model, args.images, [(args.queries / n).resolve() for n in queries.names], args.output,
-                       matcher, descriptors,
-                       with_given(LocalizeConfig(covisibility_clustering=args.covisibility_clustering),
-                                  top_k=args.top_k, match_radius=args.radius),
-                       intrinsics=intrinsics, shared_camera=shared_camera, query_root=args.queries.resolve())
-    localized = sum(r.qvec is not None for r in results)
-    print(f"{localized}/{len(results)} queries localized -> {args.output} (log: {args.output.with_suffix('.json')})")
-    if args.register:
-        register_queries(args.model, results, args.register)
-        print(f"  model with the queries: {args.register}")
-    if truth is not None:
-        metrics = evaluate_poses(read_poses(args.output), truth, thresholds)
-        print("  " + ", ".join(f"{k} {v:.3g}" for k, v in metrics.items()))
-    return 0 if localized else 1
+    def report(results: list[QueryResult]) -> None:
+        localized = sum(r.qvec is not None for r in results)
+        print(f"{localized}/{len(results)} queries localized -> {args.output} "
+              f"(log: {args.output.with_suffix('.json')})")
+    run = localize_queries(args.model, args.images, args.queries, args.output, config, matching,
+                           weights=args.weights, device=args.device, official_settings=args.official_settings,
+                           intrinsics=args.intrinsics, camera=args.camera, register=args.register,
+                           ground_truth=args.ground_truth, thresholds=thresholds, on_localized=report)
+    if run.registered:
+        print(f"  model with the queries: {run.registered}")
+    if run.metrics is not None:
+        print("  " + ", ".join(f"{k} {v:.3g}" for k, v in run.metrics.items()))
+    return 0 if run.localized else 1
 
 
 def _add_export(subparsers: argparse._SubParsersAction) -> None:
@@ -364,22 +341,20 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
                    help="a reconstruct run folder (its sparse/0 is used) or a COLMAP model folder")
     p.add_argument("-o", "--output", type=Path, required=True, help="workspace folder")
     p.add_argument("--images", type=Path, help="the model's images (default: the run's images from summary.json)")
-    p.add_argument("--pairs-per-image", type=int, default=2, help="dense partners per image (default 2; 0: none)")
+    p.add_argument("--pairs-per-image", type=int,
+                   help=f"dense partners per image (default {PAIRS_PER_IMAGE}; 0: none)")
     _add_model_arguments(p)
     p.set_defaults(run=_run_export)
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    from .model.pmatch import load_model
-    from .sfm.export import PMatchDense, export_mvs, model_and_images
+    from .sfm.export import export_workspace
 
-    model_dir, images = model_and_images(args.source, args.images)
-    check_output_folder(args.output)
-    dense = (PMatchDense(load_model(args.weights, args.device, args.official_settings))
-             if args.pairs_per_image > 0 else None)
-    summary = export_mvs(model_dir, images, args.output, dense, pairs_per_image=max(args.pairs_per_image, 1))
+    pairs_per_image = PAIRS_PER_IMAGE if args.pairs_per_image is None else args.pairs_per_image
+    summary = export_workspace(args.source, args.output, args.images, pairs_per_image=pairs_per_image,
+                               weights=args.weights, device=args.device, official_settings=args.official_settings)
     print(f"workspace for {summary['images']} images -> {args.output} (PLY: {summary['ply']})")
-    if dense is not None:
+    if "dense_pairs" in summary:
         print(f"  dense correspondences of {summary['dense_pairs']} pairs: {summary['dense_correspondences']}")
     return 0
 

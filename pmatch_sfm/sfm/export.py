@@ -34,8 +34,8 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..matching.h5 import pair_key
-from ..model.pmatch import PMatch
-from ..storage import WRITE_MARGIN, require_free_space
+from ..model.pmatch import PMatch, load_model
+from ..storage import WRITE_MARGIN, check_output_folder, require_free_space
 from .image_set import RUN_FOLDER_MARKER
 from .mapping import read_model
 
@@ -44,6 +44,11 @@ logger = logging.getLogger(__name__)
 DenseField = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """``(warp0to1 (H0, W0, 2), certainty0to1 (H0, W0), warp1to0 (H1, W1, 2), certainty1to0 (H1, W1))``."""
 DenseMatcher = Callable[[Path, Path], DenseField]
+
+PAIRS_PER_IMAGE = 2
+"""Dense partners exported per image: those sharing the most 3-D points with it."""
+MIN_SHARED_POINTS = 30
+"""A pair sharing fewer 3-D points than this gets no dense correspondences."""
 
 
 class PMatchDense:
@@ -67,7 +72,8 @@ class PMatchDense:
         return out[0], out[1], out[2], out[3]
 
 
-def best_pairs(model: pycolmap.Reconstruction, per_image: int = 2, min_shared: int = 30) -> list[tuple[str, str, int]]:
+def best_pairs(model: pycolmap.Reconstruction, per_image: int = PAIRS_PER_IMAGE,
+               min_shared: int = MIN_SHARED_POINTS) -> list[tuple[str, str, int]]:
     """For each registered image, its ``per_image`` partners sharing the most 3-D points.
 
     Returns ``(name0, name1, shared)`` with each pair once, most shared first; pairs sharing
@@ -124,7 +130,7 @@ def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Pa
 
 
 def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatcher | None, *,
-               pairs_per_image: int = 2, min_shared: int = 30) -> dict[str, object]:
+               pairs_per_image: int = PAIRS_PER_IMAGE, min_shared: int = MIN_SHARED_POINTS) -> dict[str, object]:
     """Write the workspace, the PLY and (with a ``dense`` matcher) the dense correspondences.
 
     Returns a summary: image count, exported pairs and the written paths.
@@ -160,3 +166,38 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
                                 "shared_points": count})
     summary |= {"dense_pairs": len(pairs), "dense_correspondences": str(path)}
     return summary
+
+
+def export_workspace(source: Path, output: Path, images: Path | None = None, *,
+                     pairs_per_image: int = PAIRS_PER_IMAGE, weights: str | None = None, device: str | None = None,
+                     official_settings: str | None = None) -> dict[str, object]:
+    """``pmatch-sfm export-mvs``: :func:`export_mvs` of a run folder or a COLMAP model, with PMatch.
+
+    The source is checked before the output folder is created, and both before the weights load.
+
+    Args:
+        source: a ``pmatch-sfm reconstruct`` run folder (its ``sparse/0`` is used) or a COLMAP
+            model folder (see :func:`model_and_images`).
+        output: the workspace folder, created if needed.
+        images: the model's image folder; ``None``: the run's, from its ``summary.json``.
+        pairs_per_image: dense partners per image; 0 or less: no dense correspondences (and
+            no weights loaded).
+        weights: PMatch weights, see :func:`pmatch_sfm.model.pmatch.load_model` (``None``: the
+            shipped default).
+        device: a torch device (``None``: CUDA where available, else the CPU).
+        official_settings: inference settings of an official checkpoint (``None``: its default).
+
+    Returns:
+        The summary of :func:`export_mvs`; ``dense_pairs`` and ``dense_correspondences`` only
+        when dense correspondences were exported.
+
+    Raises:
+        FileNotFoundError: ``source`` holds no model, or the run no summary (see
+            :func:`model_and_images`), or model images are missing.
+        ValueError: ``source`` is a model folder and ``images`` was not given, or ``output``
+            cannot be a folder.
+    """
+    model_dir, image_root = model_and_images(source, images)
+    check_output_folder(output)
+    dense = PMatchDense(load_model(weights, device, official_settings)) if pairs_per_image > 0 else None
+    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1))

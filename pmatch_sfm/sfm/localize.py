@@ -30,9 +30,13 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
-from ..matching.dense import PairMatcher
+from ..matching.dense import DenseMatchingConfig, PairMatcher, PMatchPairMatcher
 from ..metrics import camera_centre, rotation_angle_deg
+from ..model.pmatch import load_model
+from ..storage import check_output_file, check_output_folder
+from .image_set import discover_images
 from .mapping import read_model
+from .retrieval import global_descriptors
 
 logger = logging.getLogger(__name__)
 
@@ -519,3 +523,113 @@ def register_queries(model_dir: Path, results: Sequence[QueryResult], output: Pa
     output.mkdir(parents=True, exist_ok=True)
     model.write(str(output))
     return model
+
+
+@dataclass(frozen=True)
+class Localization:
+    """What :func:`localize_queries` did.
+
+    Attributes:
+        results: one per query, in the order of their names under the query folder.
+        poses: the poses file written (``name qw qx qy qz tx ty tz``, world-to-camera).
+        log: the per-query JSON log written beside it.
+        registered: the model copy with the localized queries added (``None``: not asked for).
+        metrics: recall (%) and median errors against the ground truth (``None``: none given),
+            see :func:`evaluate_poses`.
+    """
+
+    results: list[QueryResult]
+    poses: Path
+    log: Path
+    registered: Path | None = None
+    metrics: dict[str, float] | None = None
+
+    @property
+    def localized(self) -> int:
+        """The number of queries with a pose."""
+        return sum(r.qvec is not None for r in self.results)
+
+
+def descriptor_cache(output: Path) -> Path:
+    """The global descriptor cache of a localization writing the poses file ``output``.
+
+    Args:
+        output: the poses file, e.g. ``out/poses.txt``.
+
+    Returns:
+        ``out/poses_descriptors.h5``: beside it, so a rerun reuses the model images' descriptors.
+    """
+    return output.parent / f"{output.stem}_descriptors.h5"
+
+
+def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output: Path,
+                     config: LocalizeConfig = LocalizeConfig(), matching: DenseMatchingConfig | None = None,
+                     *, weights: str | None = None, device: str | None = None, official_settings: str | None = None,
+                     intrinsics: Path | None = None, camera: str | None = None, register: Path | None = None,
+                     ground_truth: Path | None = None,
+                     thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS,
+                     on_localized: Callable[[list[QueryResult]], None] | None = None) -> Localization:
+    """``pmatch-sfm localize``: every image under ``query_root`` against a model, with PMatch.
+
+    Retrieval ranks the model images by PMatch's global descriptors (:mod:`.retrieval`, cached
+    in :func:`descriptor_cache`), PMatch matches each query with its retrieved images and
+    :func:`localize` estimates the poses. The output file, the queries, the ``register`` folder,
+    the intrinsics, the camera and the ground truth are checked in this order before the weights
+    load; the model and its images after, by :func:`localize`.
+
+    Args:
+        model_dir: a COLMAP model.
+        image_root: its images (names as in the model).
+        query_root: the folder of query images (searched recursively); query names are
+            relative to it.
+        output: the poses file to write (its folder is created); the JSON log goes beside it
+            with ``.json``.
+        config: retrieval, tying and acceptance settings.
+        matching: PMatch's matching settings, ``num_matches`` matches per pair (``None``: the
+            defaults of :class:`~pmatch_sfm.matching.dense.DenseMatchingConfig`).
+        weights: PMatch weights, see :func:`pmatch_sfm.model.pmatch.load_model` (``None``: the
+            shipped default).
+        device: a torch device (``None``: CUDA where available, else the CPU).
+        official_settings: inference settings of an official checkpoint (``None``: its default).
+        intrinsics: a file of ``name MODEL WIDTH HEIGHT params...`` query cameras (see
+            :func:`read_intrinsics`; ``None``: ``camera``, else EXIF).
+        camera: one camera for every query, ``"MODEL WIDTH HEIGHT params..."`` (``None``: EXIF).
+        register: a folder to write a copy of the model with the localized queries into (see
+            :func:`register_queries`; ``None``: none).
+        ground_truth: a poses file of the true query poses to evaluate against (``None``: none).
+        thresholds: ``(metres, degrees)`` recall thresholds of the evaluation.
+        on_localized: called with the results once the poses and the log are written, before the
+            registration and the evaluation (so a caller can report them even if those fail).
+
+    Returns:
+        The results and the written paths, with the metrics when ``ground_truth`` was given.
+
+    Raises:
+        ValueError: an output cannot be written, no query image was found, or a camera, the
+            ground truth or the query names are malformed.
+        FileNotFoundError: the model, its images, the intrinsics or the ground truth are missing.
+    """
+    check_output_file(output)
+    queries = discover_images(query_root)
+    if not queries.names:
+        raise ValueError(f"no query images under {query_root}")
+    if register:
+        check_output_folder(register, "--register")
+    cameras = read_intrinsics(intrinsics) if intrinsics else None
+    shared_camera = parse_camera(camera.split(), "--camera") if camera else None
+    truth = read_poses(ground_truth) if ground_truth else None
+    model = load_model(weights, device, official_settings)
+    matcher = PMatchPairMatcher(model, Path("/"), matching or DenseMatchingConfig())
+    cache = descriptor_cache(output)
+
+    def descriptors(paths: Sequence[Path]) -> np.ndarray:
+        return global_descriptors(model, Path("/"), [str(Path(p).resolve()) for p in paths], cache)
+    results = localize(model_dir, image_root, [(query_root / n).resolve() for n in queries.names], output, matcher,
+                       descriptors, config, intrinsics=cameras, shared_camera=shared_camera,
+                       query_root=query_root.resolve())
+    if on_localized is not None:
+        on_localized(results)
+    if register:
+        register_queries(model_dir, results, register)
+    metrics = evaluate_poses(read_poses(output), truth, thresholds) if truth is not None else None
+    return Localization(results, output, output.with_suffix(".json"), register, metrics)

@@ -8,7 +8,8 @@ import pytest
 
 from pmatch_sfm.matching.h5 import pair_key
 from pmatch_sfm.rendering import correspondence
-from pmatch_sfm.sfm.export import best_pairs, export_mvs
+from pmatch_sfm.sfm import export as export_module
+from pmatch_sfm.sfm.export import best_pairs, export_mvs, export_workspace
 from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
 
 
@@ -99,3 +100,19 @@ def test_export_and_localize_commands_run_on_a_reconstruct_folder(scene_dir, tmp
     assert main(["localize", "--model", str(tmp_path), "--images", str(image_dir), "--queries", str(queries),
                  "-o", str(tmp_path / "p.txt"), "--weights", str(tmp_path / "random.pth")]) == 2
     assert "not a COLMAP model" in capsys.readouterr().err
+
+
+def test_export_workspace_checks_the_source_first_and_loads_weights_only_for_dense_pairs(model_setup, tmp_path,
+                                                                                         monkeypatch):
+    model_dir, image_dir, oracle_dense = model_setup
+    loaded = []
+    monkeypatch.setattr(export_module, "load_model", lambda *args: loaded.append(args) or "model")
+    monkeypatch.setattr(export_module, "PMatchDense", lambda model: oracle_dense)
+    with pytest.raises(FileNotFoundError, match="not a COLMAP model"):
+        export_workspace(tmp_path / "scene", tmp_path / "never", image_dir)
+    assert not (tmp_path / "never").exists() and loaded == []
+    summary = export_workspace(model_dir, tmp_path / "sparse_only", image_dir, pairs_per_image=0)
+    assert loaded == [] and "dense_pairs" not in summary and summary["images"] == 4
+    summary = export_workspace(model_dir, tmp_path / "mvs", image_dir, pairs_per_image=1, weights="w")
+    assert loaded == [("w", None, None)] and summary["dense_pairs"] > 0
+    assert (tmp_path / "mvs" / "dense_correspondences.h5").is_file()

@@ -6,10 +6,13 @@ import numpy as np
 import pycolmap
 import pytest
 
+from pmatch_sfm.matching.dense import DenseMatchingConfig
+from pmatch_sfm.sfm import localize as localize_module
 from pmatch_sfm.sfm.localize import (
     LocalizeConfig,
     evaluate_poses,
     localize,
+    localize_queries,
     read_intrinsics,
     read_poses,
     register_queries,
@@ -142,3 +145,36 @@ def test_each_acceptance_threshold_rejects_on_its_own(localization_setup, tmp_pa
         results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", oracle, constant_descriptors,
                            LocalizeConfig(top_k=3, **{name: value}), intrinsics=intrinsics)
         assert results[0].qvec is None and said in results[0].failure, name
+
+
+def test_localize_queries_checks_first_then_retrieves_matches_registers_and_evaluates(localization_setup, tmp_path,
+                                                                                      monkeypatch):
+    model_dir, image_dir, queries, oracle, _, truth = localization_setup
+    loaded, matching, caches = [], [], []
+    monkeypatch.setattr(localize_module, "load_model", lambda *args: loaded.append(args) or "model")
+    monkeypatch.setattr(localize_module, "PMatchPairMatcher",
+                        lambda model, root, config: matching.append(config) or oracle)
+    monkeypatch.setattr(localize_module, "global_descriptors",
+                        lambda model, root, names, cache: caches.append(cache) or np.ones((len(names), 4)))
+    truth_file = tmp_path / "truth.txt"
+    truth_file.write_text("".join(
+        " ".join([name, *(f"{v:.12g}" for v in (q[3], q[0], q[1], q[2], *t))]) + "\n"
+        for name, (r, t) in truth.items() for q in [pycolmap.Rotation3d(r).quat]))
+    (tmp_path / "file").write_text("")
+    output, registered = tmp_path / "out" / "poses.txt", tmp_path / "registered"
+    options = {"intrinsics": tmp_path / "intrinsics.txt", "ground_truth": truth_file, "thresholds": ((0.05, 0.5),)}
+    with pytest.raises(ValueError, match="--register"):
+        localize_queries(model_dir, image_dir, queries[0].parent, output, register=tmp_path / "file", **options)
+    assert loaded == []  # the arguments are checked before the weights load
+    seen = []
+    run = localize_queries(model_dir, image_dir, queries[0].parent, output, LocalizeConfig(top_k=3),
+                           DenseMatchingConfig(num_matches=500), weights="w", register=registered,
+                           on_localized=lambda results: seen.append((len(results), any(registered.iterdir()))),
+                           **options)
+    assert loaded == [("w", None, None)] and matching[0].num_matches == 500
+    assert caches == [tmp_path / "out" / "poses_descriptors.h5"] * 2  # model images, then queries
+    assert seen == [(3, False)]  # reported before the registration
+    assert run.localized == 3 and [r.name for r in run.results] == [q.name for q in queries]
+    assert run.poses == output and run.log == output.with_suffix(".json") and run.log.is_file()
+    assert run.registered == registered and pycolmap.Reconstruction(str(registered)).num_reg_images() == 6
+    assert run.metrics["recall@0.05m,0.5deg"] == 100.0 and run.metrics["localized"] == 3
