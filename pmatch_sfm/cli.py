@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 from . import __version__
 from .log import configure_logging
 from .matching.dense import DenseMatchingConfig
+from .matching.screening import ScreeningConfig
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
@@ -22,6 +23,7 @@ from .sfm.export import PAIRS_PER_IMAGE
 from .sfm.image_set import CameraConfig
 from .sfm.localize import RECALL_THRESHOLDS, LocalizeConfig, QueryResult, recall_thresholds_spelling
 from .sfm.mapping import MappingConfig
+from .sfm.mapping_budget import MappingBudget
 from .sfm.reconstruct import EXHAUSTIVE_LIMIT, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .sfm.tracks import MergeConfig
 from .storage import DiskFullError, check_output_folder, is_disk_full
@@ -199,6 +201,12 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                    f"(default {default_of(PairingConfig, 'loop_closure')})")
     p.add_argument("--top-k", type=int,
                    help=f"retrieval pairing: neighbours per image (default {default_of(PairingConfig, 'top_k')})")
+    p.add_argument("--screen-pairs", action="store_true",
+                   help="first match every pair at a low resolution and drop those without a consistent epipolar "
+                   f"geometry ({default_of(ScreeningConfig, 'working_size')} px, "
+                   f"{default_of(ScreeningConfig, 'min_inliers')} inliers; default: off)")
+    p.add_argument("--screen-min-inliers", type=int, help="screening: epipolar inliers a pair needs "
+                   f"(default {default_of(ScreeningConfig, 'min_inliers')}; implies --screen-pairs)")
     _add_num_matches_argument(p)
     p.add_argument("--threshold", type=float,
                    help=f"minimum certainty of a match (default {default_of(DenseMatchingConfig, 'threshold')})")
@@ -226,9 +234,25 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                    f"(default {default_of(ReconstructConfig, 'ransac_max_error')})")
     p.add_argument("--mapper", choices=("incremental", "global", "hierarchical"),
                    help=f"(default {default_of(MappingConfig, 'mapper')})")
+    p.add_argument("--mapping-budget", type=_budget, metavar="PER_IMAGE|off",
+                   help="observations per image of the strongest, well-spread tracks the mapper registers the "
+                   "images with; every other track is triangulated afterwards with the poses fixed, then all are "
+                   f"refined together; 'off': the mapper sees every track "
+                   f"(default {default_of(MappingBudget, 'per_image')})")
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
     p.set_defaults(run=_run_reconstruct)
+
+
+def _budget(text: str) -> MappingBudget | str:
+    """``--mapping-budget``: a per-image count or ``off`` (kept as the string, see :func:`reconstruct_config`)."""
+    if text == "off":
+        return text
+    try:
+        return MappingBudget(per_image=int(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a positive number of observations per image or 'off', "
+                                         f"got {text!r}") from error
 
 
 def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
@@ -244,15 +268,21 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
     pairing = with_given(PairingConfig(), method=None if file_given else args.pairs,
                          pairs_file=args.pairs if file_given else None, window=args.window,
                          loop_closure=args.loop_closure, top_k=args.top_k)
+    if args.screen_pairs or args.screen_min_inliers is not None:
+        pairing = dataclasses.replace(pairing, screening=with_given(ScreeningConfig(),
+                                                                     min_inliers=args.screen_min_inliers))
     merge = with_given(MergeConfig(), cell_size=args.cell_size, radius=args.radius, max_keypoints=args.max_keypoints)
     if not args.adjust_keypoints:
         merge = dataclasses.replace(merge, adjustment=None)
     defaults = ReconstructConfig()
+    mapping = with_given(defaults.mapping, mapper=args.mapper)
+    if args.mapping_budget is not None:
+        mapping = dataclasses.replace(mapping, budget=None if args.mapping_budget == "off" else args.mapping_budget)
     return with_given(
         defaults, matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
         device=args.device, ransac_max_error=args.ransac_max_error,
         camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
-        pairing=pairing, merge=merge, mapping=with_given(defaults.mapping, mapper=args.mapper),
+        pairing=pairing, merge=merge, mapping=mapping,
         # --max-cycle-error and --subpixel always have a value: their 'off' is None.
         matching=with_given(dataclasses.replace(defaults.matching, max_cycle_error=args.max_cycle_error,
                                                 subpixel=args.subpixel),

@@ -221,6 +221,19 @@ def _box_faces(photos, rng, centre, half) -> list[Rectangle]:
     return faces
 
 
+def _tiles(photos, rng, centre, axis_u, axis_v, half_u, half_v, tile: float = 3.0) -> list[Rectangle]:
+    """A large rectangle as ``tile``-sized squares, each with its own texture (so detail stays sharp)."""
+    count_u, count_v = max(1, round(2 * half_u / tile)), max(1, round(2 * half_v / tile))
+    step_u, step_v = 2 * half_u / count_u, 2 * half_v / count_v
+    tiles = []
+    for i in range(count_u):
+        for j in range(count_v):
+            offset = (-half_u + (i + 0.5) * step_u) * axis_u + (-half_v + (j + 0.5) * step_v) * axis_v
+            tiles.append(_rect(photos, rng, centre + offset, np.cross(axis_u, axis_v), step_u / 2, step_v / 2,
+                               axes=(axis_u, axis_v)))
+    return tiles
+
+
 @dataclass(frozen=True)
 class Scene:
     """Rectangles plus the axis-aligned box ``[camera_low, camera_high]`` cameras must stay in."""
@@ -231,9 +244,11 @@ class Scene:
 
 
 def sample_scene(photos: list[np.ndarray], rng: np.random.Generator, kind: str | None = None) -> Scene:
-    """A random scene of ``kind`` ``"room"``, ``"boxes"`` or ``"planes"`` (random if ``None``).
+    """A random scene of ``kind`` ``"room"``, ``"boxes"``, ``"planes"`` or ``"courtyard"``.
 
-    World y points up; the scene is arranged around the origin, where cameras from
+    ``None`` picks one of the first three (``"courtyard"``, boxes clustered around the origin
+    inside four walls, is made for cameras on a full circle around it and is only drawn when
+    asked for). World y points up; the scene is arranged around the origin, where cameras from
     :func:`sample_cameras` look.
     """
     kind = kind or str(rng.choice(["room", "boxes", "planes"]))
@@ -267,8 +282,20 @@ def sample_scene(photos: list[np.ndarray], rng: np.random.Generator, kind: str |
             rects.append(_rect(photos, rng, rng.uniform([-3, -2, -1], [3, 2, 8]), normal,
                                rng.uniform(0.5, 2.0), rng.uniform(0.5, 2.0)))
         low, high = np.array([-8.0, -6.0, -12.0]), np.array([8.0, 6.0, -3.0])
+    elif kind == "courtyard":
+        rects += _tiles(photos, rng, np.array([0, -1.0, 0]), np.eye(3)[0], np.eye(3)[2], 9.0, 9.0)
+        for axis, sign in ((0, 1.0), (0, -1.0), (2, 1.0), (2, -1.0)):
+            centre, along = np.array([0.0, 1.5, 0.0]), np.eye(3)[2 - axis]
+            centre[axis] = sign * 9.0
+            rects += _tiles(photos, rng, centre, along, np.array([0.0, -1.0, 0.0]), 9.0, 2.5)
+        for _ in range(int(rng.integers(5, 9))):
+            size = rng.uniform(0.25, 0.8, 3)
+            radius, angle = rng.uniform(0, 1.8), rng.uniform(0, 2 * np.pi)
+            pos = np.array([radius * np.cos(angle), -1.0 + size[1], radius * np.sin(angle)])
+            rects += _box_faces(photos, rng, pos, size)
+        low, high = np.array([-8.0, -0.5, -8.0]), np.array([8.0, 3.5, 8.0])
     else:
-        raise ValueError(f"unknown scene kind {kind!r}; use room, boxes or planes")
+        raise ValueError(f"unknown scene kind {kind!r}; use room, boxes, planes or courtyard")
     return Scene(rects, low, high)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -260,8 +261,8 @@ def pending_pairs(pairs: Sequence[Pair], path: Path, fingerprint: str | None,
 
 
 def _write_batch(output: Path, batch: Sequence[Pair], results: Sequence[PairMatches],
-                 sizes: dict[str, tuple[int, int]], digests: dict[str, str] | None) -> None:
-    """Write the matches of one batch, after checking that the disk has room for them."""
+                 sizes: dict[str, tuple[int, int]], digests: dict[str, str] | None, seconds: float) -> None:
+    """Write the matches of one batch (``seconds`` of matching, shared equally), checking the disk first."""
     arrays = sum(m.keypoints0.nbytes + m.keypoints1.nbytes + m.scores.nbytes
                  + (m.affine.nbytes if m.affine is not None else 0) for m in results)
     require_free_space(output.parent, 2 * arrays + WRITE_MARGIN, f"the matches in {output}")
@@ -270,7 +271,7 @@ def _write_batch(output: Path, batch: Sequence[Pair], results: Sequence[PairMatc
             write_group(f, pair[0], pair[1], matches.keypoints0, matches.keypoints1, matches.scores,
                         sizes[pair[0]], sizes[pair[1]], affine=matches.affine,
                         digests=(digests[pair[0]], digests[pair[1]]) if digests is not None else None,
-                        overwrite=True)
+                        seconds=seconds / len(batch), overwrite=True)
 
 
 def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
@@ -281,6 +282,7 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
     Args:
         pairs: ``(name0, name1)`` image names.
         output: the HDF5 cache; valid pairs in it are skipped, partial or damaged ones redone.
+            Each pair records the seconds the matcher took for it (attribute ``seconds``).
         matcher: called with batches of up to ``batch_size`` pairs.
         sizes: ``(H, W)`` of every image, stored with the pairs (a stored pair of images whose size
             changed since is matched again).
@@ -306,10 +308,12 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
     with tqdm(total=len(todo), desc="matching", unit="pair", disable=not progress) as bar:
         for start in range(0, len(todo), batch_size):
             batch = todo[start:start + batch_size]
+            began = time.perf_counter()
             results = matcher(batch)
+            seconds = time.perf_counter() - began
             if len(results) != len(batch):
                 raise RuntimeError(f"the matcher returned {len(results)} results for {len(batch)} pairs")
-            _write_batch(output, batch, results, sizes, digests)
+            _write_batch(output, batch, results, sizes, digests, seconds)
             bar.update(len(batch))
     return output
 

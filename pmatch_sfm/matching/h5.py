@@ -81,7 +81,7 @@ def array_checksum(arrays: dict[str, np.ndarray]) -> str:
 def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, keypoints1: np.ndarray,
                 scores: np.ndarray, size0: tuple[int, int], size1: tuple[int, int], *,
                 affine: np.ndarray | None = None, digests: tuple[str, str] | None = None,
-                overwrite: bool = False) -> None:
+                seconds: float | None = None, overwrite: bool = False) -> None:
     """Write one pair into an open file (see :func:`write_pair_matches`).
 
     Args:
@@ -95,6 +95,7 @@ def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, ke
         size1: ``(H, W)`` of image 1.
         affine: ``(N, 2, 2)`` local affine maps, if known.
         digests: content hashes of the two image files, if known.
+        seconds: the time the matcher spent on the pair, if measured (attribute ``seconds``).
         overwrite: replace a stored group of the same pair.
 
     Raises:
@@ -117,6 +118,8 @@ def write_group(f: h5py.File, name0: str, name1: str, keypoints0: np.ndarray, ke
                         "checksum": array_checksum(arrays)})
     if digests is not None:
         group.attrs.update({"digest0": digests[0], "digest1": digests[1]})
+    if seconds is not None:
+        group.attrs["seconds"] = float(seconds)
     group.attrs["complete"] = True
 
 

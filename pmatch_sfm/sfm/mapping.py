@@ -1,20 +1,30 @@
 """Sparse mapping with pycolmap: incremental (default), global (GLOMAP) or hierarchical.
 
+With a :class:`~pmatch_sfm.sfm.mapping_budget.MappingBudget` (the default) the mapper registers
+the images on a copy of the database that holds only the strongest, well-spread tracks; then,
+with the poses fixed, every track of the full database is triangulated, and a final bundle
+adjustment refines poses, intrinsics and points together (outliers filtered at the mapper's
+reprojection threshold). The user gets the dense model; the mapper's cost follows the budget.
+
 Every sub-model is kept and written to ``sparse/<i>`` in order of decreasing number of
-registered images, so ``sparse/0`` is always the largest.
+registered images, so ``sparse/0`` is always the largest; ``sparse/budget.json`` records what
+the budget kept.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import pycolmap
 from tqdm import tqdm
+
+from .mapping_budget import BudgetReport, MappingBudget, write_budget_database
 
 logger = logging.getLogger(__name__)
 
@@ -30,12 +40,14 @@ class MappingConfig:
         min_num_matches: verified inliers a pair needs to be used.
         num_threads: ``-1`` for all cores.
         seed: random seed of the mapper (results are repeatable for a given seed).
+        budget: the tracks the mapper sees (``None``: all of them, and no triangulation pass).
     """
 
     mapper: str = "incremental"
     min_num_matches: int = 15
     num_threads: int = -1
     seed: int = 0
+    budget: MappingBudget | None = field(default_factory=MappingBudget)
 
     def __post_init__(self) -> None:
         if self.mapper not in MAPPERS:
@@ -73,9 +85,16 @@ def remove_scratch_folders(folder: Path) -> None:
             shutil.rmtree(scratch, ignore_errors=True)
 
 
+BUDGET_REPORT = "budget.json"
+"""File in the mapping's output folder that records what the budget kept."""
+
+
 def run_mapping(database: Path, image_root: Path, output: Path,
                 config: MappingConfig = MappingConfig()) -> list[pycolmap.Reconstruction]:
     """Map ``database`` into ``output/<i>`` (largest first); returns the models in that order.
+
+    With ``config.budget`` the mapper runs on a budgeted copy of the database and every model is
+    then completed from the full database (see the module docstring).
 
     An empty list means no model could be initialised.
     """
@@ -83,26 +102,87 @@ def run_mapping(database: Path, image_root: Path, output: Path,
         shutil.rmtree(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=SCRATCH_PREFIX) as scratch:
-        if config.mapper == "incremental":
-            # pycolmap calls back once per attempt to register a next image (retries included).
-            with tqdm(desc="mapping: image registrations", unit="attempt") as bar:
-                models = pycolmap.incremental_mapping(str(database), str(image_root), scratch,
-                                                      options=_incremental_options(config),
-                                                      next_image_callback=lambda: bar.update(1))
-        elif config.mapper == "global":
-            options = pycolmap.GlobalPipelineOptions()
-            options.min_num_matches = config.min_num_matches
-            options.num_threads = config.num_threads
-            options.random_seed = config.seed
-            models = pycolmap.global_mapping(str(database), str(image_root), scratch, options=options)
-        else:
-            options = pycolmap.HierarchicalPipelineOptions()
-            options.num_threads = config.num_threads
-            options.incremental_options = _incremental_options(config)
-            models = pycolmap.hierarchical_mapping(str(database), str(image_root), scratch, options=options)
-        ordered = sorted(models.values(), key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
+        mapped_database, report = Path(database), None
+        if config.budget is not None:
+            mapped_database = Path(scratch) / "budget.db"
+            report = write_budget_database(database, mapped_database, config.budget)
+            logger.info("mapping budget: %d of %d tracks, %d of %d matches", report.picked_tracks, report.tracks,
+                        report.picked_matches, report.matches)
+        models = list(_map(mapped_database, image_root, Path(scratch) / "models", config))
+        if config.budget is not None:
+            models = [complete_model(model, database, image_root, Path(scratch) / f"complete{index}", config)
+                      for index, model in enumerate(tqdm(models, desc="mapping: triangulating every track",
+                                                         unit="model", disable=not models))]
+        ordered = sorted(models, key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
         output.mkdir(parents=True)
         for index, model in enumerate(ordered):
             (output / str(index)).mkdir()
             model.write(str(output / str(index)))
+        if report is not None:
+            (output / BUDGET_REPORT).write_text(json.dumps(asdict(report), indent=2))
     return ordered
+
+
+def read_models(output: Path) -> list[pycolmap.Reconstruction]:
+    """The models :func:`run_mapping` wrote into ``output``, largest first."""
+    folders = [p for p in Path(output).iterdir() if p.is_dir() and p.name.isdigit()]
+    return [read_model(p) for p in sorted(folders, key=lambda p: int(p.name))]
+
+
+def read_budget_report(output: Path) -> BudgetReport | None:
+    """The budget report :func:`run_mapping` wrote into ``output`` (``None``: mapped without a budget)."""
+    path = Path(output) / BUDGET_REPORT
+    return BudgetReport(**json.loads(path.read_text())) if path.exists() else None
+
+
+def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig):
+    """The mapper's models of ``database`` (any order)."""
+    scratch.mkdir()
+    if config.mapper == "incremental":
+        # pycolmap calls back once per attempt to register a next image (retries included).
+        with tqdm(desc="mapping: image registrations", unit="attempt") as bar:
+            models = pycolmap.incremental_mapping(str(database), str(image_root), str(scratch),
+                                                  options=_incremental_options(config),
+                                                  next_image_callback=lambda: bar.update(1))
+    elif config.mapper == "global":
+        options = pycolmap.GlobalPipelineOptions()
+        options.min_num_matches = config.min_num_matches
+        options.num_threads = config.num_threads
+        options.random_seed = config.seed
+        models = pycolmap.global_mapping(str(database), str(image_root), str(scratch), options=options)
+    else:
+        options = pycolmap.HierarchicalPipelineOptions()
+        options.num_threads = config.num_threads
+        options.incremental_options = _incremental_options(config)
+        models = pycolmap.hierarchical_mapping(str(database), str(image_root), str(scratch), options=options)
+    return models.values()
+
+
+def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,
+                   config: MappingConfig = MappingConfig()) -> pycolmap.Reconstruction:
+    """Triangulate every track of ``database`` into ``model`` with its poses fixed, then refine all.
+
+    The model's points are kept and extended (tracks are continued and merged), then one global
+    bundle adjustment refines poses, intrinsics and points with the mapper's settings, and
+    points whose reprojection error exceeds the mapper's filter threshold (or whose
+    triangulation angle is below its minimum) are dropped.
+
+    Args:
+        model: a model mapped on a database with the same images and keypoints as ``database``.
+        database: the full database.
+        image_root: the images (read for the points' colours).
+        scratch: an empty folder pycolmap may write into.
+        config: the mapping settings.
+
+    Returns:
+        The completed model.
+    """
+    options = _incremental_options(config)
+    completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
+                                            clear_points=False, options=options)
+    adjustment = options.get_global_bundle_adjustment()
+    adjustment.print_summary = False
+    pycolmap.bundle_adjustment(completed, adjustment)
+    pycolmap.ObservationManager(completed).filter_all_points3D(options.mapper.filter_max_reproj_error,
+                                                               options.mapper.filter_min_tri_angle)
+    return completed

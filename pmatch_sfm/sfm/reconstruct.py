@@ -4,10 +4,11 @@ Stages and their files under the output folder::
 
     images      (read and check every image)
     pairs       pairs.txt
+    screening   screening.json, screened_pairs.txt  (optional: pairs a low-resolution pass kept)
     matching    matches.h5          raw per-pair matches, one group per pair (resumes pair by pair)
     merging     tracks.h5           per-image merged keypoints and per-pair index matches
     database    database.db         COLMAP database, geometrically verified by pycolmap
-    mapping     sparse/0, 1, ...    models, largest first
+    mapping     sparse/0, 1, ...    models, largest first (sparse/budget.json: the tracks the mapper saw)
     report      summary.json, pictures/
 
 ``stages.json`` records a fingerprint of each finished stage (its settings, the content of the
@@ -29,7 +30,7 @@ import logging
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +52,7 @@ from ..matching.dense import (
 )
 from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
+from ..matching.screening import ScreeningConfig, ScreeningResult, dropped_reasons, screen_pairs
 from ..matching.types import Pair
 from ..storage import WRITE_MARGIN, require_free_space
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
@@ -59,7 +61,7 @@ from . import pairs as pairing
 from .database import camera_batches, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
 from .image_set import CameraConfig, ImageSet, discover_images
-from .mapping import MappingConfig, read_model, remove_scratch_folders, run_mapping
+from .mapping import MappingConfig, read_budget_report, read_model, read_models, remove_scratch_folders, run_mapping
 from .pictures import top_view_picture, track_length_picture
 from .tracks import MergeConfig, MergedMatches, merge_matches
 
@@ -85,6 +87,8 @@ class PairingConfig:
         pairs_file: a pairs file to use instead (``method`` is then ignored).
         window, loop_closure: sequential pairing (see :func:`pairs.sequential_pairs`).
         top_k: retrieval pairing, neighbours per image.
+        screening: a low-resolution first pass that drops pairs before full matching
+            (:mod:`pmatch_sfm.matching.screening`; ``None``: every pair is matched).
     """
 
     method: str = "auto"
@@ -92,6 +96,7 @@ class PairingConfig:
     window: int = 5
     loop_closure: int = 0
     top_k: int = 20
+    screening: ScreeningConfig | None = None
 
     def __post_init__(self) -> None:
         if self.method not in PAIRING_METHODS:
@@ -342,13 +347,66 @@ def pair_stage(run: _Run) -> tuple[list[Pair], str]:
     return pairs, fingerprint
 
 
+def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
+                    matcher: PairMatcher | None) -> tuple[list[Pair], str]:
+    """Drop the pairs a low-resolution pass finds no geometry for (if screening is on).
+
+    Writes ``screening.json`` (every pair's verdict) and ``screened_pairs.txt`` (the kept pairs).
+    The custom ``matcher`` of a test, if given, screens in place of PMatch.
+
+    Returns:
+        The kept pairs and the stage's fingerprint (``pairs`` and ``pairs_fp`` when screening is off).
+    """
+    config = run.config.pairing.screening
+    if config is None:
+        return pairs, pairs_fp
+    record, kept_path = run.output / "screening.json", run.output / SCREENED_PAIRS
+    fingerprint = _fingerprint(pairs_fp, asdict(config), asdict(run.config.matching), run.weights_id,
+                               "custom matcher" if matcher is not None else "pmatch")
+
+    def work() -> None:
+        screener = matcher or _LazyPMatch(run.model, run.images.root, screening_matching(run.config.matching, config))
+        results = screen_pairs(screener, pairs, config)
+        record.write_text(json.dumps({"pairs": [[a, b, r.matches, r.inliers, r.kept]
+                                                for (a, b), r in zip(pairs, results, strict=True)]}))
+        pairing.write_pairs(kept_path, [pair for pair, r in zip(pairs, results, strict=True) if r.kept])
+    if run.rank == 0:
+        run.stages.run("screening", fingerprint, [record, kept_path], work)
+    if run.world_size > 1:
+        _barrier()
+    kept = pairing.read_pairs(kept_path, known=run.images.names)
+    if not kept:
+        raise ReconstructionError(f"screening dropped all {len(pairs)} pairs: the images do not overlap, or "
+                                  "run without --screen-pairs")
+    return kept, fingerprint
+
+
+SCREENED_PAIRS = "screened_pairs.txt"
+"""The pairs screening kept, in the run folder."""
+
+
+def screening_matching(matching: DenseMatchingConfig, screening: ScreeningConfig) -> DenseMatchingConfig:
+    """The dense matching settings of the screening pass: low resolution, no upsample or sub-pixel pass."""
+    return replace(matching, working_size=screening.working_size, upsample_size=0, subpixel=None,
+                   num_matches=screening.num_matches)
+
+
+def read_screening(output: Path) -> list[tuple[Pair, ScreeningResult]]:
+    """The verdicts of ``output/screening.json`` (empty if the run did not screen)."""
+    path = Path(output) / "screening.json"
+    if not path.exists():
+        return []
+    return [((a, b), ScreeningResult(matches, inliers, kept))
+            for a, b, matches, inliers, kept in json.loads(path.read_text())["pairs"]]
+
+
 def sift_database_stage(run: _Run, pairs_fp: str) -> str:
     """COLMAP's SIFT extraction, matching and verification into ``database.db``; returns the fingerprint."""
     config = run.config
+    pairs_path = run.output / (SCREENED_PAIRS if config.pairing.screening is not None else "pairs.txt")
     fingerprint = _fingerprint(pairs_fp, "sift", asdict(config.camera), config.ransac_max_error, config.min_inliers)
     run.stages.run("database", fingerprint, [run.output / "database.db"],
-                   lambda: _sift_database(run.output / "database.db", run.images, config.camera,
-                                          run.output / "pairs.txt", config))
+                   lambda: _sift_database(run.output / "database.db", run.images, config.camera, pairs_path, config))
     return fingerprint
 
 
@@ -435,7 +493,7 @@ def mapping_stage(run: _Run, db_fp: str, verified: int) -> list[pycolmap.Reconst
         models.extend(run_mapping(database, run.images.root, sparse, run.config.mapping))
     remove_scratch_folders(run.output)  # left by a mapping that was killed
     if not run.stages.run("mapping", _fingerprint(db_fp, asdict(run.config.mapping)), [sparse / "0"], work):
-        models.extend(read_model(p) for p in sorted(sparse.iterdir(), key=lambda p: int(p.name)))
+        models.extend(read_models(sparse))
     if not models:
         raise ReconstructionError(f"mapping found no model: {verified} verified pairs, but none could "
                                   "initialise a reconstruction (too little overlap or parallax)")
@@ -500,7 +558,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
                                                         else "")
     model = functools.cache(lambda: _load_matcher(config))
     run = _Run(output, config, stages, images, rank, world_size, overwrite, model, weights_id)
-    pairs, pairs_fp = pair_stage(run)
+    pairs, pairs_fp = screening_stage(run, *pair_stage(run), matcher)
     if config.matcher == "sift":
         db_fp = sift_database_stage(run, pairs_fp)
     else:
@@ -565,6 +623,13 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
         "unregistered": sorted(set(images.names) - {best.image(i).name for i in best.reg_image_ids()}),
         "config": asdict(config),
     }
+    screening = read_screening(output)
+    if screening:
+        summary["screening"] = {"candidate_pairs": len(screening),
+                                "dropped": dropped_reasons(result for _, result in screening)}
+    budget = read_budget_report(output / "sparse")
+    if budget is not None:
+        summary["mapping_budget"] = asdict(budget)
     if ground_truth is not None:
         summary["ground_truth"] = pose_errors(best, pycolmap.Reconstruction(str(ground_truth))).summary()
     pictures = output / "pictures"

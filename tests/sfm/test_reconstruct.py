@@ -204,3 +204,34 @@ def test_output_folder_inside_the_image_folder_is_not_read_as_images(scene_dir, 
     reconstruct(image_dir, image_dir / "run", matcher=oracle)  # writes pictures/*.jpg inside
     summary = reconstruct(image_dir, image_dir / "run", matcher=oracle)
     assert summary["images"] == 6
+
+
+def test_screening_drops_a_pair_without_geometry_before_it_is_matched(scene_dir, tmp_path):
+    from pmatch_sfm.matching.screening import ScreeningConfig
+
+    image_dir, truth, oracle = scene_dir
+    names = sorted(p.name for p in image_dir.iterdir())
+    unrelated = (names[0], names[5])
+    matched = []
+
+    def matcher(pairs):
+        matched.extend(pairs)
+        out = oracle(pairs)
+        rng = np.random.default_rng(0)
+        return [PairMatches(m.name0, m.name1, rng.uniform(0, [320, 240], m.keypoints0.shape).astype(np.float32),
+                            rng.uniform(0, [320, 240], m.keypoints1.shape).astype(np.float32), m.scores)
+                if (m.name0, m.name1) == unrelated else m for m in out]
+    config = dataclasses.replace(ReconstructConfig(), pairing=dataclasses.replace(
+        ReconstructConfig().pairing, screening=ScreeningConfig()))
+    summary = reconstruct(image_dir, tmp_path / "run", config, ground_truth=truth, matcher=matcher)
+    assert summary["screening"] == {"candidate_pairs": 15, "dropped": {"too few epipolar inliers": 1}}
+    assert summary["pairs"] == 14 and summary["registered_images"] == 6
+    assert matched.count(unrelated) == 1  # screened once, never matched in full
+    verdicts = json.loads((tmp_path / "run" / "screening.json").read_text())["pairs"]
+    assert [v[4] for v in verdicts].count(False) == 1
+    assert "\t".join(unrelated) not in (tmp_path / "run" / "screened_pairs.txt").read_text()
+    _, pairs, _ = database_contents(tmp_path / "run" / "database.db")
+    assert tuple(sorted(unrelated)) not in pairs
+    matched.clear()
+    reconstruct(image_dir, tmp_path / "run", config, ground_truth=truth, matcher=matcher)
+    assert matched == []  # screening and matching done earlier

@@ -1,0 +1,255 @@
+"""How reconstruction cost grows with the scene: 8, 20 and 40 views, PMatch against COLMAP SIFT.
+
+The scene is a rendered courtyard (boxes inside four walls, textured only with the benchmark split
+of the photos, which no training set uses) seen by 40 cameras on a full circle, 9 degrees apart,
+480x640, with ground truth. The 8- and 20-view scenes are the first 8 and 20 cameras (a growing
+walk around the same scene). Every run is ``pmatch-sfm reconstruct`` in its own process, with
+the true intrinsics given (``--camera-mode single --camera-model PINHOLE --camera-params``):
+
+* ``sift``: COLMAP SIFT through the same stages, exhaustive and retrieval pairs, mapped by
+  COLMAP's incremental mapper as it is (``--mapping-budget off``);
+* ``pmatch``: the shipped weights, exhaustive pairs, exhaustive with ``--screen-pairs``, and
+  retrieval pairs; with the default mapping budget;
+* ``pmatch, no budget``: the exhaustive run's database mapped again with ``--mapping-budget off``
+  (the mapper sees every track), under ``--full-mapping-timeout``.
+
+PMatch's dense matching dominates the cost and its result per pair does not depend on which run
+asks for it, so every pair is matched once, in the first run that needs it, and later runs of
+other view counts and pairings start from a copy of that match file (the cache reuses a pair
+whose images have the same content). Each pair records the seconds it took when it was matched;
+the reported ``matching`` time of every run is the sum of those seconds over the pairs the run
+used, the other stages are timed in the run itself. Peak memory is the run's process peak
+(``os.wait4``): runs that found every pair in the cache did not run the network.
+
+    python -m pipelines.benchmark_scale -o benchmark_results/scale_2026-12-17
+    python -m pipelines.benchmark_scale -o OUT --views 8 20 --runs sift-exhaustive pmatch-exhaustive
+
+Writes ``OUT/results.json`` (appended run by run, so a rerun skips finished runs), ``OUT/README.md``
+(tables) and ``OUT/seconds_per_stage.png``. Needs scikit-image and matplotlib (``.[dev]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from pipelines.plot_training import offscreen_pyplot, save_figure
+
+VIEWS = (8, 20, 40)
+SCENE_SEED = 400
+SIZE = (480, 640)
+RUNS = ("sift-exhaustive", "sift-retrieval", "pmatch-screened", "pmatch-exhaustive", "pmatch-retrieval",
+        "pmatch-exhaustive-no-budget")
+STAGES = ("images", "pairs", "screening", "matching", "merging", "database", "mapping")
+
+
+def write_scenes(folder: Path, views: list[int]) -> dict[int, tuple[Path, Path]]:
+    """Render the courtyard once and write the first ``n`` views for each ``n`` in ``views``."""
+    from pmatch_sfm.rendering import sample_scene
+    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.training.photos import load_photos, photo_files
+
+    scenes = {n: (folder / f"views{n}" / "images", folder / f"views{n}" / "ground_truth") for n in views}
+    if all(images.exists() and truth.exists() for images, truth in scenes.values()):
+        return scenes
+    scene = sample_scene(load_photos(photo_files("benchmark")), np.random.default_rng(SCENE_SEED), "courtyard")
+    cameras = orbit_cameras(max(VIEWS), SIZE, target=(0.0, -0.6, 0.0), distance=4.5, arc_deg=351,
+                            elevation_deg=15, elevation_wobble_deg=5)
+    rendered = render_views(scene, cameras)
+    for n, (images, _) in scenes.items():
+        write_scene(rendered[:n], images.parent)
+    return scenes
+
+
+def intrinsics(truth: Path) -> str:
+    """``fx,fy,cx,cy`` of the ground truth's single camera."""
+    import pycolmap
+
+    camera = next(iter(pycolmap.Reconstruction(str(truth)).cameras.values()))
+    return ",".join(f"{v:.6g}" for v in camera.params)
+
+
+def run_command(command: list[str], timeout: float | None) -> tuple[int | None, float, float]:
+    """Run ``command``; ``(exit status or None if killed at the timeout, wall seconds, peak RSS MiB)``."""
+    start = time.perf_counter()
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = None if timeout is None else start + timeout
+    status, usage = None, None
+    while True:
+        pid, wait_status, usage = os.wait4(process.pid, os.WNOHANG)
+        if pid:
+            status = os.waitstatus_to_exitcode(wait_status)
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            process.kill()
+            _, _, usage = os.wait4(process.pid, 0)
+            break
+        time.sleep(0.5)
+    if status not in (0, None):
+        sys.stderr.write(process.stderr.read()[-3000:])
+    return status, time.perf_counter() - start, usage.ru_maxrss / 1024
+
+
+def pair_seconds(matches: Path, pairs: list[tuple[str, str]]) -> float:
+    """Sum of the recorded matching seconds of ``pairs`` in a match file."""
+    from pmatch_sfm.matching.h5 import pair_key
+
+    with h5py.File(matches, "r") as f:
+        return float(sum(f[pair_key(a, b)].attrs["seconds"] for a, b in pairs))
+
+
+def run_pairs(run: Path) -> list[tuple[str, str]]:
+    """The pairs a finished run matched (after screening)."""
+    from pmatch_sfm.sfm.pairs import read_pairs
+
+    screened = run / "screened_pairs.txt"
+    return read_pairs(screened if screened.exists() else run / "pairs.txt")
+
+
+def seed_matches(run: Path, sources: list[Path]) -> None:
+    """Start ``run`` from the largest match file of ``sources`` (the cache reuses what applies)."""
+    files = [s / "matches.h5" for s in sources if (s / "matches.h5").exists()]
+    if files and not (run / "matches.h5").exists():
+        run.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(max(files, key=lambda p: p.stat().st_size), run / "matches.h5")
+
+
+def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float) -> dict:
+    """One result row from a run folder's ``summary.json``."""
+    row = {"run": name, "views": views, "wall_seconds": round(wall, 1), "peak_memory_mib": round(peak)}
+    if status is None:
+        return row | {"error": f"stopped at the timeout after {wall:.0f} s"}
+    summary_path = run / "summary.json"
+    if status != 0 or not summary_path.exists():
+        return row | {"error": f"exit status {status}"}
+    summary = json.loads(summary_path.read_text())
+    seconds = {k: v for k, v in summary["seconds"].items() if k in STAGES}
+    if name.startswith("pmatch") and (run / "matches.h5").exists():
+        seconds["matching"] = round(pair_seconds(run / "matches.h5", run_pairs(run)), 1)
+    truth = summary.get("ground_truth", {})
+    return row | {
+        "registered": summary["registered_images"], "pairs": summary["pairs"],
+        "candidate_pairs": summary.get("screening", {}).get("candidate_pairs", summary["pairs"]),
+        "verified_pairs": summary["verified_pairs"], "points": summary["points"],
+        "track_length": summary["mean_track_length"], "reprojection_px": summary["mean_reprojection_error"],
+        "median_rotation_deg": truth.get("median_rotation_error_deg"),
+        **{k: round(v, 1) for k, v in truth.items() if k.startswith("auc@")},
+        "seconds": seconds, "end_to_end_seconds": round(sum(seconds.values()), 1),
+        "mapping_budget": summary.get("mapping_budget"), "screening": summary.get("screening")}
+
+
+def command_for(name: str, images: Path, truth: Path, run: Path, top_k: int) -> list[str]:
+    """The ``pmatch-sfm reconstruct`` command line of run ``name``."""
+    method, _, variant = name.partition("-")
+    pairing = "retrieval" if variant == "retrieval" else "exhaustive"
+    command = [sys.executable, "-m", "pmatch_sfm.cli", "reconstruct", str(images), "-o", str(run),
+               "--matcher", method, "--pairs", pairing, "--top-k", str(top_k), "--camera-mode", "single",
+               "--camera-model", "PINHOLE", "--camera-params", intrinsics(truth), "--ground-truth", str(truth)]
+    if variant == "screened":
+        command.append("--screen-pairs")
+    if variant == "exhaustive-no-budget" or method == "sift":  # SIFT: COLMAP's own mapping, unchanged
+        command += ["--mapping-budget", "off"]
+    return command
+
+
+def prepare(name: str, views: int, runs_dir: Path) -> None:
+    """Seed a PMatch run with the matches of earlier runs; the no-budget run starts from the budget run."""
+    run = runs_dir / f"{name}-{views}"
+    if name == "pmatch-exhaustive-no-budget":
+        source = runs_dir / f"pmatch-exhaustive-{views}"
+        if source.exists() and not run.exists():
+            shutil.copytree(source, run, ignore=shutil.ignore_patterns("sparse", "summary.json", "pictures"))
+    elif name.startswith("pmatch"):
+        seed_matches(run, sorted(runs_dir.glob("pmatch-*")))
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """Seconds per stage against the number of views, one panel per run kind."""
+    plt = offscreen_pyplot()
+    kinds = [k for k in RUNS if any(r["run"] == k and "seconds" in r for r in rows)]
+    figure, axes = plt.subplots(1, len(kinds), figsize=(4 * len(kinds), 3.6), sharey=True, squeeze=False)
+    for axis, kind in zip(axes[0], kinds, strict=True):
+        mine = sorted((r for r in rows if r["run"] == kind and "seconds" in r), key=lambda r: r["views"])
+        for stage in STAGES:
+            values = [r["seconds"].get(stage, 0.0) for r in mine]
+            if any(v > 0.5 for v in values):
+                axis.plot([r["views"] for r in mine], values, marker="o", label=stage)
+        axis.plot([r["views"] for r in mine], [r["end_to_end_seconds"] for r in mine], "k--", marker="s",
+                  label="end to end")
+        axis.set_title(kind, fontsize=10)
+        axis.set_xlabel("views")
+        axis.set_xticks(VIEWS)
+        axis.set_yscale("log")
+        axis.grid(alpha=0.3)
+    axes[0][0].set_ylabel("seconds (log)")
+    axes[0][-1].legend(fontsize=7, loc="upper left")
+    figure.suptitle("reconstruct on the courtyard scene, 2-core CPU: seconds per stage", fontsize=11)
+    save_figure(figure, path)
+
+
+def markdown(rows: list[dict], command: str) -> str:
+    """The results as tables."""
+    lines = ["# Cost against scene size: PMatch and COLMAP SIFT", "", f"Command: `{command}`", "",
+             "| run | views | registered | pairs (candidates) | median rot. err (deg) | AUC@5/10/20 | points | "
+             + " | ".join(STAGES[2:]) + " | end to end (s) | peak MiB |",
+             "|---|---|---|---|---|---|---|" + "---|" * len(STAGES[2:]) + "---|---|"]
+    for r in sorted(rows, key=lambda r: (r["views"], RUNS.index(r["run"]))):
+        if "error" in r:
+            lines.append(f"| {r['run']} | {r['views']} | {r['error']} |")
+            continue
+        rot = "-" if r["median_rotation_deg"] is None else f"{r['median_rotation_deg']:.3f}"
+        lines.append(f"| {r['run']} | {r['views']} | {r['registered']}/{r['views']} | {r['pairs']} "
+                     f"({r['candidate_pairs']}) | {rot} | {r.get('auc@5', '-')}/{r.get('auc@10', '-')}/"
+                     f"{r.get('auc@20', '-')} | {r['points']} | "
+                     + " | ".join(f"{r['seconds'].get(s, 0):.1f}" for s in STAGES[2:])
+                     + f" | {r['end_to_end_seconds']:.1f} | {r['peak_memory_mib']} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("-o", "--output", type=Path, required=True)
+    parser.add_argument("--views", type=int, nargs="+", default=list(VIEWS), choices=VIEWS)
+    parser.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
+    parser.add_argument("--top-k", type=int, default=10, help="retrieval neighbours per image")
+    parser.add_argument("--full-mapping-timeout", type=float, default=600.0,
+                        help="seconds the no-budget mapping may take")
+    args = parser.parse_args()
+    args.output.mkdir(parents=True, exist_ok=True)
+    results_path = args.output / "results.json"
+    rows = json.loads(results_path.read_text()) if results_path.exists() else []
+    scenes = write_scenes(args.output / "scenes", args.views)
+    runs_dir = args.output / "runs"
+    # SIFT first; then PMatch from the largest scene down (its pairs contain the smaller scenes'),
+    # screened first (later runs reuse its pairs); the slow no-budget mappings last.
+    order = sorted(((n, v) for n in args.runs for v in args.views),
+                   key=lambda item: (item[0].startswith("pmatch") + item[0].endswith("no-budget"),
+                                     -item[1] if item[0].startswith("pmatch") else item[1], RUNS.index(item[0])))
+    for name, views in order:
+        if any(r["run"] == name and r["views"] == views for r in rows):
+            continue
+        images, truth = scenes[views]
+        prepare(name, views, runs_dir)
+        run = runs_dir / f"{name}-{views}"
+        timeout = args.full_mapping_timeout if name.endswith("no-budget") else None
+        print(f"{name}, {views} views ...", flush=True)
+        status, wall, peak = run_command(command_for(name, images, truth, run, args.top_k), timeout)
+        rows.append(row_of(run, name, views, status, wall, peak))
+        print(json.dumps(rows[-1]), flush=True)
+        results_path.write_text(json.dumps(rows, indent=2))
+        (args.output / "README.md").write_text(markdown(rows, " ".join(["python -m pipelines.benchmark_scale"]
+                                                                         + sys.argv[1:])))
+    plot(rows, args.output / "seconds_per_stage.png")
+
+
+if __name__ == "__main__":
+    main()
