@@ -1,7 +1,7 @@
 """How reconstruction cost grows with the scene: 8, 20 and 40 views, PMatch against COLMAP SIFT.
 
-The scene is a rendered courtyard (boxes inside four walls, textured only with the benchmark split
-of the photos, which no training set uses) seen by 40 cameras on a full circle, 9 degrees apart,
+The scene is a rendered courtyard (boxes inside four walls, textured only with scikit-image's
+photos of the benchmark split, which no training set uses) seen by 40 cameras on a full circle, 9 degrees apart,
 480x640, with ground truth. The 8- and 20-view scenes are the first 8 and 20 cameras (a growing
 walk around the same scene). Every run is ``pmatch-sfm reconstruct`` in its own process, with
 the true intrinsics given (``--camera-mode single --camera-model PINHOLE --camera-params``):
@@ -46,6 +46,9 @@ from pipelines.plot_training import offscreen_pyplot, save_figure
 
 VIEWS = (8, 20, 40)
 SCENE_SEED = 400
+SCENE_PHOTOS = ("chelsea.png", "rocket.jpg", "coffee.png")
+"""The scene's textures: scikit-image's benchmark-split photos only, so the scene is the same with or
+without the optional Debian photo packages."""
 SIZE = (480, 640)
 RUNS = ("sift-exhaustive", "sift-retrieval", "pmatch-screened", "pmatch-exhaustive", "pmatch-retrieval",
         "pmatch-exhaustive-no-budget")
@@ -61,7 +64,8 @@ def write_scenes(folder: Path, views: list[int]) -> dict[int, tuple[Path, Path]]
     scenes = {n: (folder / f"views{n}" / "images", folder / f"views{n}" / "ground_truth") for n in views}
     if all(images.exists() and truth.exists() for images, truth in scenes.values()):
         return scenes
-    scene = sample_scene(load_photos(photo_files("benchmark")), np.random.default_rng(SCENE_SEED), "courtyard")
+    photos = load_photos([p for p in photo_files("benchmark") if p.name in SCENE_PHOTOS])
+    scene = sample_scene(photos, np.random.default_rng(SCENE_SEED), "courtyard")
     cameras = orbit_cameras(max(VIEWS), SIZE, target=(0.0, -0.6, 0.0), distance=4.5, arc_deg=351,
                             elevation_deg=15, elevation_wobble_deg=5)
     rendered = render_views(scene, cameras)
@@ -78,24 +82,30 @@ def intrinsics(truth: Path) -> str:
     return ",".join(f"{v:.6g}" for v in camera.params)
 
 
-def run_command(command: list[str], timeout: float | None) -> tuple[int | None, float, float]:
-    """Run ``command``; ``(exit status or None if killed at the timeout, wall seconds, peak RSS MiB)``."""
+def run_command(command: list[str], log: Path, timeout: float | None) -> tuple[int | None, float, float]:
+    """Run ``command`` with its output in ``log``.
+
+    Returns:
+        The exit status (``None`` if it was stopped at ``timeout`` seconds), the wall seconds and
+        the process's peak resident memory in MiB.
+    """
     start = time.perf_counter()
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = None if timeout is None else start + timeout
-    status, usage = None, None
-    while True:
-        pid, wait_status, usage = os.wait4(process.pid, os.WNOHANG)
-        if pid:
-            status = os.waitstatus_to_exitcode(wait_status)
-            break
-        if deadline is not None and time.perf_counter() > deadline:
-            process.kill()
-            _, _, usage = os.wait4(process.pid, 0)
-            break
-        time.sleep(0.5)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as output:
+        process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
+        status = None
+        while True:
+            pid, wait_status, usage = os.wait4(process.pid, os.WNOHANG)
+            if pid:
+                status = os.waitstatus_to_exitcode(wait_status)
+                break
+            if timeout is not None and time.perf_counter() - start > timeout:
+                process.kill()
+                _, _, usage = os.wait4(process.pid, 0)
+                break
+            time.sleep(0.5)
     if status not in (0, None):
-        sys.stderr.write(process.stderr.read()[-3000:])
+        sys.stderr.write(log.read_text()[-3000:])
     return status, time.perf_counter() - start, usage.ru_maxrss / 1024
 
 
@@ -242,7 +252,8 @@ def main() -> None:
         run = runs_dir / f"{name}-{views}"
         timeout = args.full_mapping_timeout if name.endswith("no-budget") else None
         print(f"{name}, {views} views ...", flush=True)
-        status, wall, peak = run_command(command_for(name, images, truth, run, args.top_k), timeout)
+        status, wall, peak = run_command(command_for(name, images, truth, run, args.top_k),
+                                         args.output / "logs" / f"{name}-{views}.log", timeout)
         rows.append(row_of(run, name, views, status, wall, peak))
         print(json.dumps(rows[-1]), flush=True)
         results_path.write_text(json.dumps(rows, indent=2))

@@ -168,3 +168,20 @@ def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_give
     assert config.matching.threshold == ReconstructConfig().matching.threshold
     assert (config.pairing.pairs_file, config.pairing.method) == ("my pairs.txt", "auto")
     assert config.merge.adjustment is None and config.camera.mode == "single"
+
+
+def test_mapping_budget_and_screening_options():
+    from pmatch_sfm.cli import build_parser, reconstruct_config
+    from pmatch_sfm.matching.screening import ScreeningConfig
+    from pmatch_sfm.sfm.mapping_budget import MappingBudget
+
+    def parse(*options):
+        return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+    assert parse().mapping.budget == MappingBudget() and parse().pairing.screening is None
+    assert parse("--mapping-budget", "off").mapping.budget is None
+    assert parse("--mapping-budget", "500").mapping.budget == MappingBudget(per_image=500)
+    assert parse("--screen-pairs").pairing.screening == ScreeningConfig()
+    assert parse("--screen-min-inliers", "80").pairing.screening == ScreeningConfig(min_inliers=80)
+    for bad in ("0", "many"):
+        with pytest.raises(SystemExit):
+            parse("--mapping-budget", bad)
