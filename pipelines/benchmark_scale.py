@@ -189,10 +189,10 @@ def plot(rows: list[dict], path: Path) -> None:
     figure, axes = plt.subplots(1, len(kinds), figsize=(4 * len(kinds), 3.6), sharey=True, squeeze=False)
     for axis, kind in zip(axes[0], kinds, strict=True):
         mine = sorted((r for r in rows if r["run"] == kind and "seconds" in r), key=lambda r: r["views"])
-        for stage in STAGES:
+        for colour, stage in enumerate(STAGES):
             values = [r["seconds"].get(stage, 0.0) for r in mine]
             if any(v > 0.5 for v in values):
-                axis.plot([r["views"] for r in mine], values, marker="o", label=stage)
+                axis.plot([r["views"] for r in mine], values, marker="o", color=f"C{colour}", label=stage)
         axis.plot([r["views"] for r in mine], [r["end_to_end_seconds"] for r in mine], "k--", marker="s",
                   label="end to end")
         axis.set_title(kind, fontsize=10)
@@ -201,7 +201,10 @@ def plot(rows: list[dict], path: Path) -> None:
         axis.set_yscale("log")
         axis.grid(alpha=0.3)
     axes[0][0].set_ylabel("seconds (log)")
-    axes[0][-1].legend(fontsize=7, loc="upper left")
+    handles = {label: handle for axis in axes[0]
+               for handle, label in zip(*axis.get_legend_handles_labels(), strict=True)}
+    figure.legend(handles.values(), handles.keys(), fontsize=8, loc="lower center", ncol=len(handles))
+    figure.subplots_adjust(bottom=0.3)
     figure.suptitle("reconstruct on the courtyard scene, 2-core CPU: seconds per stage", fontsize=11)
     save_figure(figure, path)
 

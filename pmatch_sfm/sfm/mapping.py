@@ -108,7 +108,7 @@ def run_mapping(database: Path, image_root: Path, output: Path,
             report = write_budget_database(database, mapped_database, config.budget)
             logger.info("mapping budget: %d of %d tracks, %d of %d matches", report.picked_tracks, report.tracks,
                         report.picked_matches, report.matches)
-        models = list(_map(mapped_database, image_root, Path(scratch) / "models", config))
+        models = _map(mapped_database, image_root, Path(scratch) / "models", config)
         if config.budget is not None:
             models = [complete_model(model, database, image_root, Path(scratch) / f"complete{index}", config)
                       for index, model in enumerate(tqdm(models, desc="mapping: triangulating every track",
@@ -135,7 +135,7 @@ def read_budget_report(output: Path) -> BudgetReport | None:
     return BudgetReport(**json.loads(path.read_text())) if path.exists() else None
 
 
-def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig):
+def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig) -> list[pycolmap.Reconstruction]:
     """The mapper's models of ``database`` (any order)."""
     scratch.mkdir()
     if config.mapper == "incremental":
@@ -155,7 +155,7 @@ def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig)
         options.num_threads = config.num_threads
         options.incremental_options = _incremental_options(config)
         models = pycolmap.hierarchical_mapping(str(database), str(image_root), str(scratch), options=options)
-    return models.values()
+    return list(models.values())
 
 
 def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,
@@ -182,7 +182,12 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
                                             clear_points=False, options=options)
     adjustment = options.get_global_bundle_adjustment()
     adjustment.print_summary = False
-    pycolmap.bundle_adjustment(completed, adjustment)
+    # The adjuster itself, not pycolmap.bundle_adjustment: that one resets COLMAP's log level to INFO.
+    problem = pycolmap.BundleAdjustmentConfig()
+    for image_id in completed.reg_image_ids():
+        problem.add_image(image_id)
+    problem.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
+    pycolmap.create_default_bundle_adjuster(adjustment, problem, completed).solve()
     pycolmap.ObservationManager(completed).filter_all_points3D(options.mapper.filter_max_reproj_error,
                                                                options.mapper.filter_min_tri_angle)
     return completed
