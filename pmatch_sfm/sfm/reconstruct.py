@@ -347,6 +347,10 @@ def pair_stage(run: _Run) -> tuple[list[Pair], str]:
     return pairs, fingerprint
 
 
+SCREENED_PAIRS = "screened_pairs.txt"
+"""The pairs screening kept, in the run folder."""
+
+
 def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
                     matcher: PairMatcher | None) -> tuple[list[Pair], str]:
     """Drop the pairs a low-resolution pass finds no geometry for (if screening is on).
@@ -379,10 +383,6 @@ def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
         raise ReconstructionError(f"screening dropped all {len(pairs)} pairs: the images do not overlap, or "
                                   "run without --screen-pairs")
     return kept, fingerprint
-
-
-SCREENED_PAIRS = "screened_pairs.txt"
-"""The pairs screening kept, in the run folder."""
 
 
 def screening_matching(matching: DenseMatchingConfig, screening: ScreeningConfig) -> DenseMatchingConfig:
