@@ -241,7 +241,7 @@ def rendered_pose_pairs(count: int) -> list[tuple]:
     while len(pairs) < count:
         scene = sample_scene(photos, rng)
         cam0, cam1 = sample_cameras(rng, scene, (480, 640), max_angle_deg=40)
-        view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
+        view0, view1 = render(scene.surfaces, cam0), render(scene.surfaces, cam1)
         if correspondence(view0, view1)[1].mean() >= 0.2:
             pairs.append((view0.image, view1.image, cam0.K, cam1.K, *relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)))
     return pairs

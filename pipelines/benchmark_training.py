@@ -77,7 +77,7 @@ def time_depth_pairs(photos: list[np.ndarray], size: tuple[int, int], count: int
         cameras = sample_cameras(rng, scene, size)
         views = []
         for camera in cameras:
-            view = render(scene.rectangles, camera)
+            view = render(scene.surfaces, camera)
             depth = np.where(np.isfinite(view.depth), view.depth, 0.0).astype(np.float32)
             views.append(View(view.image, depth, camera.K, np.eye(3), size))
         pose0, pose1 = (np.vstack([np.hstack([c.R, c.t[:, None]]), [0, 0, 0, 1]]) for c in cameras)

@@ -235,10 +235,12 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mapper", choices=("incremental", "global", "hierarchical"),
                    help=f"(default {default_of(MappingConfig, 'mapper')})")
     p.add_argument("--mapping-budget", type=_budget, metavar="PER_IMAGE|off",
-                   help="observations per image of the strongest, well-spread tracks the mapper registers the "
-                   "images with; every other track is triangulated afterwards with the poses fixed, then all are "
-                   f"refined together; 'off': the mapper sees every track "
-                   f"(default {default_of(MappingBudget, 'per_image')})")
+                   help="keypoints per image, the strongest and well spread, whose matches the mapper registers "
+                   "the images with; every other match is triangulated afterwards with the poses fixed; "
+                   f"'off': the mapper sees every match (default {default_of(MappingBudget, 'per_image')})")
+    p.add_argument("--final-adjustment", action="store_true",
+                   help="after the triangulation pass, refine poses, intrinsics and points together in one global "
+                   "bundle adjustment (slow on dense models)")
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
     p.set_defaults(run=_run_reconstruct)
@@ -275,7 +277,7 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
     if not args.adjust_keypoints:
         merge = dataclasses.replace(merge, adjustment=None)
     defaults = ReconstructConfig()
-    mapping = with_given(defaults.mapping, mapper=args.mapper)
+    mapping = with_given(defaults.mapping, mapper=args.mapper, final_adjustment=args.final_adjustment or None)
     if args.mapping_budget is not None:
         mapping = dataclasses.replace(mapping, budget=None if args.mapping_budget == "off" else args.mapping_budget)
     return with_given(

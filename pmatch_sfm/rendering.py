@@ -1,9 +1,10 @@
-"""Rendered piecewise-planar 3-D scenes: rooms, boxes and free planes textured with photos.
+"""Rendered 3-D scenes textured with photos: rooms, boxes, free planes, and occlusion-rich clutter.
 
-A scene is a list of textured rectangles. A view is rendered by casting every pixel's ray onto
-every rectangle (for a plane this is exactly its homography) and keeping the nearest hit (the
-depth test), so that the ground truth is exact: depth, normal, plane id, warp to any other view
-and co-visibility (the other view sees the same plane at the same depth there).
+A scene is a list of textured surfaces: rectangles (optionally cut out by an alpha mask: fences,
+leaves), spheres and open cylinders (tubes, poles, wires). A view is rendered by casting every
+pixel's ray onto every surface (for a plane this is exactly its homography) and keeping the
+nearest hit (the depth test), so that the ground truth is exact: depth, surface id, warp to any
+other view and co-visibility (the other view sees the same surface at the same depth there).
 
 Training draws pairs from these scenes (:mod:`pmatch_sfm.training.planar_scenes`); the synthetic
 COLMAP scenes of :mod:`pmatch_sfm.sfm.synthetic` and the benchmarks render them too.
@@ -23,7 +24,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Rectangle:
-    """A textured planar rectangle ``centre + s * axis_u + t * axis_v``, ``|s| <= half_u``, ``|t| <= half_v``."""
+    """A textured planar rectangle ``centre + s * axis_u + t * axis_v``, ``|s| <= half_u``, ``|t| <= half_v``.
+
+    ``alpha``, if given, is an ``(h, w)`` bool mask over the texture: where it is ``False`` the
+    rectangle is a hole (rays pass through it).
+    """
 
     centre: np.ndarray
     axis_u: np.ndarray
@@ -31,6 +36,8 @@ class Rectangle:
     half_u: float
     half_v: float
     texture: np.ndarray  # (h, w, 3) uint8 RGB, u along columns, v along rows
+    alpha: np.ndarray | None = None
+    planar = True
 
     @cached_property
     def normal(self) -> np.ndarray:
@@ -43,6 +50,112 @@ class Rectangle:
         signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
         return (self.centre + signs[:, :1] * self.half_u * self.axis_u
                 + signs[:, 1:] * self.half_v * self.axis_v)
+
+    def hit(self, rays: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera depth ``(...)`` of each ray's hit (``inf``: none) and its texture coordinates in [0, 1]."""
+        # Ray-plane intersection in the plane's frame: depth lam, then in-plane coordinates (s, t).
+        along = rays @ np.stack([self.normal, self.axis_u, self.axis_v]).T
+        offset = origin - self.centre
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -(offset @ self.normal) / along[..., 0]  # camera depth, as rays have z_cam = 1
+        s = offset @ self.axis_u + lam * along[..., 1]
+        t = offset @ self.axis_v + lam * along[..., 2]
+        inside = (lam > 1e-3) & (np.abs(s) <= self.half_u) & (np.abs(t) <= self.half_v)
+        u, v = (s + self.half_u) / (2 * self.half_u), (t + self.half_v) / (2 * self.half_v)
+        if self.alpha is not None:
+            inside &= _mask_at(self.alpha, u, v)
+        return np.where(inside, lam, np.inf), u, v
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A textured sphere; its texture is an equirectangular map in the frame ``(axis_u, axis_v, u x v)``."""
+
+    centre: np.ndarray
+    radius: float
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    texture: np.ndarray
+    planar = False
+
+    @cached_property
+    def corners(self) -> np.ndarray:
+        """The corners ``(8, 3)`` of a box around the sphere."""
+        return self.centre + self.radius * _cube_signs()
+
+    def hit(self, rays: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera depth ``(...)`` of each ray's nearest hit (``inf``: none) and its texture coordinates."""
+        offset = origin - self.centre
+        a, b = np.einsum("...i,...i->...", rays, rays), rays @ offset
+        disc = b * b - a * (offset @ offset - self.radius**2)
+        with np.errstate(invalid="ignore"):
+            lam = (-b - np.sqrt(disc)) / a
+        point = (offset + lam[..., None] * rays) / self.radius
+        frame = np.stack([self.axis_u, self.axis_v, np.cross(self.axis_u, self.axis_v)])
+        x, y, z = np.moveaxis(point @ frame.T, -1, 0)
+        u = np.arctan2(y, x) / (2 * np.pi) + 0.5
+        v = np.arccos(np.clip(z, -1.0, 1.0)) / np.pi
+        return np.where((disc >= 0) & (lam > 1e-3), lam, np.inf), u, v
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """An open textured cylinder (a tube, a pole, a wire): its inside is visible through its ends.
+
+    Axis ``axis`` (unit) through ``centre``, ``|height| <= half_height``; ``axis_u`` is a unit
+    vector orthogonal to the axis where the texture's u coordinate starts.
+    """
+
+    centre: np.ndarray
+    axis: np.ndarray
+    radius: float
+    half_height: float
+    axis_u: np.ndarray
+    texture: np.ndarray
+    planar = False
+
+    @cached_property
+    def corners(self) -> np.ndarray:
+        """The corners ``(8, 3)`` of a box around the cylinder."""
+        frame = np.stack([self.axis_u * self.radius, np.cross(self.axis, self.axis_u) * self.radius,
+                          self.axis * self.half_height])
+        return self.centre + _cube_signs() @ frame
+
+    def hit(self, rays: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera depth ``(...)`` of each ray's nearest hit, outer or inner wall (``inf``: none), and texture coords."""
+        offset = origin - self.centre
+        ray_along, offset_along = rays @ self.axis, offset @ self.axis
+        ray_across = rays - ray_along[..., None] * self.axis
+        offset_across = offset - offset_along * self.axis
+        a, b = np.einsum("...i,...i->...", ray_across, ray_across), ray_across @ offset_across
+        disc = b * b - a * (offset_across @ offset_across - self.radius**2)
+        lam, height = np.full(rays.shape[:-1], np.inf), np.zeros(rays.shape[:-1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for sign in (1.0, -1.0):  # the near wall, then the far one (seen through an open end)
+                root = (-b - sign * np.sqrt(disc)) / a
+                root_height = offset_along + root * ray_along
+                take = (disc >= 0) & (root > 1e-3) & (np.abs(root_height) <= self.half_height) & ~np.isfinite(lam)
+                lam[take], height[take] = root[take], root_height[take]
+        point = offset + np.where(np.isfinite(lam), lam, 0.0)[..., None] * rays
+        angle = np.arctan2(point @ np.cross(self.axis, self.axis_u), point @ self.axis_u)
+        return lam, angle / (2 * np.pi) + 0.5, (height + self.half_height) / (2 * self.half_height)
+
+
+Surface = Rectangle | Sphere | Cylinder
+
+
+def _cube_signs() -> np.ndarray:
+    """The eight ``(+-1, +-1, +-1)`` sign triples ``(8, 3)``."""
+    return np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
+
+
+def _mask_at(mask: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The ``(h, w)`` bool ``mask`` at texture coordinates ``u, v`` in [0, 1] (nearest texel; outside: False)."""
+    h, w = mask.shape
+    with np.errstate(invalid="ignore"):
+        cols, rows = np.nan_to_num(u * w, nan=-1.0), np.nan_to_num(v * h, nan=-1.0)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    return inside & mask[np.clip(rows.astype(np.int64), 0, h - 1), np.clip(cols.astype(np.int64), 0, w - 1)]
 
 
 @dataclass(frozen=True)
@@ -64,14 +177,14 @@ class Camera:
 class View:
     """A rendered view with its exact geometry.
 
-    ``image (H,W,3)`` uint8, ``depth (H,W)`` (inf where empty), ``plane (H,W)`` int (-1 where
-    empty), ``points (H,W,3)`` world points of the pixel centres.
+    ``image (H,W,3)`` uint8, ``depth (H,W)`` (inf where empty), ``surface (H,W)`` int index of
+    the surface seen (-1 where empty), ``points (H,W,3)`` world points of the pixel centres.
     """
 
     camera: Camera
     image: np.ndarray
     depth: np.ndarray
-    plane: np.ndarray
+    surface: np.ndarray
     points: np.ndarray
 
 
@@ -83,15 +196,15 @@ def _pixel_rays(camera: Camera) -> np.ndarray:
     return (pixels @ np.linalg.inv(camera.K).T) @ camera.R  # = R^T K^-1 x, pixel-wise
 
 
-def _screen_window(rect: Rectangle, camera: Camera) -> tuple[slice, slice] | None:
-    """Rows and columns of the pixels whose centre rays can hit ``rect``.
+def _screen_window(corners: np.ndarray, camera: Camera) -> tuple[slice, slice] | None:
+    """Rows and columns of the pixels whose centre rays can hit a surface inside the hull of ``corners``.
 
-    That is the bounding box of its projected corners (one pixel wider on each side, against
-    rounding) if it lies wholly in front of the camera, the whole image if it reaches behind the
-    camera, and ``None`` if it projects outside the image.
+    That is the bounding box of the projected ``(N, 3)`` corners (one pixel wider on each side,
+    against rounding) if they lie wholly in front of the camera, the whole image if they reach
+    behind the camera, and ``None`` if they project outside the image.
     """
     h, w = camera.size
-    cam = rect.corners @ camera.R.T + camera.t
+    cam = corners @ camera.R.T + camera.t
     if (cam[:, 2] <= 1e-3).any():
         return slice(0, h), slice(0, w)
     pixels = (cam @ camera.K.T)[:, :2] / cam[:, 2:]
@@ -104,45 +217,39 @@ def _screen_window(rect: Rectangle, camera: Camera) -> tuple[slice, slice] | Non
     return slice(r0, r1), slice(c0, c1)
 
 
-def render(rectangles: list[Rectangle], camera: Camera, textured: bool = True) -> View:
-    """Ray-cast the rectangles into ``camera`` with a depth test.
+def render(surfaces: list[Surface], camera: Camera, textured: bool = True) -> View:
+    """Ray-cast the surfaces into ``camera`` with a depth test.
 
     With ``textured=False`` only the geometry is rendered and the image stays black. Each
-    rectangle is tested only against the pixels of its :func:`_screen_window`.
+    surface is tested only against the pixels of its :func:`_screen_window`.
     """
     h, w = camera.size
     rays, origin = _pixel_rays(camera), camera.centre
     depth = np.full((h, w), np.inf)
-    plane = np.full((h, w), -1, np.int64)
+    surface_id = np.full((h, w), -1, np.int64)
     coords = np.zeros((h, w, 2))
-    windows = [_screen_window(rect, camera) for rect in rectangles]
-    for index, (rect, window) in enumerate(zip(rectangles, windows, strict=True)):
+    windows = [_screen_window(surface.corners, camera) for surface in surfaces]
+    for index, (surface, window) in enumerate(zip(surfaces, windows, strict=True)):
         if window is None:
             continue
-        # Ray-plane intersection in the plane's frame: depth lam, then in-plane coordinates (s, t).
-        along = rays[window] @ np.stack([rect.normal, rect.axis_u, rect.axis_v]).T  # (h', w', 3)
-        offset = origin - rect.centre
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = -(offset @ rect.normal) / along[..., 0]  # camera depth, as rays have z_cam = 1
-        s = offset @ rect.axis_u + lam * along[..., 1]
-        t = offset @ rect.axis_v + lam * along[..., 2]
-        window_depth, window_plane, window_coords = depth[window], plane[window], coords[window]  # views
-        inside = (lam > 1e-3) & (np.abs(s) <= rect.half_u) & (np.abs(t) <= rect.half_v) & (lam < window_depth)
-        window_depth[inside], window_plane[inside] = lam[inside], index
-        tex_h, tex_w = rect.texture.shape[:2]
-        window_coords[inside, 0] = (s[inside] + rect.half_u) / (2 * rect.half_u) * tex_w - 0.5
-        window_coords[inside, 1] = (t[inside] + rect.half_v) / (2 * rect.half_v) * tex_h - 0.5
+        lam, u, v = surface.hit(rays[window], origin)
+        window_depth, window_id, window_coords = depth[window], surface_id[window], coords[window]  # views
+        nearer = lam < window_depth
+        window_depth[nearer], window_id[nearer] = lam[nearer], index
+        tex_h, tex_w = surface.texture.shape[:2]
+        window_coords[nearer, 0] = u[nearer] * tex_w - 0.5
+        window_coords[nearer, 1] = v[nearer] * tex_h - 0.5
     image = np.zeros((h, w, 3), np.uint8)
     maps = coords.astype(np.float32)
-    for index, (rect, window) in enumerate(zip(rectangles, windows, strict=True) if textured else []):
-        mask = None if window is None else plane[window] == index
+    for index, (surface, window) in enumerate(zip(surfaces, windows, strict=True) if textured else []):
+        mask = None if window is None else surface_id[window] == index
         if mask is not None and mask.any():
             map_x, map_y = (np.ascontiguousarray(maps[window][..., i]) for i in range(2))
-            sampled = cv2.remap(rect.texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            sampled = cv2.remap(surface.texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             image[window][mask] = sampled[mask]
     with np.errstate(invalid="ignore"):
         points = np.where(np.isfinite(depth)[..., None], origin + depth[..., None] * rays, np.nan)
-    return View(camera, image, depth, plane, points)
+    return View(camera, image, depth, surface_id, points)
 
 
 def project(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +263,7 @@ def project(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def correspondence(source: View, target: View, depth_tolerance: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Pixels ``(H,W,2)`` in ``target`` of each ``source`` pixel centre, and co-visibility ``(H,W)``.
 
-    Co-visible: the point projects inside the target image, in front of it, onto the same plane,
+    Co-visible: the point projects inside the target image, in front of it, onto the same surface,
     and the target's depth there agrees within ``depth_tolerance`` (relative).
     """
     pixels, z = project(target.camera, source.points)
@@ -167,10 +274,10 @@ def correspondence(source: View, target: View, depth_tolerance: float = 0.05) ->
     col = np.clip(np.nan_to_num(pixels[..., 0]).astype(np.int64), 0, w - 1)
     row = np.clip(np.nan_to_num(pixels[..., 1]).astype(np.int64), 0, h - 1)
     target_depth = target.depth[row, col]
-    same_plane = target.plane[row, col] == source.plane
+    same_surface = target.surface[row, col] == source.surface
     with np.errstate(invalid="ignore"):
         consistent = np.abs(target_depth - z) < depth_tolerance * np.abs(z)
-    return np.nan_to_num(pixels), inside & same_plane & consistent
+    return np.nan_to_num(pixels), inside & same_surface & consistent
 
 
 # ---------------------------------------------------------------------------------------- scenes
@@ -234,25 +341,100 @@ def _tiles(photos, rng, centre, axis_u, axis_v, half_u, half_v, tile: float = 3.
     return tiles
 
 
+def _sphere(photos, rng, centre, radius) -> Sphere:
+    u, v = _frame(rng.normal(size=3), rng)
+    return Sphere(np.asarray(centre, float), float(radius), u, v, _texture(photos, rng, 2.0))
+
+
+def _cylinder(photos, rng, centre, axis, radius, half_height) -> Cylinder:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    u, _ = _frame(axis, rng)
+    aspect = float(np.clip(np.pi * radius / half_height, 1 / 16, 16))  # circumference / height
+    return Cylinder(np.asarray(centre, float), axis, float(radius), float(half_height), u,
+                    _texture(photos, rng, aspect))
+
+
+def _fence(photos, rng, centre, normal, half_u, half_v) -> Rectangle:
+    """A grid of bars (a fence, a grille): a rectangle whose alpha keeps thin rows and columns."""
+    rect = _rect(photos, rng, centre, normal, half_u, half_v)
+    h, w = rect.texture.shape[:2]
+    period = int(rng.integers(12, 40))
+    width = max(2, int(period * rng.uniform(0.12, 0.35)))
+    rows, cols = np.arange(h)[:, None] % period < width, np.arange(w)[None, :] % period < width
+    alpha = (rows | cols) if rng.random() < 0.6 else np.broadcast_to(cols, (h, w)).copy()
+    return Rectangle(rect.centre, rect.axis_u, rect.axis_v, rect.half_u, rect.half_v, rect.texture, alpha)
+
+
+def _leaf(photos, rng, centre, size) -> Rectangle:
+    """A leaf-like sprite: a small rectangle cut out to a few overlapping ellipses."""
+    rect = _rect(photos, rng, centre, rng.normal(size=3) + np.array([0, 0, -2.0]), size, size)
+    h, w = rect.texture.shape[:2]
+    alpha = np.zeros((h, w), np.uint8)
+    for _ in range(int(rng.integers(1, 4))):
+        axes = (int(w * rng.uniform(0.15, 0.45)), int(h * rng.uniform(0.1, 0.3)))
+        centre_px = (int(w * rng.uniform(0.3, 0.7)), int(h * rng.uniform(0.3, 0.7)))
+        cv2.ellipse(alpha, centre_px, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    return Rectangle(rect.centre, rect.axis_u, rect.axis_v, rect.half_u, rect.half_v, rect.texture, alpha > 0)
+
+
+def _clutter(photos, rng) -> list[Surface]:
+    """Curved, thin and cut-out objects in front of a textured floor and back wall."""
+    surfaces: list[Surface] = [_rect(photos, rng, [0, -1.0, 0], [0, 1, 0], 12, 12),
+                               _rect(photos, rng, [0, 3.0, rng.uniform(6, 10)], [0, 0, -1], 12, 5)]
+
+    def spot(z_low=0.0, z_high=4.0):
+        return np.array([rng.uniform(-3, 3), rng.uniform(-1, 2.5), rng.uniform(z_low, z_high)])
+    for _ in range(int(rng.integers(1, 4))):  # balls, on the floor or in the air
+        radius = rng.uniform(0.25, 0.9)
+        centre = spot()
+        centre[1] = max(centre[1], -1.0 + radius)
+        surfaces.append(_sphere(photos, rng, centre, radius))
+    for _ in range(int(rng.integers(0, 3))):  # open tubes: their inside is self-occluded
+        surfaces.append(_cylinder(photos, rng, spot(), rng.normal(size=3), rng.uniform(0.25, 0.6),
+                                  rng.uniform(0.3, 1.0)))
+    for _ in range(int(rng.integers(2, 6))):  # poles
+        centre = spot()
+        surfaces.append(_cylinder(photos, rng, [centre[0], 1.0, centre[2]], [rng.normal(0, 0.15), 1, 0],
+                                  rng.uniform(0.03, 0.12), 2.5))
+    for _ in range(int(rng.integers(1, 4))):  # wires
+        surfaces.append(_cylinder(photos, rng, spot(), [1, rng.normal(0, 0.2), rng.normal(0, 0.3)],
+                                  rng.uniform(0.008, 0.03), 5.0))
+    if rng.random() < 0.5:
+        surfaces.append(_fence(photos, rng, spot(0.0, 3.0), np.array([0, 0, -1.0]) + rng.normal(0, 0.3, 3),
+                               rng.uniform(1.0, 2.5), rng.uniform(0.6, 1.5)))
+    for _ in range(int(rng.integers(3, 11))):
+        surfaces.append(_leaf(photos, rng, spot(), rng.uniform(0.1, 0.35)))
+    for _ in range(int(rng.integers(0, 3))):
+        size = rng.uniform(0.3, 0.8, 3)
+        surfaces += _box_faces(photos, rng, np.array([rng.uniform(-3, 3), -1.0 + size[1], rng.uniform(0, 4)]), size)
+    return surfaces
+
+
 @dataclass(frozen=True)
 class Scene:
-    """Rectangles plus the axis-aligned box ``[camera_low, camera_high]`` cameras must stay in."""
+    """Surfaces plus the axis-aligned box ``[camera_low, camera_high]`` cameras must stay in."""
 
-    rectangles: list[Rectangle]
+    surfaces: list[Surface]
     camera_low: np.ndarray
     camera_high: np.ndarray
 
 
-def sample_scene(photos: list[np.ndarray], rng: np.random.Generator, kind: str | None = None) -> Scene:
-    """A random scene of ``kind`` ``"room"``, ``"boxes"``, ``"planes"`` or ``"courtyard"``.
+SCENE_KINDS = ("room", "boxes", "planes", "clutter", "courtyard")
+"""Every scene kind :func:`sample_scene` draws."""
 
-    ``None`` picks one of the first three (``"courtyard"``, boxes clustered around the origin
-    inside four walls, is made for cameras on a full circle around it and is only drawn when
-    asked for). World y points up; the scene is arranged around the origin, where cameras from
-    :func:`sample_cameras` look.
+
+def sample_scene(photos: list[np.ndarray], rng: np.random.Generator, kind: str | None = None) -> Scene:
+    """A random scene of one of :data:`SCENE_KINDS`.
+
+    ``None`` picks one of ``room``, ``boxes`` and ``planes`` (the piecewise-planar kinds).
+    ``clutter`` puts curved, thin and cut-out objects (balls, open tubes, poles, wires, a fence,
+    leaves, boxes) in front of a floor and a back wall: occlusion boundaries everywhere.
+    ``courtyard``, boxes clustered around the origin inside four walls, is made for cameras on a
+    full circle around it. World y points up; the scene is arranged around the origin, where
+    cameras from :func:`sample_cameras` look.
     """
     kind = kind or str(rng.choice(["room", "boxes", "planes"]))
-    rects: list[Rectangle] = []
+    rects: list[Surface] = []
     if kind == "room":
         half = rng.uniform([5.0, 2.5, 5.0], [8.0, 4.0, 8.0])
         for axis in range(3):
@@ -294,8 +476,11 @@ def sample_scene(photos: list[np.ndarray], rng: np.random.Generator, kind: str |
             pos = np.array([radius * np.cos(angle), -1.0 + size[1], radius * np.sin(angle)])
             rects += _box_faces(photos, rng, pos, size)
         low, high = np.array([-8.0, -0.5, -8.0]), np.array([8.0, 3.5, 8.0])
+    elif kind == "clutter":
+        rects = _clutter(photos, rng)
+        low, high = np.array([-11.0, -0.5, -11.0]), np.array([11.0, 6.0, -0.8])
     else:
-        raise ValueError(f"unknown scene kind {kind!r}; use room, boxes, planes or courtyard")
+        raise ValueError(f"unknown scene kind {kind!r}; use one of {', '.join(SCENE_KINDS)}")
     return Scene(rects, low, high)
 
 

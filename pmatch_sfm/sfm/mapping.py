@@ -1,10 +1,11 @@
 """Sparse mapping with pycolmap: incremental (default), global (GLOMAP) or hierarchical.
 
 With a :class:`~pmatch_sfm.sfm.mapping_budget.MappingBudget` (the default) the mapper registers
-the images on a copy of the database that holds only the strongest, well-spread tracks; then,
-with the poses fixed, every track of the full database is triangulated, and a final bundle
-adjustment refines poses, intrinsics and points together (outliers filtered at the mapper's
-reprojection threshold). The user gets the dense model; the mapper's cost follows the budget.
+the images on a copy of the database that holds at most a fixed number of well-spread, strongest
+keypoints per image and their matches; then, with the poses fixed, every match of the full
+database is triangulated, the points are refined (poses fixed) and filtered at the mapper's
+reprojection threshold. The user gets the dense model; the mapper's cost follows the budget. An
+optional final bundle adjustment refines poses, intrinsics and points together.
 
 Every sub-model is kept and written to ``sparse/<i>`` in order of decreasing number of
 registered images, so ``sparse/0`` is always the largest; ``sparse/budget.json`` records what
@@ -41,6 +42,8 @@ class MappingConfig:
         num_threads: ``-1`` for all cores.
         seed: random seed of the mapper (results are repeatable for a given seed).
         budget: the tracks the mapper sees (``None``: all of them, and no triangulation pass).
+        final_adjustment: after the triangulation pass, one global bundle adjustment of poses,
+            intrinsics and points (slow on dense models; off by default, see docs/benchmarks.md).
     """
 
     mapper: str = "incremental"
@@ -48,6 +51,7 @@ class MappingConfig:
     num_threads: int = -1
     seed: int = 0
     budget: MappingBudget | None = field(default_factory=MappingBudget)
+    final_adjustment: bool = False
 
     def __post_init__(self) -> None:
         if self.mapper not in MAPPERS:
@@ -106,8 +110,8 @@ def run_mapping(database: Path, image_root: Path, output: Path,
         if config.budget is not None:
             mapped_database = Path(scratch) / "budget.db"
             report = write_budget_database(database, mapped_database, config.budget)
-            logger.info("mapping budget: %d of %d tracks, %d of %d matches", report.picked_tracks, report.tracks,
-                        report.picked_matches, report.matches)
+            logger.info("mapping budget: %d of %d keypoints, %d of %d matches", report.picked_keypoints,
+                        report.keypoints, report.picked_matches, report.matches)
         models = _map(mapped_database, image_root, Path(scratch) / "models", config)
         if config.budget is not None:
             models = [complete_model(model, database, image_root, Path(scratch) / f"complete{index}", config)
@@ -158,14 +162,20 @@ def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig)
     return list(models.values())
 
 
+COMPLETION_REFINEMENTS = 1
+"""Rounds of track completion, merging and point refinement of the triangulation pass (COLMAP's
+``ba_global_max_refinements``; its default 5 took 2.5x as long for the same poses)."""
+
+
 def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,
                    config: MappingConfig = MappingConfig()) -> pycolmap.Reconstruction:
-    """Triangulate every track of ``database`` into ``model`` with its poses fixed, then refine all.
+    """Triangulate every match of ``database`` into ``model`` with its poses fixed.
 
-    The model's points are kept and extended (tracks are continued and merged), then one global
-    bundle adjustment refines poses, intrinsics and points with the mapper's settings, and
-    points whose reprojection error exceeds the mapper's filter threshold (or whose
-    triangulation angle is below its minimum) are dropped.
+    The model's points are kept and extended (tracks are continued and merged) and refined with
+    the poses fixed; with ``config.final_adjustment`` one global bundle adjustment then refines
+    poses, intrinsics and points with the mapper's settings. Points whose reprojection error
+    exceeds the mapper's filter threshold (or whose triangulation angle is below its minimum)
+    are dropped.
 
     Args:
         model: a model mapped on a database with the same images and keypoints as ``database``.
@@ -178,16 +188,18 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
         The completed model.
     """
     options = _incremental_options(config)
+    options.ba_global_max_refinements = COMPLETION_REFINEMENTS
     completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
                                             clear_points=False, options=options)
-    adjustment = options.get_global_bundle_adjustment()
-    adjustment.print_summary = False
-    # The adjuster itself, not pycolmap.bundle_adjustment: that one resets COLMAP's log level to INFO.
-    problem = pycolmap.BundleAdjustmentConfig()
-    for image_id in completed.reg_image_ids():
-        problem.add_image(image_id)
-    problem.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
-    pycolmap.create_default_bundle_adjuster(adjustment, problem, completed).solve()
+    if config.final_adjustment:
+        adjustment = options.get_global_bundle_adjustment()
+        adjustment.print_summary = False
+        # The adjuster itself, not pycolmap.bundle_adjustment: that one resets COLMAP's log level to INFO.
+        problem = pycolmap.BundleAdjustmentConfig()
+        for image_id in completed.reg_image_ids():
+            problem.add_image(image_id)
+        problem.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
+        pycolmap.create_default_bundle_adjuster(adjustment, problem, completed).solve()
     pycolmap.ObservationManager(completed).filter_all_points3D(options.mapper.filter_max_reproj_error,
                                                                options.mapper.filter_min_tri_angle)
     return completed

@@ -1,15 +1,18 @@
-"""A mapping budget: the strongest, well-spread subset of a dense database's tracks.
+"""A mapping budget: a bounded, well-spread, strongest subset of a dense database's matches.
 
 Dense matching gives every image tens of thousands of keypoints; incremental mapping re-runs
 bundle adjustment over all their tracks at every registration, so its cost grows with the
-matches, not with what the poses need. This module picks, per image, at most
-``per_image`` observations of the longest tracks, spread over a grid of the image, and writes a
-copy of the database whose verified matches are only those of the picked tracks. The mapper
-registers the images on that copy; the remaining tracks are triangulated afterwards with the
-poses fixed (:func:`pmatch_sfm.sfm.mapping.run_mapping`).
+matches, not with what the poses need. This module keeps at most ``per_image`` keypoints per
+image and writes a copy of the database whose verified matches are only those between kept
+keypoints. The mapper registers the images on that copy; every match is triangulated afterwards
+with the poses fixed (:func:`pmatch_sfm.sfm.mapping.run_mapping`).
 
-Tracks are the connected components of the verified inlier matches (image, keypoint index)
-nodes; a track's length is the number of distinct images it touches.
+Keypoints are kept as tracks grown from seeds: the keypoints matched in the most pairs, taken
+cell by cell over a grid of each image, each grown along its matches into a track of at most one
+keypoint per image. So the images agree on what they keep and the mapper gets multi-view tracks
+to register new images with, which picking each image's strongest keypoints on its own does not
+give. Connected components of the matches are no tracks here: dense matches chain them into
+components that span every image.
 """
 
 from __future__ import annotations
@@ -25,18 +28,18 @@ import pycolmap
 
 @dataclass(frozen=True)
 class MappingBudget:
-    """How much of the tracks the mapper sees.
+    """How much of the matches the mapper sees.
 
     Attributes:
-        per_image: observations each image contributes to the picked tracks (an image also keeps
-            the observations of tracks picked by other images, so it can hold more).
-        grid: the image is split into ``grid x grid`` cells; each cell gives its best track
-            before any cell gives its second, so the picked tracks cover the whole image.
-        per_pair: at most this many matches per pair, those of the longest tracks
-            (``None``: no cap beyond ``per_image``).
+        per_image: the most keypoints an image keeps (so the mapper's problem grows with the
+            number of images, not with the matches).
+        grid: the image is split into ``grid x grid`` cells; each cell gives its best seed
+            before any cell gives its second, so the kept keypoints cover the whole image.
+        per_pair: at most this many matches per pair, those whose keypoints are matched in the
+            most pairs (``None``: no cap beyond ``per_image``).
     """
 
-    per_image: int = 2000
+    per_image: int = 1000
     grid: int = 8
     per_pair: int | None = None
 
@@ -54,61 +57,30 @@ class BudgetReport:
     """What the budget kept, for the run summary.
 
     Attributes:
-        tracks: tracks of the full database (components with at least two observations).
-        picked_tracks: tracks the mapper sees.
+        keypoints: keypoints of the full database with at least one verified match.
+        picked_keypoints: those the mapper sees.
         matches: verified inlier matches of the full database.
         picked_matches: those the mapper sees.
-        max_observations_per_image: the most picked observations in one image.
+        max_observations_per_image: the most picked keypoints in one image.
     """
 
-    tracks: int
-    picked_tracks: int
+    keypoints: int
+    picked_keypoints: int
     matches: int
     picked_matches: int
     max_observations_per_image: int
 
 
-def connected_components(num_nodes: int, edges: np.ndarray) -> np.ndarray:
-    """Component label of each node: the smallest node index of its component.
-
-    Args:
-        num_nodes: nodes are ``0 .. num_nodes - 1``.
-        edges: ``(E, 2)`` integer node pairs.
-
-    Returns:
-        ``(num_nodes,)`` int64 labels; an isolated node is its own label.
-
-    Example:
-        >>> connected_components(5, np.array([[0, 1], [3, 1], [2, 4]])).tolist()
-        [0, 0, 2, 0, 2]
-    """
-    parent = np.arange(num_nodes, dtype=np.int64)
-    u, v = edges[:, 0].astype(np.int64), edges[:, 1].astype(np.int64)
-    while True:
-        root_u, root_v = parent[u], parent[v]
-        differ = root_u != root_v
-        if not differ.any():
-            return parent
-        # Hook the larger root under the smaller one, then compress every path to its root.
-        low, high = np.minimum(root_u[differ], root_v[differ]), np.maximum(root_u[differ], root_v[differ])
-        np.minimum.at(parent, high, low)
-        while True:
-            jumped = parent[parent]
-            if np.array_equal(jumped, parent):
-                break
-            parent = jumped
-
-
-def pick_tracks(keypoints: list[np.ndarray], sizes: list[tuple[int, int]], pair_images: np.ndarray,
-                pair_matches: list[np.ndarray], budget: MappingBudget) -> tuple[list[np.ndarray], BudgetReport]:
-    """The matches of each pair that belong to the picked tracks.
+def pick_matches(keypoints: list[np.ndarray], sizes: list[tuple[int, int]], pair_images: np.ndarray,
+                 pair_matches: list[np.ndarray], budget: MappingBudget) -> tuple[list[np.ndarray], BudgetReport]:
+    """The matches of each pair the mapper keeps: those between kept keypoints (module docstring).
 
     Args:
         keypoints: per image ``(K_i, 2)`` keypoints, pixels (x, y).
         sizes: per image ``(height, width)``.
         pair_images: ``(P, 2)`` indices into ``keypoints`` of each pair's two images.
         pair_matches: per pair ``(M_p, 2)`` keypoint indices into its two images.
-        budget: how many observations each image contributes.
+        budget: how many keypoints each image keeps.
 
     Returns:
         Per pair, a ``(M_p,)`` boolean mask of the matches the mapper keeps; and the counts.
@@ -119,40 +91,77 @@ def pick_tracks(keypoints: list[np.ndarray], sizes: list[tuple[int, int]], pair_
     edges = np.concatenate([np.stack([offsets[i] + m[:, 0], offsets[j] + m[:, 1]], 1)
                             for (i, j), m in zip(pair_images, pair_matches, strict=True)]
                            + [np.zeros((0, 2), np.int64)]).astype(np.int64)
-    labels = connected_components(int(offsets[-1]), edges)
-    nodes = np.unique(edges)
-    track, image = labels[nodes], node_image[nodes]
-    distinct = np.unique(np.stack([track, image], 1), axis=0)
-    track_ids, track_lengths = np.unique(distinct[:, 0], return_counts=True)
-    length = track_lengths[np.searchsorted(track_ids, track)]
-    degree = np.bincount(edges.ravel(), minlength=len(labels))[nodes]
+    degree = np.bincount(edges.ravel(), minlength=int(offsets[-1]))
+    nodes = np.flatnonzero(degree)
+    image = node_image[nodes]
     points = np.concatenate(keypoints)[nodes] if len(nodes) else np.zeros((0, 2))
     size = np.array(sizes, np.float64).reshape(-1, 2)[image]
     col = np.clip((points[:, 0] / size[:, 1] * budget.grid).astype(np.int64), 0, budget.grid - 1)
     row = np.clip((points[:, 1] / size[:, 0] * budget.grid).astype(np.int64), 0, budget.grid - 1)
     cell = (image * budget.grid + row) * budget.grid + col
-    # Within a cell: longest track first, then the keypoint matched in most pairs.
-    rank = _rank_within(cell, (-length, -degree))
-    # Within an image: every cell's best, then every cell's second best, ...
-    place = _rank_within(image, (rank, -length, -degree))
-    picked = np.zeros(len(labels), bool)
-    picked[track[place < budget.per_image]] = True
+    # Within a cell: the keypoint matched in most pairs first; then every cell's best, every
+    # cell's second best, ... Seeds are taken in that order across all images.
+    place = _rank_within(image, (_rank_within(cell, (-degree[nodes],)), -degree[nodes]))
+    kept = _grow_from_seeds(nodes[np.lexsort((-degree[nodes], place))], edges, node_image, len(keypoints),
+                            budget.per_image)
     masks = []
-    for (i, _), m in zip(pair_images, pair_matches, strict=True):
-        pair_track = labels[offsets[i] + m[:, 0]]
-        keep = picked[pair_track]
+    for (i, j), m in zip(pair_images, pair_matches, strict=True):
+        ends = offsets[i] + m[:, 0], offsets[j] + m[:, 1]
+        keep = kept[ends[0]] & kept[ends[1]]
         if budget.per_pair is not None and keep.sum() > budget.per_pair:
-            pair_length = np.where(keep, track_lengths[np.searchsorted(track_ids, pair_track)], 0)
-            keep[np.argsort(-pair_length, kind="stable")[budget.per_pair:]] = False
+            strength = np.where(keep, degree[ends[0]] + degree[ends[1]], -1)
+            keep[np.argsort(-strength, kind="stable")[budget.per_pair:]] = False
         masks.append(keep)
-    kept_nodes = np.unique(np.concatenate([np.stack([offsets[i] + m[k, 0], offsets[j] + m[k, 1]])
-                                           for (i, j), m, k in zip(pair_images, pair_matches, masks, strict=True)]
-                                          + [np.zeros((2, 0), np.int64)], 1))
+    used = np.unique(np.concatenate([np.concatenate([offsets[i] + m[k, 0], offsets[j] + m[k, 1]])
+                                     for (i, j), m, k in zip(pair_images, pair_matches, masks, strict=True)]
+                                    + [np.zeros(0, np.int64)]))
     report = BudgetReport(
-        tracks=len(track_ids), picked_tracks=int(picked[track_ids].sum()),
+        keypoints=len(nodes), picked_keypoints=len(used),
         matches=int(sum(len(m) for m in pair_matches)), picked_matches=int(sum(k.sum() for k in masks)),
-        max_observations_per_image=int(np.bincount(node_image[kept_nodes], minlength=len(counts)).max(initial=0)))
+        max_observations_per_image=int(np.bincount(node_image[used], minlength=len(counts)).max(initial=0)))
     return masks, report
+
+
+def _grow_from_seeds(seeds: np.ndarray, edges: np.ndarray, node_image: np.ndarray, num_images: int,
+                     per_image: int) -> np.ndarray:
+    """Grow a track from each seed, in seed order, through images that still have room.
+
+    A track is grown breadth-first along the matches and takes at most one keypoint per image
+    (so it cannot chain across a whole component); a keypoint already in a track, or in an image
+    without room, is not taken. Tracks of a single keypoint are dropped. So no image keeps more
+    than ``per_image`` keypoints, and every kept keypoint is matched to a kept one.
+
+    Returns:
+        ``(num_nodes,)`` bool: the kept nodes.
+    """
+    both = np.concatenate([edges, edges[:, ::-1]])
+    both = both[np.argsort(both[:, 0], kind="stable")]
+    starts = np.searchsorted(both[:, 0], np.arange(len(node_image) + 1)).tolist()
+    partners, image_of = both[:, 1], node_image.tolist()
+    kept = np.zeros(len(node_image), bool)
+    room = [per_image] * num_images
+    images_with_room = num_images
+    for seed in seeds.tolist():
+        if images_with_room == 0:
+            break
+        if kept[seed] or room[image_of[seed]] == 0:
+            continue
+        members, images, frontier = [seed], {image_of[seed]}, [seed]
+        while frontier:
+            node = frontier.pop(0)
+            for partner in partners[starts[node]:starts[node + 1]].tolist():
+                image = image_of[partner]
+                if image not in images and room[image] > 0 and not kept[partner]:
+                    images.add(image)
+                    members.append(partner)
+                    frontier.append(partner)
+        if len(members) < 2:
+            continue
+        kept[members] = True
+        for image in images:
+            room[image] -= 1
+            images_with_room -= room[image] == 0
+    return kept
 
 
 def _rank_within(group: np.ndarray, keys: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -167,7 +176,7 @@ def _rank_within(group: np.ndarray, keys: tuple[np.ndarray, ...]) -> np.ndarray:
 
 
 def write_budget_database(database: Path, output: Path, budget: MappingBudget) -> BudgetReport:
-    """Copy ``database`` to ``output`` with only the picked tracks' verified matches.
+    """Copy ``database`` to ``output`` with only the picked verified matches (:func:`pick_matches`).
 
     Cameras, images and keypoints are copied unchanged (image ids and keypoint indices are the
     same in both files, so a model mapped on the copy triangulates against the original). The
@@ -176,7 +185,7 @@ def write_budget_database(database: Path, output: Path, budget: MappingBudget) -
     Args:
         database: a verified COLMAP database.
         output: the copy to write (replaced if it exists).
-        budget: how many observations each image contributes.
+        budget: how many keypoints each image keeps.
 
     Returns:
         Counts of what was kept.
@@ -194,7 +203,7 @@ def write_budget_database(database: Path, output: Path, budget: MappingBudget) -
         id_pairs = [pycolmap.pair_id_to_image_pair(pair_id) for pair_id in pair_ids]
         pair_images = np.array([[index_of[a], index_of[b]] for a, b in id_pairs], np.int64).reshape(-1, 2)
         matches = [np.asarray(g.inlier_matches, np.int64).reshape(-1, 2) for g in geometries]
-        masks, report = pick_tracks(keypoints, sizes, pair_images, matches, budget)
+        masks, report = pick_matches(keypoints, sizes, pair_images, matches, budget)
         db.clear_matches()
         for (a, b), geometry, m, keep in zip(id_pairs, geometries, matches, masks, strict=True):
             geometry.inlier_matches = m[keep].astype(np.uint32)

@@ -1,6 +1,6 @@
 """Synthetic SfM scenes with exact ground truth, rendered with the training data engine.
 
-A scene is a set of textured rectangles (:mod:`pmatch_sfm.rendering`) seen by
+A scene is a set of textured surfaces (:mod:`pmatch_sfm.rendering`) seen by
 cameras on an arc around it. Written to disk it is a folder of images plus the ground-truth
 cameras as a COLMAP model (``PINHOLE`` cameras, world-to-camera poses, no points), which is what
 :func:`pmatch_sfm.sfm.evaluate.pose_errors` compares a reconstruction with.
@@ -45,7 +45,7 @@ def orbit_cameras(count: int, size: tuple[int, int], *, target: tuple[float, flo
 
 def render_views(scene: Scene, cameras: list[Camera]) -> list[View]:
     """Render every camera (image, depth, plane ids and world points per pixel)."""
-    return [render(scene.rectangles, camera) for camera in cameras]
+    return [render(scene.surfaces, camera) for camera in cameras]
 
 
 def ground_truth_model(cameras: list[Camera], names: list[str],
@@ -182,7 +182,7 @@ def oracle_matches(source: View, target: View, num: int, rng: np.random.Generato
     rows, cols = rows[pick], cols[pick]
     kpts0 = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
     kpts1 = pixels[rows, cols].astype(np.float64)
-    affine = _warp_jacobian(pixels, source.plane, rows, cols)
+    affine = _warp_jacobian(pixels, source.surface, rows, cols)
     kpts0 += rng.normal(0, noise_px, kpts0.shape)
     kpts1 += rng.normal(0, noise_px, kpts1.shape)
     scores = np.ones(len(kpts0), np.float32)

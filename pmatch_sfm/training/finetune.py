@@ -32,7 +32,7 @@ from .losses import (
 )
 from .photometric import PhotometricConfig, augment
 from .photos import load_photos, photo_files
-from .planar_scenes import sample_scene_pair
+from .planar_scenes import ScenePairConfig, sample_scene_pair
 from .supervision import DenseTruth, coarse_match_targets, truths_from_sample, with_scales
 
 
@@ -44,6 +44,7 @@ class FinetuneConfig(Schedule):
         preset: architecture of a fresh model (ignored when resuming or initialising).
         scene_fraction: share of rendered 3-D scene pairs among the synthetic ones (the rest are
             homography pairs); the image size of all pairs is ``homography.image_size``.
+        scenes: which scenes those pairs come from and how their cameras differ.
         real_data: optional real dataset, a spec of :func:`datasets.open_dataset`
             (e.g. ``colmap:sparse/0:images``), mixed in with share ``real_fraction``.
         refine_radius: DKM's rule: at scale s only pixels whose previous-scale error is below this
@@ -52,6 +53,7 @@ class FinetuneConfig(Schedule):
 
     preset: str = "small"
     scene_fraction: float = 0.5
+    scenes: ScenePairConfig = field(default_factory=ScenePairConfig)
     real_data: str = ""
     real_fraction: float = 0.5
     homography: HomographyConfig = field(default_factory=HomographyConfig)
@@ -70,21 +72,24 @@ class SyntheticPairs(Dataset):
         homography: view distribution; its ``image_size`` is also the scenes' image size.
         photometric: per-view photometric change, or ``None`` for none.
         scene_fraction: share of rendered 3-D scene pairs.
+        seed: the pairs' random seed.
+        scenes: the rendered scenes' kinds and cameras (``None``: the default ones).
     """
 
     def __init__(self, split: str, homography: HomographyConfig, photometric: PhotometricConfig | None,
-                 scene_fraction: float, seed: int) -> None:
+                 scene_fraction: float, seed: int, scenes: ScenePairConfig | None = None) -> None:
         files = photo_files(split)
         self.photos = load_photos(files)
         self.textures = load_photos(files, max_side=640)
         self.homography, self.photometric = homography, photometric
-        self.scene_fraction, self.seed = scene_fraction, seed
+        self.scene_fraction, self.seed, self.scenes = scene_fraction, seed, scenes or ScenePairConfig()
 
     @classmethod
     def for_training(cls, config: FinetuneConfig | Any, split: str = "train") -> SyntheticPairs:
         """The pairs of a training config (photometric changes on) or its validation set (off)."""
         if split == "train":
-            return cls(split, config.homography, config.photometric, config.scene_fraction, config.seed)
+            return cls(split, config.homography, config.photometric, config.scene_fraction, config.seed,
+                       config.scenes)
         return cls(split, config.homography, None, config.scene_fraction, config.seed + 1)
 
     def __len__(self) -> int:
@@ -93,7 +98,7 @@ class SyntheticPairs(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, index])
         if rng.random() < self.scene_fraction:
-            pair = sample_scene_pair(self.textures, rng, self.homography.image_size)
+            pair = sample_scene_pair(self.textures, rng, self.homography.image_size, self.scenes)
             if self.photometric is not None:
                 for key in ("image0", "image1"):
                     view = (pair[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
@@ -101,6 +106,20 @@ class SyntheticPairs(Dataset):
             return pair
         photo = self.photos[int(rng.integers(len(self.photos)))]
         return sample_pair(photo, rng, self.homography, self.photometric)
+
+
+def certainty_target(warp: torch.Tensor, truth: DenseTruth, weights: LossWeights, scale: int) -> torch.Tensor:
+    """``(B, H, W)`` bool positives of the certainty loss at ``scale``.
+
+    Co-visible pixels; at the finest scale with ``weights.certainty_max_error_px``, only those
+    whose predicted match (``warp (B, H, W, 2)``, normalised, not differentiated) is within that
+    many pixels of the truth.
+    """
+    if weights.certainty_max_error_px is None or scale != min(SCALES):
+        return truth.valid
+    h, w = warp.shape[1:3]
+    error_px = ((warp.detach() - truth.warp) * warp.new_tensor([w / 2, h / 2])).norm(dim=-1)
+    return truth.valid & (error_px <= weights.certainty_max_error_px)
 
 
 def direction_losses(direction: DenseDirection, truths: dict[int, DenseTruth], config: FinetuneConfig,
@@ -112,7 +131,8 @@ def direction_losses(direction: DenseDirection, truths: dict[int, DenseTruth], c
     for s in SCALES:
         truth = truths[s]
         losses["refinement"][s] = refinement_loss(warps[s], truth.warp, masks[s])
-        losses["certainty"][s] = certainty_loss(direction.certainty_logits[s][:, 0], truth.valid, truth.known)
+        losses["certainty"][s] = certainty_loss(direction.certainty_logits[s][:, 0],
+                                                certainty_target(warps[s], truth, config.losses, s), truth.known)
         losses["homography"][s] = homography_loss(warps[s], truth.warp, truth.valid, truth.plane,
                                                   config.losses.homography_samples, generator)
     return losses

@@ -186,12 +186,20 @@ def homography_loss(warp: torch.Tensor, truth_warp: torch.Tensor, valid: torch.T
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the total loss (paper: w_g = 0.7, w_h = 0.02; DKM's w_c = 0.01)."""
+    """Weights of the total loss (paper: w_g = 0.7, w_h = 0.02; DKM's w_c = 0.01).
+
+    ``certainty_max_error_px`` (not in the paper; ``None``: off) changes the certainty target at
+    the finest scale from co-visibility to correctness: a co-visible pixel whose predicted match
+    is farther than this from the truth (pixels of the training image) is a negative, so that
+    certainty learns where the warp is wrong (occlusion boundaries above all), not only where
+    the two views overlap.
+    """
 
     certainty: float = 0.01
     global_matching: float = 0.7
     homography: float = 0.02
     homography_samples: int = 600
+    certainty_max_error_px: float | None = None
 
 
 def total_loss(refinement: dict[int, torch.Tensor], certainty: dict[int, torch.Tensor], global_matching: torch.Tensor,

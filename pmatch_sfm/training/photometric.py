@@ -20,6 +20,9 @@ class PhotometricConfig:
         noise: standard deviation of Gaussian noise, uniform in [0, this] (fraction of 255).
         blur_probability: chance of a Gaussian blur with sigma uniform in [0.3, 1.5].
         grayscale_probability: chance of turning the view grey.
+        shadow_probability: chance of a shadow-like shading: the view is darkened by up to
+            ``shadow_strength`` on one side of a random soft edge.
+        shadow_strength: the most a shadow darkens, as a fraction of the intensity.
     """
 
     brightness: float = 0.15
@@ -29,10 +32,27 @@ class PhotometricConfig:
     noise: float = 0.03
     blur_probability: float = 0.2
     grayscale_probability: float = 0.1
+    shadow_probability: float = 0.0
+    shadow_strength: float = 0.6
 
 
 def _log_uniform(rng: np.random.Generator, bound: float, size: int | None = None) -> np.ndarray | float:
     return np.exp(rng.uniform(-np.log(bound), np.log(bound), size))
+
+
+def shadow(shape: tuple[int, int], rng: np.random.Generator, strength: float) -> np.ndarray:
+    """An ``(H, W, 1)`` float32 shading in ``[1 - strength, 1]``: dark on one side of a soft edge.
+
+    The edge is a random line through the image; its softness is 2-30% of the image diagonal.
+    """
+    h, w = shape
+    angle = rng.uniform(0, 2 * np.pi)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    diagonal = float(np.hypot(h, w))
+    distance = (xs - rng.uniform(0, w)) * np.cos(angle) + (ys - rng.uniform(0, h)) * np.sin(angle)
+    softness = rng.uniform(0.02, 0.3) * diagonal
+    dark = 1.0 / (1.0 + np.exp(-distance / softness))
+    return (1.0 - rng.uniform(0.3, 1.0) * strength * dark)[..., None].astype(np.float32)
 
 
 def augment(image: np.ndarray, rng: np.random.Generator, config: PhotometricConfig) -> np.ndarray:
@@ -44,6 +64,8 @@ def augment(image: np.ndarray, rng: np.random.Generator, config: PhotometricConf
     mean = x.mean()
     x = (x - mean) * _log_uniform(rng, config.contrast) + mean + rng.uniform(-config.brightness, config.brightness)
     x = np.clip(x, 0.0, 1.0) ** _log_uniform(rng, config.gamma)
+    if config.shadow_probability > 0 and rng.random() < config.shadow_probability:
+        x = x * shadow(x.shape[:2], rng, config.shadow_strength)
     if rng.random() < config.grayscale_probability:
         x = np.repeat(x.mean(axis=2, keepdims=True), 3, axis=2)
     x = x + rng.normal(0.0, rng.uniform(0.0, config.noise), x.shape).astype(np.float32)

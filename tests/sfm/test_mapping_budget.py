@@ -1,4 +1,4 @@
-"""The mapping budget: tracks from verified matches, which of them the mapper sees, and the full model."""
+"""The mapping budget: which keypoints and matches the mapper sees, and the full model."""
 
 import numpy as np
 import pycolmap
@@ -6,36 +6,8 @@ import pytest
 
 from pmatch_sfm.sfm.evaluate import pose_errors
 from pmatch_sfm.sfm.mapping import MappingConfig, read_budget_report, run_mapping
-from pmatch_sfm.sfm.mapping_budget import MappingBudget, connected_components, pick_tracks, write_budget_database
+from pmatch_sfm.sfm.mapping_budget import MappingBudget, pick_matches, write_budget_database
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
-
-
-def components_by_search(num_nodes, edges):
-    """Reference labels: the smallest node of each component, by breadth-first search."""
-    neighbours = [[] for _ in range(num_nodes)]
-    for a, b in edges:
-        neighbours[a].append(b)
-        neighbours[b].append(a)
-    labels = [-1] * num_nodes
-    for start in range(num_nodes):
-        if labels[start] < 0:
-            frontier, members = [start], [start]
-            labels[start] = start
-            while frontier:
-                node = frontier.pop()
-                for other in neighbours[node]:
-                    if labels[other] < 0:
-                        labels[other] = start
-                        frontier.append(other)
-                        members.append(other)
-    return labels
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_connected_components_agree_with_a_graph_search(seed):
-    rng = np.random.default_rng(seed)
-    edges = rng.integers(0, 300, size=(250, 2))
-    assert connected_components(300, edges).tolist() == components_by_search(300, edges)
 
 
 def three_image_tracks():
@@ -47,25 +19,42 @@ def three_image_tracks():
     return keypoints, [(100, 100)] * 3, pairs, matches
 
 
-def test_the_longest_track_is_picked_first():
+def test_the_keypoint_matched_in_most_pairs_is_kept_first_with_its_matches():
     keypoints, sizes, pairs, matches = three_image_tracks()
-    masks, report = pick_tracks(keypoints, sizes, pairs, matches, MappingBudget(per_image=1, grid=1))
+    masks, report = pick_matches(keypoints, sizes, pairs, matches, MappingBudget(per_image=1, grid=1))
     assert [m.tolist() for m in masks] == [[True, False, False], [True], [True]]  # only track A
-    assert (report.tracks, report.picked_tracks, report.matches, report.picked_matches) == (3, 1, 5, 3)
+    assert (report.keypoints, report.picked_keypoints, report.matches, report.picked_matches) == (7, 3, 5, 3)
     assert report.max_observations_per_image == 1
 
 
-def test_every_cell_gives_its_best_track_before_any_gives_a_second():
+def test_every_cell_gives_its_best_seed_before_any_gives_a_second():
     keypoints, sizes, pairs, matches = three_image_tracks()
-    # Two cells per side: A and B share the top-left cell, C is alone bottom-right; two picks per image.
-    masks, _ = pick_tracks(keypoints, sizes, pairs, matches, MappingBudget(per_image=2, grid=2))
+    # Two cells per side: A and B share the top-left cell, C is alone bottom-right; two per image.
+    masks, _ = pick_matches(keypoints, sizes, pairs, matches, MappingBudget(per_image=2, grid=2))
     assert masks[0].tolist() == [True, False, True]  # A (longest there) and C (its cell's best), not B
 
 
-def test_the_pair_cap_keeps_the_longest_tracks():
+def test_the_pair_cap_keeps_the_matches_of_the_strongest_keypoints():
     keypoints, sizes, pairs, matches = three_image_tracks()
-    masks, _ = pick_tracks(keypoints, sizes, pairs, matches, MappingBudget(per_image=10, grid=1, per_pair=1))
+    masks, _ = pick_matches(keypoints, sizes, pairs, matches, MappingBudget(per_image=10, grid=1, per_pair=1))
     assert masks[0].tolist() == [True, False, False]
+
+
+@pytest.mark.parametrize("per_image", [5, 40, 150])
+def test_no_image_keeps_more_than_its_budget_and_every_kept_match_joins_kept_keypoints(per_image):
+    rng = np.random.default_rng(per_image)
+    keypoints = [rng.uniform(0, 100, (200, 2)) for _ in range(6)]
+    pairs = np.array([(i, j) for i in range(6) for j in range(i + 1, 6)])
+    matches = [np.stack([rng.permutation(200)[:120], rng.permutation(200)[:120]], 1) for _ in pairs]
+    masks, report = pick_matches(keypoints, [(100, 100)] * 6, pairs, matches, MappingBudget(per_image=per_image))
+    used = [set() for _ in range(6)]
+    for (i, j), m, keep in zip(pairs, matches, masks, strict=True):
+        used[i].update(m[keep, 0].tolist())
+        used[j].update(m[keep, 1].tolist())
+    assert max(len(u) for u in used) == report.max_observations_per_image <= per_image
+    # Images agree on what they keep: most of each image's budget is matched to other kept keypoints.
+    assert min(len(u) for u in used) >= 0.8 * per_image
+    assert report.picked_matches == sum(int(k.sum()) for k in masks)
 
 
 @pytest.mark.parametrize("field, value", [("per_image", 0), ("grid", 0), ("per_pair", 0)])
@@ -74,12 +63,12 @@ def test_bad_budgets_are_rejected(field, value):
         MappingBudget(**{field: value})
 
 
-def test_budgeted_mapping_sees_fewer_matches_and_returns_every_track(scene_dir, tmp_path):
+def test_budgeted_mapping_sees_fewer_matches_and_returns_every_point(scene_dir, tmp_path):
     image_dir, truth, oracle = scene_dir
     summary = reconstruct(image_dir, tmp_path / "run", ReconstructConfig(mapping=MappingConfig(budget=None)),
                           matcher=oracle)
     database, truth_model = tmp_path / "run" / "database.db", pycolmap.Reconstruction(str(truth))
-    budget = MappingBudget(per_image=150)
+    budget = MappingBudget(per_image=400)
     report = write_budget_database(database, tmp_path / "budget.db", budget)
     with pycolmap.Database.open(str(tmp_path / "budget.db")) as db:
         kept = sum(len(g.inlier_matches) for g in db.read_two_view_geometries()[1])
@@ -89,7 +78,22 @@ def test_budgeted_mapping_sees_fewer_matches_and_returns_every_track(scene_dir, 
     assert read_budget_report(tmp_path / "sparse") == report
     budgeted = models[0]
     assert budgeted.num_reg_images() == 6
-    # Every track is triangulated after mapping: about as many points as mapping everything.
+    # Every match is triangulated after mapping: about as many points as mapping everything.
     assert budgeted.num_points3D() > 0.9 * summary["points"]
     errors = pose_errors(budgeted, truth_model).summary()
     assert errors["median_rotation_error_deg"] < 0.1 and errors["auc@5"] > 90
+
+
+def test_the_final_adjustment_refines_the_completed_model(scene_dir, tmp_path):
+    image_dir, truth, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "run", ReconstructConfig(mapping=MappingConfig(budget=MappingBudget(400))),
+                matcher=oracle)
+    config = MappingConfig(budget=MappingBudget(per_image=400), final_adjustment=True)
+    adjusted = run_mapping(tmp_path / "run" / "database.db", image_dir, tmp_path / "sparse", config)[0]
+    plain = pycolmap.Reconstruction(str(tmp_path / "run" / "sparse" / "0"))
+    assert adjusted.num_reg_images() == plain.num_reg_images() == 6
+    moved = [np.linalg.norm(adjusted.image(i).cam_from_world().translation
+                            - plain.image(i).cam_from_world().translation) for i in plain.reg_image_ids()]
+    assert max(moved) > 0  # the poses were refined, not only the points
+    errors = pose_errors(adjusted, pycolmap.Reconstruction(str(truth))).summary()
+    assert errors["median_rotation_error_deg"] < 0.1

@@ -22,7 +22,7 @@ def rendered_pair(kind, seed):
     rng = np.random.default_rng(seed)
     scene = sample_scene(photos, rng, kind)
     cam0, cam1 = sample_cameras(rng, scene, (96, 128), max_angle_deg=25)
-    view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
+    view0, view1 = render(scene.surfaces, cam0), render(scene.surfaces, cam1)
     targets, valid = correspondence(view0, view1)
     points = view0.points @ cam0.R.T + cam0.t  # view-0 camera coordinates
     R = cam1.R @ cam0.R.T
@@ -32,7 +32,7 @@ def rendered_pair(kind, seed):
 def test_rule_matches_plane_ids_of_a_rendered_scene():
     view0, points, targets, valid, cam0, cam1, R, t, rng = rendered_pair("planes", 4)
     normals = normals_from_points(points)
-    plane = view0.plane
+    plane = view0.surface
     rows, cols = np.nonzero(valid & single_plane_neighbourhood(plane))
     pick = rng.choice(len(rows), size=300, replace=False)
     rows, cols = rows[pick], cols[pick]
@@ -56,12 +56,12 @@ def test_plane_segments_of_a_rendered_room_follow_its_planes():
     assert (ids[~valid] == -1).all()
     # Pixels at a plane's edge have mixed finite-difference normals, and those within ~1 px of
     # the edge satisfy the rule for the neighbouring plane too: purity is exact off the edges.
-    interior = single_plane_neighbourhood(view0.plane)
+    interior = single_plane_neighbourhood(view0.surface)
     for segment in range(ids.max() + 1):
-        true_ids = view0.plane[ids == segment]
+        true_ids = view0.surface[ids == segment]
         majority = np.bincount(true_ids).argmax()
         assert np.mean(true_ids == majority) > 0.95
-        assert np.mean(view0.plane[(ids == segment) & interior] == majority) > 0.999
+        assert np.mean(view0.surface[(ids == segment) & interior] == majority) > 0.999
     assert (ids[valid] >= 0).mean() > 0.8
     again = plane_segments(points, targets, valid, cam0.K, cam1.K, R, t, min_pixels=32)
     assert np.array_equal(ids, again)

@@ -38,7 +38,7 @@ def test_rendered_scene_ground_truth_is_exact():
     rng = np.random.default_rng(1)
     scene = sample_scene(photos, rng, "boxes")
     cam0, cam1 = sample_cameras(rng, scene, (64, 80), max_angle_deg=20)
-    view0, view1 = render(scene.rectangles, cam0), render(scene.rectangles, cam1)
+    view0, view1 = render(scene.surfaces, cam0), render(scene.surfaces, cam1)
     pixels, valid = correspondence(view0, view1)
     assert valid.mean() > 0.1
     # Depth is the camera z of the rendered world point, and the point re-projects onto its pixel.
@@ -49,7 +49,7 @@ def test_rendered_scene_ground_truth_is_exact():
     np.testing.assert_allclose(reproj[hit], np.stack([xs, ys], -1)[hit], atol=1e-6)
     # Co-visible pixels land on the same plane at the same depth in view 1.
     col, row = pixels[valid, 0].astype(int).clip(0, 79), pixels[valid, 1].astype(int).clip(0, 63)
-    assert (view1.plane[row, col] == view0.plane[valid]).all()
+    assert (view1.surface[row, col] == view0.surface[valid]).all()
 
 
 def brute_force_depth_and_plane(rectangles, camera):
@@ -79,13 +79,13 @@ def test_render_matches_a_brute_force_ray_cast(kind):
     rng = np.random.default_rng(7)
     scene = sample_scene(photos, rng, kind)
     for camera in sample_cameras(rng, scene, (48, 60), count=3, max_angle_deg=60):
-        view = render(scene.rectangles, camera)
-        depth, plane = brute_force_depth_and_plane(scene.rectangles, camera)
+        view = render(scene.surfaces, camera)
+        depth, plane = brute_force_depth_and_plane(scene.surfaces, camera)
         hit = np.isfinite(depth)
         assert (np.isfinite(view.depth) == hit).mean() > 0.999
         both = hit & np.isfinite(view.depth)
-        assert (view.plane[both] == plane[both]).mean() > 0.999
-        np.testing.assert_allclose(view.depth[both & (view.plane == plane)], depth[both & (view.plane == plane)],
+        assert (view.surface[both] == plane[both]).mean() > 0.999
+        np.testing.assert_allclose(view.depth[both & (view.surface == plane)], depth[both & (view.surface == plane)],
                                    rtol=1e-9)
 
 
@@ -122,10 +122,10 @@ def test_covisibility_rejects_occluded_pixels():
     cams = [Camera(K, *look_at(np.array([x, 0.0, 0.0]), np.array([x, 0.0, 10.0])), (48, 64)) for x in (-1.0, 1.0)]
     view0, view1 = (render([wall, occluder], c) for c in cams)
     pixels, valid = correspondence(view0, view1)
-    on_wall = view0.plane == 0
+    on_wall = view0.surface == 0
     col = pixels[..., 0].astype(int).clip(0, 63)
     row = pixels[..., 1].astype(int).clip(0, 47)
-    hidden = on_wall & (view1.plane[row, col] == 1)  # wall points that view 1 sees the occluder at
+    hidden = on_wall & (view1.surface[row, col] == 1)  # wall points that view 1 sees the occluder at
     assert hidden.sum() > 20
     assert not valid[hidden].any()
     assert valid[on_wall & ~hidden & (pixels[..., 0] > 1) & (pixels[..., 0] < 63)].mean() > 0.95

@@ -25,7 +25,7 @@ def scene_and_cameras():
     photos = [cv2.GaussianBlur(textured_image(128, 128, seed=s), (0, 0), 2) for s in range(3)]
     rng = np.random.default_rng(2)
     scene = sample_scene(photos, rng, "boxes")
-    return scene.rectangles, sample_cameras(rng, scene, SIZE, max_angle_deg=15)
+    return scene.surfaces, sample_cameras(rng, scene, SIZE, max_angle_deg=15)
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +188,7 @@ def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
     plane = pair["plane0"].numpy()
     assert (plane[pair["valid0"].numpy()] >= 0).mean() > 0.7
     for segment in range(plane.max() + 1):
-        true_ids = views[0].plane[plane == segment]
+        true_ids = views[0].surface[plane == segment]
         assert np.mean(true_ids == np.bincount(true_ids).argmax()) > 0.9
     pixel = torch.tensor([SIZE[1] / 2, SIZE[0] / 2])
     for stride in (2, 4, 8):
@@ -207,7 +207,7 @@ def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
     from pmatch_sfm.training.losses import homography_loss
 
     truth = truths[1]
-    per_plane = torch.from_numpy(views[0].plane).float()[None, ..., None] * torch.tensor([0.01, -0.02])
+    per_plane = torch.from_numpy(views[0].surface).float()[None, ..., None] * torch.tensor([0.01, -0.02])
     per_pixel = per_plane.flatten(1, 2)[:, torch.randperm(per_plane[0, ..., 0].numel())].view_as(per_plane)
     losses = [homography_loss(truth.warp + shift, truth.warp, truth.valid, truth.plane, 600,
                               torch.Generator().manual_seed(0)) for shift in (per_plane, per_pixel)]

@@ -158,3 +158,18 @@ def test_init_accepts_a_model_checkpoint_or_a_training_runs_checkpoint(tmp_path,
         loaded = ft.load_matcher(path)
         for key, value in small_model.state_dict().items():
             assert torch.equal(loaded.state_dict()[key], value), key
+
+
+def test_the_correctness_target_marks_wrong_matches_uncertain_at_the_finest_scale_only():
+    from pmatch_sfm.training.losses import LossWeights
+    from pmatch_sfm.training.supervision import DenseTruth
+
+    truth = DenseTruth(torch.zeros(1, 4, 8, 2), torch.ones(1, 4, 8, dtype=torch.bool), torch.zeros(1, 4, 8))
+    warp = torch.zeros(1, 4, 8, 2)
+    warp[0, 1, 2, 0] = 5 / 4  # 5 px off along x (8 px wide: 4 px per normalised unit)
+    warp[0, 2, 3, 0] = 2 / 4  # 2 px off
+    weights = LossWeights(certainty_max_error_px=3.0)
+    target = ft.certainty_target(warp, truth, weights, scale=1)
+    assert not target[0, 1, 2] and target[0, 2, 3] and target.sum() == 31
+    assert ft.certainty_target(warp, truth, weights, scale=2).all()
+    assert ft.certainty_target(warp, truth, LossWeights(), scale=1).all()

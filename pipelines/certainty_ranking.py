@@ -1,0 +1,215 @@
+"""Does certainty rank correct dense matches above wrong ones, near depth edges and away from them?
+
+    python -m pipelines.certainty_ranking -o benchmark_results/certainty_small-v0.10 \\
+        --weights small-v0.10 runs/occlusion/best.pth
+
+For every weights file, on the Middlebury motorcycle (disparity ground truth; occluded pixels
+have none and are left out) and on rendered ``clutter`` scene pairs textured with the benchmark
+photos (exact ground truth; pixels the other view does not see count as wrong matches), every
+pixel of the dense warp is a match. A match is correct within 3 px. Pixels are split by their
+distance to the nearest depth edge (``DEPTH_EDGE_BAND_PX`` of the benchmark). For each split:
+
+* ``precision``: share correct; ``top10/25/50``: share correct among the 10/25/50% most certain;
+* ``auroc``: the chance that a random correct match is more certain than a random wrong one;
+* a calibration table: share correct per certainty bin.
+
+Writes ``results.json``, ``README.md`` and ``ranking.png`` (calibration and precision against the
+share kept, near edges and away from them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from pipelines.benchmark import DEPTH_EDGE_BAND_PX, _benchmark_photos
+from pipelines.plot_training import offscreen_pyplot, save_figure
+from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, values_at_pixels
+from pmatch_sfm.model.pmatch import PMatch
+from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
+
+CORRECT_PX = 3.0
+TOP_SHARES = (0.10, 0.25, 0.50)
+BINS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0])
+RENDERED_SEEDS = range(7000, 7008)
+"""Seeds of the rendered pairs: none of them is a training seed (training draws ``[seed, index]``)."""
+
+
+def auroc(correct: np.ndarray, certainty: np.ndarray) -> float:
+    """Probability that a random correct match is more certain than a random wrong one (ties: half)."""
+    positives, negatives = int(correct.sum()), int((~correct).sum())
+    if positives == 0 or negatives == 0:
+        return float("nan")
+    order = np.argsort(certainty, kind="stable")
+    ranks = np.empty(len(certainty))
+    sorted_values = certainty[order]
+    # Average ranks over ties.
+    _, first, counts = np.unique(sorted_values, return_index=True, return_counts=True)
+    ranks[order] = np.repeat(first + (counts - 1) / 2.0, counts) + 1
+    return float((ranks[correct].sum() - positives * (positives + 1) / 2) / (positives * negatives))
+
+
+def ranking(correct: np.ndarray, certainty: np.ndarray) -> dict:
+    """The metrics of the module docstring for ``(N,)`` bool ``correct`` and float ``certainty``."""
+    if len(correct) == 0:
+        return {"pixels": 0}
+    order = np.argsort(-certainty, kind="stable")
+    row = {"pixels": len(correct), "precision": float(100 * correct.mean()), "auroc": auroc(correct, certainty)}
+    for share in TOP_SHARES:
+        top = order[:max(1, int(round(share * len(order))))]
+        row[f"top{int(share * 100)}"] = float(100 * correct[top].mean())
+    which = np.clip(np.digitize(certainty, BINS[1:-1]), 0, len(BINS) - 2)
+    row["calibration"] = [{"low": float(BINS[b]), "high": float(BINS[b + 1]), "pixels": int((which == b).sum()),
+                           "correct": float(100 * correct[which == b].mean()) if (which == b).any() else None}
+                          for b in range(len(BINS) - 1)]
+    kept = np.arange(1, len(order) + 1)
+    curve_at = np.unique(np.geomspace(1, len(order), 60).astype(int)) - 1
+    row["precision_by_share_kept"] = [[float(kept[i] / len(order)), float(100 * np.cumsum(correct[order])[i] / kept[i])]
+                                      for i in curve_at]
+    return row
+
+
+def motorcycle_pixels(model: PMatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Correct, certainty and distance to depth edges ``(N,)`` of the motorcycle's dense warp."""
+    from skimage import data
+
+    left, right, disparity = data.stereo_motorcycle()
+    with torch.inference_mode():
+        result = model.match(left, right)
+    source, target = result.pixels("0to1")
+    source, target = source.reshape(-1, 2).numpy(), target[0].reshape(-1, 2).numpy()
+    errors, valid = disparity_errors(disparity, source, target)
+    edges = values_at_pixels(distance_to_depth_edges(disparity), source)
+    certainty = result.certainty0to1[0].reshape(-1).numpy()
+    return errors[valid] <= CORRECT_PX, certainty[valid], edges[valid]
+
+
+def depth_edge_distance(depth: np.ndarray, surface: np.ndarray, jump: float = 0.03) -> np.ndarray:
+    """``(H, W)`` distance in pixels to the nearest occlusion edge of a rendered view.
+
+    An edge separates 4-neighbours on different surfaces whose depths differ by more than
+    ``jump`` (relative), or a surface from empty space.
+    """
+    edge = surface < 0
+    for axis in (0, 1):
+        ahead, behind = [slice(None)] * 2, [slice(None)] * 2
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        a, b = (tuple(ahead), tuple(behind))
+        with np.errstate(invalid="ignore"):
+            step = (surface[a] != surface[b]) & ~(np.abs(depth[a] - depth[b]) <= jump * np.minimum(depth[a], depth[b]))
+        edge[a] |= step
+        edge[b] |= step
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+def rendered_pairs(size: tuple[int, int] = (480, 640)) -> list[tuple]:
+    """The rendered ``clutter`` pairs: image0, image1, view 0's warp to view 1 and co-visibility, its
+    distance to depth edges and its pixels with a surface (``(H, W)`` maps, view 0's pixels)."""
+    photos, pairs = _benchmark_photos(), []
+    for seed in RENDERED_SEEDS:
+        rng = np.random.default_rng(seed)
+        scene = sample_scene(photos, rng, "clutter")
+        cam0, cam1 = sample_cameras(rng, scene, size, max_angle_deg=40)
+        view0, view1 = render(scene.surfaces, cam0), render(scene.surfaces, cam1)
+        warp, covisible = correspondence(view0, view1)
+        pairs.append((view0.image, view1.image, warp, covisible & (view0.surface >= 0),
+                      depth_edge_distance(view0.depth, view0.surface), view0.surface >= 0))
+    return pairs
+
+
+def rendered_pixels(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Correct, certainty and distance to depth edges ``(N,)`` over the rendered pairs' dense warps."""
+    correct, certainty, edges = [], [], []
+    for image0, image1, warp, covisible, edge_distance, known in pairs:
+        with torch.inference_mode():
+            result = model.match(image0, image1)
+        source, target = result.pixels("0to1")
+        source, target = source.reshape(-1, 2).numpy(), target[0].reshape(-1, 2).numpy()
+        rows = np.clip(np.floor(source[:, 1]).astype(int), 0, warp.shape[0] - 1)
+        cols = np.clip(np.floor(source[:, 0]).astype(int), 0, warp.shape[1] - 1)
+        inside = known[rows, cols]
+        error = np.linalg.norm(warp[rows, cols] - target, axis=1)
+        correct.append((covisible[rows, cols] & (error <= CORRECT_PX))[inside])
+        certainty.append(result.certainty0to1[0].reshape(-1).numpy()[inside])
+        edges.append(edge_distance[rows, cols][inside])
+    return np.concatenate(correct), np.concatenate(certainty), np.concatenate(edges)
+
+
+def evaluate(weights: str, pairs: list[tuple]) -> dict:
+    """The rows of one weights file: per data set, near depth edges, away from them, and all."""
+    model = PMatch.from_pretrained(weights).eval()
+    out = {}
+    for name, (correct, certainty, edges) in {"motorcycle": motorcycle_pixels(model),
+                                              "rendered clutter": rendered_pixels(model, pairs)}.items():
+        near = edges < DEPTH_EDGE_BAND_PX
+        out[name] = {"near edges": ranking(correct[near], certainty[near]),
+                     "off edges": ranking(correct[~near], certainty[~near]), "all": ranking(correct, certainty)}
+    return out
+
+
+def markdown(results: dict, command: str) -> str:
+    """The summary table of the README."""
+    lines = ["# Certainty ranking of dense matches", "", f"Command: `{command}`", "",
+             f"A match is correct within {CORRECT_PX:g} px; near edges: within {DEPTH_EDGE_BAND_PX:g} px of a "
+             "depth edge. Precision of all pixels, of the 10/25/50% most certain, and AUROC (x100).", "",
+             "| weights | data | region | pixels | precision | top 10% | top 25% | top 50% | AUROC |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for weights, sets in results.items():
+        for data, regions in sets.items():
+            for region, r in regions.items():
+                if r["pixels"]:
+                    lines.append(f"| {weights} | {data} | {region} | {r['pixels']} | {r['precision']:.1f} | "
+                                 f"{r['top10']:.1f} | {r['top25']:.1f} | {r['top50']:.1f} | {100 * r['auroc']:.1f} |")
+    return "\n".join(lines) + "\n\n![calibration and ranking](ranking.png)\n"
+
+
+def plot(results: dict, output: Path) -> None:
+    """Calibration (share correct per certainty bin) and precision against share kept, per data set and region."""
+    plt = offscreen_pyplot()
+    data_sets = list(next(iter(results.values())))
+    fig, axes = plt.subplots(2, 2 * len(data_sets), figsize=(5 * len(data_sets) * 2, 8))
+    for column, (data, region) in enumerate((d, r) for d in data_sets for r in ("near edges", "off edges")):
+        for weights, sets in results.items():
+            r = sets[data][region]
+            if not r["pixels"]:
+                continue
+            bins = [b for b in r["calibration"] if b["correct"] is not None and b["pixels"] >= 50]
+            axes[0, column].plot([(b["low"] + b["high"]) / 2 for b in bins], [b["correct"] for b in bins], "o-",
+                                 label=weights)
+            curve = np.array(r["precision_by_share_kept"])
+            axes[1, column].plot(100 * curve[:, 0], curve[:, 1], label=weights)
+        axes[0, column].plot([0, 1], [0, 100], "k:", lw=0.8)
+        axes[0, column].set(title=f"{data}, {region}", xlabel="certainty", ylabel=f"% correct (<= {CORRECT_PX:g} px)",
+                            ylim=(0, 100))
+        axes[1, column].set(xscale="log", xlabel="% kept, most certain first", ylabel="% correct", ylim=(0, 100))
+        axes[0, column].legend(fontsize=8)
+    save_figure(fig, output)
+
+
+def main() -> None:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("-o", "--output", type=Path, required=True)
+    parser.add_argument("--weights", nargs="+", default=["small-v0.10"],
+                        help="shipped weights by name or checkpoint paths")
+    args = parser.parse_args()
+    pairs = rendered_pairs()
+    results = {weights: evaluate(weights, pairs) for weights in args.weights}
+    args.output.mkdir(parents=True, exist_ok=True)
+    (args.output / "results.json").write_text(json.dumps({"machine": platform.machine(), "results": results},
+                                                         indent=1))
+    command = "python -m pipelines.certainty_ranking " + " ".join(sys.argv[1:])
+    (args.output / "README.md").write_text(markdown(results, command))
+    plot(results, args.output / "ranking.png")
+    print(markdown(results, command))
+
+
+if __name__ == "__main__":
+    main()
