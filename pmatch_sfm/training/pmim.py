@@ -29,6 +29,7 @@ from .finetune import SyntheticPairs, training_pairs
 from .homography_pairs import HomographyConfig
 from .loop import Schedule, train
 from .photometric import PhotometricConfig
+from .planar_scenes import ScenePairConfig
 
 PRETEXT_SCALES = (8, 4)
 
@@ -171,6 +172,7 @@ class PretrainConfig(Schedule):
         support_ratio: initial r2, annealed linearly to 0 over ``anneal_fraction`` of the steps.
         loss_region: ``"masked"`` (SimMIM) or ``"all"`` pixels.
         homography: the pair generator (image size and views); its ground truth is unused.
+        scene_fraction, scenes: share and kinds of the rendered scene pairs, as in finetuning.
         real_data, real_fraction: as in finetuning; any spec works, ``pairs:PAIRS_TXT:IMAGES``
             (a user's own pair list) included, since pMIM needs no ground truth.
     """
@@ -182,6 +184,7 @@ class PretrainConfig(Schedule):
     anneal_fraction: float = 1.0
     loss_region: str = "masked"
     scene_fraction: float = 0.5
+    scenes: ScenePairConfig = field(default_factory=ScenePairConfig)
     real_data: str = ""
     real_fraction: float = 0.5
     homography: HomographyConfig = field(default_factory=lambda: HomographyConfig(image_size=(192, 256)))
