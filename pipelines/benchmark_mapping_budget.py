@@ -6,7 +6,8 @@ its own process (its peak memory is the budget's), and scores every model agains
     python -m pipelines.benchmark_mapping_budget RUN/database.db IMAGES GROUND_TRUTH \\
         -o benchmark_results/mapping_budget --per-image 500 1000 2000 off
 
-``off`` maps the whole database (no budget, no completion pass). Writes ``results.json`` and a
+``off`` maps the whole database (no budget, no completion pass); ``--final-adjustment`` adds
+the optional global bundle adjustment after the completion pass. Writes ``results.json`` and a
 ``README.md`` table into the output folder; each row is the budget, what the mapper saw, the
 seconds, registered images, median rotation error and AUC.
 """
@@ -26,18 +27,21 @@ from pmatch_sfm.sfm.mapping_budget import MappingBudget
 
 
 def measure(database: Path, images: Path, truth: Path, output: Path, budget_text: str,
-            per_pair: int | None) -> dict:
+            per_pair: int | None, final_adjustment: bool) -> dict:
     """One budget's row: map in a child process (its peak memory is the budget's), score the model."""
     command = [sys.executable, "-m", "pipelines.benchmark_mapping_budget", "--map-only", str(database), str(images),
                str(truth), "-o", str(output), "--per-image", budget_text]
     if per_pair is not None:
         command += ["--per-pair", str(per_pair)]
+    if final_adjustment:
+        command.append("--final-adjustment")
     status, seconds, peak = run_command(command, output.parent / f"{output.name}.log", timeout=None)
     models = read_models(output) if status == 0 else []
     report = read_budget_report(output) if models else None
     budget = parse_budget(budget_text, per_pair)
     errors = pose_errors(models[0], read_model(truth)).summary() if models else {}
-    return {"budget": asdict(budget) if budget else None, "seconds": round(seconds, 1), "peak_mib": round(peak),
+    return {"budget": asdict(budget) if budget else None, "final_adjustment": final_adjustment,
+            "seconds": round(seconds, 1), "peak_mib": round(peak),
             "models": len(models), "registered": models[0].num_reg_images() if models else 0,
             "points": models[0].num_points3D() if models else 0,
             "seen": asdict(report) if report else None, "errors": errors}
@@ -46,8 +50,9 @@ def measure(database: Path, images: Path, truth: Path, output: Path, budget_text
 def markdown(rows: list[dict], command: str) -> str:
     """The results as a README table."""
     lines = ["# Mapping budget sweep", "", f"Command: `{command}`", "",
-             "| per image | per pair | matches the mapper saw | max obs./image | mapping s | registered | points "
-             "| median rot. err (deg) | AUC@5 | peak MiB |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| per image | per pair | final adjustment | matches the mapper saw | max obs./image | mapping s "
+             "| registered | points | median rot. err (deg) | AUC@5 | peak MiB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         budget, seen, errors = row["budget"], row["seen"], row["errors"]
         per_image = budget["per_image"] if budget else "off"
@@ -57,7 +62,8 @@ def markdown(rows: list[dict], command: str) -> str:
         rot = f"{errors['median_rotation_error_deg']:.3f}" if errors.get("median_rotation_error_deg") is not None \
             else "-"
         auc = f"{errors['auc@5']:.1f}" if errors.get("auc@5") is not None else "-"
-        lines.append(f"| {per_image} | {per_pair} | {matches} | {obs} | {row['seconds']} | "
+        adjusted = "yes" if row.get("final_adjustment") else "no"
+        lines.append(f"| {per_image} | {per_pair} | {adjusted} | {matches} | {obs} | {row['seconds']} | "
                      f"{row['registered']} | {row['points']} | {rot} | {auc} | {row['peak_mib']} |")
     return "\n".join(lines) + "\n"
 
@@ -77,12 +83,15 @@ def main() -> None:
     parser.add_argument("--per-image", nargs="+", default=["500", "1000", "2000", "off"],
                         help="budgets to try: observation counts per image, or off")
     parser.add_argument("--per-pair", type=int, default=None, help="a per-pair match cap for every budget")
+    parser.add_argument("--final-adjustment", action="store_true",
+                        help="a global bundle adjustment after the completion pass")
     parser.add_argument("--map-only", action="store_true",
                         help="map into OUTPUT with the one budget given and stop (the sweep's child process)")
     args = parser.parse_args()
     if args.map_only:
         budget = parse_budget(args.per_image[0], args.per_pair)
-        run_mapping(args.database, args.images, args.output, MappingConfig(budget=budget))
+        run_mapping(args.database, args.images, args.output,
+                    MappingConfig(budget=budget, final_adjustment=args.final_adjustment))
         return
     for path in (args.database, args.images, args.ground_truth):
         if not path.exists():
@@ -91,9 +100,10 @@ def main() -> None:
     results = args.output / "results.json"
     rows = json.loads(results.read_text()) if results.exists() else []
     for text in args.per_image:
-        name = text if args.per_pair is None else f"{text}-pair{args.per_pair}"
+        name = text + ("" if args.per_pair is None else f"-pair{args.per_pair}") + \
+            ("-adjusted" if args.final_adjustment else "")
         row = measure(args.database, args.images, args.ground_truth, args.output / "models" / name, text,
-                      args.per_pair)
+                      args.per_pair, args.final_adjustment)
         print(json.dumps(row), flush=True)
         rows.append(row)
         results.write_text(json.dumps(rows, indent=2))

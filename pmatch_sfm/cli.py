@@ -253,7 +253,7 @@ def _budget(text: str) -> MappingBudget | str:
     try:
         return MappingBudget(per_image=int(text))
     except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected a positive number of observations per image or 'off', "
+        raise argparse.ArgumentTypeError(f"expected a positive number of keypoints per image or 'off', "
                                          f"got {text!r}") from error
 
 

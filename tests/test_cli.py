@@ -180,6 +180,7 @@ def test_mapping_budget_and_screening_options():
     assert parse().mapping.budget == MappingBudget() and parse().pairing.screening is None
     assert parse("--mapping-budget", "off").mapping.budget is None
     assert parse("--mapping-budget", "500").mapping.budget == MappingBudget(per_image=500)
+    assert not parse().mapping.final_adjustment and parse("--final-adjustment").mapping.final_adjustment
     assert parse("--screen-pairs").pairing.screening == ScreeningConfig()
     assert parse("--screen-min-inliers", "80").pairing.screening == ScreeningConfig(min_inliers=80)
     for bad in ("0", "many"):

@@ -8,7 +8,7 @@ Stages and their files under the output folder::
     matching    matches.h5          raw per-pair matches, one group per pair (resumes pair by pair)
     merging     tracks.h5           per-image merged keypoints and per-pair index matches
     database    database.db         COLMAP database, geometrically verified by pycolmap
-    mapping     sparse/0, 1, ...    models, largest first (sparse/budget.json: the tracks the mapper saw)
+    mapping     sparse/0, 1, ...    models, largest first (sparse/budget.json: what the mapper saw)
     report      summary.json, pictures/
 
 ``stages.json`` records a fingerprint of each finished stage (its settings, the content of the
