@@ -115,7 +115,7 @@ def run_mapping(database: Path, image_root: Path, output: Path,
         models = _map(mapped_database, image_root, Path(scratch) / "models", config)
         if config.budget is not None:
             models = [complete_model(model, database, image_root, Path(scratch) / f"complete{index}", config)
-                      for index, model in enumerate(tqdm(models, desc="mapping: triangulating every track",
+                      for index, model in enumerate(tqdm(models, desc="mapping: triangulating every match",
                                                          unit="model", disable=not models))]
         ordered = sorted(models, key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
         output.mkdir(parents=True)
