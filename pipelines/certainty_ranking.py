@@ -25,13 +25,12 @@ import platform
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
 from pipelines.benchmark import DEPTH_EDGE_BAND_PX, _benchmark_photos
 from pipelines.plot_training import offscreen_pyplot, save_figure
-from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, values_at_pixels
+from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, distance_to_edges, values_at_pixels
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
 
@@ -69,9 +68,9 @@ def ranking(correct: np.ndarray, certainty: np.ndarray) -> dict:
     row["calibration"] = [{"low": float(BINS[b]), "high": float(BINS[b + 1]), "pixels": int((which == b).sum()),
                            "correct": float(100 * correct[which == b].mean()) if (which == b).any() else None}
                           for b in range(len(BINS) - 1)]
-    kept = np.arange(1, len(order) + 1)
+    correct_so_far = np.cumsum(correct[order])
     curve_at = np.unique(np.geomspace(1, len(order), 60).astype(int)) - 1
-    row["precision_by_share_kept"] = [[float(kept[i] / len(order)), float(100 * np.cumsum(correct[order])[i] / kept[i])]
+    row["precision_by_share_kept"] = [[float((i + 1) / len(order)), float(100 * correct_so_far[i] / (i + 1))]
                                       for i in curve_at]
     return row
 
@@ -97,16 +96,10 @@ def depth_edge_distance(depth: np.ndarray, surface: np.ndarray, jump: float = 0.
     An edge separates 4-neighbours on different surfaces whose depths differ by more than
     ``jump`` (relative), or a surface from empty space.
     """
-    edge = surface < 0
-    for axis in (0, 1):
-        ahead, behind = [slice(None)] * 2, [slice(None)] * 2
-        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
-        a, b = (tuple(ahead), tuple(behind))
+    def differs(a: tuple, b: tuple) -> np.ndarray:
         with np.errstate(invalid="ignore"):
-            step = (surface[a] != surface[b]) & ~(np.abs(depth[a] - depth[b]) <= jump * np.minimum(depth[a], depth[b]))
-        edge[a] |= step
-        edge[b] |= step
-    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            return (surface[a] != surface[b]) & ~(np.abs(depth[a] - depth[b]) <= jump * np.minimum(depth[a], depth[b]))
+    return distance_to_edges(surface < 0, differs)
 
 
 def rendered_pairs(size: tuple[int, int] = (480, 640)) -> list[tuple]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -192,6 +194,27 @@ def disparity_errors(disparity: np.ndarray, keypoints0: np.ndarray,
     return errors, valid
 
 
+def distance_to_edges(edge: np.ndarray, differs: Callable[[tuple, tuple], np.ndarray]) -> np.ndarray:
+    """``(H, W)`` float32 distance in pixels from each pixel to the nearest edge.
+
+    Edge pixels are those already set in the ``(H, W)`` bool ``edge``, and both pixels of every
+    pair of 4-neighbours for which ``differs(ahead, behind)`` is true; ``ahead`` and ``behind``
+    are index tuples selecting the two shifted views of an ``(H, W)`` map. A map without any
+    edge gets distances larger than its diagonal.
+    """
+    edge = edge.copy()
+    for axis in (0, 1):
+        ahead = [slice(None)] * 2
+        behind = [slice(None)] * 2
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        step = differs(tuple(ahead), tuple(behind))
+        edge[tuple(ahead)] |= step
+        edge[tuple(behind)] |= step
+    if not edge.any():
+        return np.full(edge.shape, float(np.hypot(*edge.shape) + 1), np.float32)
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
 def distance_to_depth_edges(disparity: np.ndarray, jump: float = 2.0) -> np.ndarray:
     """``(H, W)`` float32 distance in pixels from each pixel to the nearest depth edge.
 
@@ -201,16 +224,8 @@ def distance_to_depth_edges(disparity: np.ndarray, jump: float = 2.0) -> np.ndar
     """
     if disparity.ndim != 2:
         raise ValueError(f"expected an (H, W) disparity map, got shape {disparity.shape}")
-    finite = np.isfinite(disparity)
-    edge = ~finite
-    for axis in (0, 1):
-        ahead = [slice(None)] * 2
-        behind = [slice(None)] * 2
-        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+
+    def differs(ahead: tuple, behind: tuple) -> np.ndarray:
         with np.errstate(invalid="ignore"):
-            step = ~(np.abs(disparity[tuple(ahead)] - disparity[tuple(behind)]) <= jump)  # nan: an edge
-        edge[tuple(ahead)] |= step
-        edge[tuple(behind)] |= step
-    if not edge.any():
-        return np.full(disparity.shape, float(np.hypot(*disparity.shape) + 1), np.float32)
-    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            return ~(np.abs(disparity[ahead] - disparity[behind]) <= jump)  # nan: an edge
+    return distance_to_edges(~np.isfinite(disparity), differs)

@@ -164,7 +164,7 @@ def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig)
 
 COMPLETION_REFINEMENTS = 1
 """Rounds of track completion, merging and point refinement of the triangulation pass (COLMAP's
-``ba_global_max_refinements``; its default 5 took 2.5x as long for the same poses)."""
+``ba_global_max_refinements``, 5 by default; the poses are fixed, so more rounds only refine points)."""
 
 
 def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,

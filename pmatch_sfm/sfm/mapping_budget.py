@@ -18,6 +18,7 @@ components that span every image.
 from __future__ import annotations
 
 import shutil
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,9 +147,9 @@ def _grow_from_seeds(seeds: np.ndarray, edges: np.ndarray, node_image: np.ndarra
             break
         if kept[seed] or room[image_of[seed]] == 0:
             continue
-        members, images, frontier = [seed], {image_of[seed]}, [seed]
+        members, images, frontier = [seed], {image_of[seed]}, deque([seed])
         while frontier:
-            node = frontier.pop(0)
+            node = frontier.popleft()
             for partner in partners[starts[node]:starts[node + 1]].tolist():
                 image = image_of[partner]
                 if image not in images and room[image] > 0 and not kept[partner]:
