@@ -263,10 +263,13 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     """The bundled example and rendered scenes through :func:`pmatch_sfm.sfm.reconstruct.reconstruct`.
 
     PMatch runs as ``pmatch-sfm reconstruct`` does (its own pair matcher, with the method's
-    settings); ``adjust_keypoints`` switches the merging's keypoint adjustment.
+    settings), and so do the sparse peers; SIFT runs as COLMAP does (its own mapping, unchanged:
+    :data:`~pmatch_sfm.sfm.mapping.COLMAP_MAPPING`). ``adjust_keypoints`` switches the merging's
+    keypoint adjustment.
     """
     from pmatch_sfm.rendering import sample_scene
     from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
+    from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
     from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
     from pmatch_sfm.sfm.tracks import MergeConfig
@@ -285,7 +288,7 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
         for scene_name, image_dir, truth in scenes:
             for name, method in methods.items():
                 output = Path(scratch) / f"{scene_name}-{name.replace(':', '_').replace('/', '_')}"
-                config, matcher = ReconstructConfig(matcher="sift"), None
+                config, matcher = ReconstructConfig(matcher="sift", mapping=COLMAP_MAPPING), None
                 if isinstance(method, PMatchMethod):
                     config = ReconstructConfig(weights=method.weights, matching=method.matching_config(), merge=merge)
                 elif name != "sift":

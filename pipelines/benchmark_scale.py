@@ -7,7 +7,7 @@ walk around the same scene). Every run is ``pmatch-sfm reconstruct`` in its own 
 the true intrinsics given (``--camera-mode single --camera-model PINHOLE --camera-params``):
 
 * ``sift``: COLMAP SIFT through the same stages, exhaustive and retrieval pairs, mapped by
-  COLMAP's incremental mapper as it is (``--mapping-budget off``);
+  COLMAP's incremental mapper as it is (``--mapping-budget off --max-reprojection-error 4``);
 * ``pmatch``: the shipped weights, exhaustive pairs, exhaustive with ``--screen-pairs``, and
   retrieval pairs; with the default mapping budget;
 * ``pmatch, no budget``: the exhaustive run's database mapped again with ``--mapping-budget off``
@@ -166,7 +166,9 @@ def command_for(name: str, images: Path, truth: Path, run: Path, top_k: int) -> 
                "--camera-model", "PINHOLE", "--camera-params", intrinsics(truth), "--ground-truth", str(truth)]
     if variant == "screened":
         command.append("--screen-pairs")
-    if variant == "exhaustive-no-budget" or method == "sift":  # SIFT: COLMAP's own mapping, unchanged
+    if method == "sift":  # COLMAP's own mapping, unchanged
+        command += ["--mapping-budget", "off", "--max-reprojection-error", "4", "--no-final-adjustment"]
+    elif variant == "exhaustive-no-budget":
         command += ["--mapping-budget", "off"]
     return command
 

@@ -238,9 +238,12 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                    help="keypoints per image, the strongest and well spread, whose matches the mapper registers "
                    "the images with; every other match is triangulated afterwards with the poses fixed; "
                    f"'off': the mapper sees every match (default {default_of(MappingBudget, 'per_image')})")
-    p.add_argument("--final-adjustment", action="store_true",
-                   help="after the triangulation pass, refine poses, intrinsics and points together in one global "
-                   "bundle adjustment (slow on dense models)")
+    p.add_argument("--max-reprojection-error", type=float, metavar="PX",
+                   help="observations farther than this from their point's projection are filtered out while "
+                   f"mapping (default {default_of(MappingConfig, 'max_reprojection_error')}; COLMAP's is 4)")
+    p.add_argument("--final-adjustment", action=argparse.BooleanOptionalAction, default=None,
+                   help="after the triangulation pass, refine poses, intrinsics and points together in one robust "
+                   f"global bundle adjustment (default: {'on' if MappingConfig().final_adjustment else 'off'})")
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
     p.set_defaults(run=_run_reconstruct)
@@ -277,7 +280,8 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
     if not args.adjust_keypoints:
         merge = dataclasses.replace(merge, adjustment=None)
     defaults = ReconstructConfig()
-    mapping = with_given(defaults.mapping, mapper=args.mapper, final_adjustment=args.final_adjustment or None)
+    mapping = with_given(defaults.mapping, mapper=args.mapper, final_adjustment=args.final_adjustment,
+                         max_reprojection_error=args.max_reprojection_error)
     if args.mapping_budget is not None:
         mapping = dataclasses.replace(mapping, budget=None if args.mapping_budget == "off" else args.mapping_budget)
     return with_given(

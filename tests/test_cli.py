@@ -180,7 +180,8 @@ def test_mapping_budget_and_screening_options():
     assert parse().mapping.budget == MappingBudget() and parse().pairing.screening is None
     assert parse("--mapping-budget", "off").mapping.budget is None
     assert parse("--mapping-budget", "500").mapping.budget == MappingBudget(per_image=500)
-    assert not parse().mapping.final_adjustment and parse("--final-adjustment").mapping.final_adjustment
+    assert parse().mapping.final_adjustment and not parse("--no-final-adjustment").mapping.final_adjustment
+    assert parse("--max-reprojection-error", "1.5").mapping.max_reprojection_error == 1.5
     assert parse("--screen-pairs").pairing.screening == ScreeningConfig()
     assert parse("--screen-min-inliers", "80").pairing.screening == ScreeningConfig(min_inliers=80)
     for bad in ("0", "many"):

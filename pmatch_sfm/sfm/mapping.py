@@ -4,8 +4,13 @@ With a :class:`~pmatch_sfm.sfm.mapping_budget.MappingBudget` (the default) the m
 the images on a copy of the database that holds at most a fixed number of well-spread, strongest
 keypoints per image and their matches; then, with the poses fixed, every match of the full
 database is triangulated, the points are refined (poses fixed) and filtered at the mapper's
-reprojection threshold. The user gets the dense model; the mapper's cost follows the budget. An
-optional final bundle adjustment refines poses, intrinsics and points together.
+reprojection threshold. The user gets the dense model; the mapper's cost follows the budget. A
+final bundle adjustment with a robust loss then refines poses, intrinsics and points together
+over every match.
+
+Dense matches are less precise than SIFT's and many lie 1-4 px from the truth, inside COLMAP's
+4 px filter: mapping keeps only observations within ``max_reprojection_error`` (2 px by default),
+and the final adjustment's Cauchy loss keeps the rest of that tail from pulling the poses.
 
 Every sub-model is kept and written to ``sparse/<i>`` in order of decreasing number of
 registered images, so ``sparse/0`` is always the largest; ``sparse/budget.json`` records what
@@ -42,8 +47,15 @@ class MappingConfig:
         num_threads: ``-1`` for all cores.
         seed: random seed of the mapper (results are repeatable for a given seed).
         budget: the tracks the mapper sees (``None``: all of them, and no triangulation pass).
+        max_reprojection_error: pixels; observations farther than this from their point's
+            projection are filtered out while mapping (incremental and hierarchical; GLOMAP keeps
+            its own angular filter) and in the triangulation pass, and not used there to
+            continue or merge tracks (COLMAP's default is 4).
         final_adjustment: after the triangulation pass, one global bundle adjustment of poses,
-            intrinsics and points (slow on dense models; off by default, see docs/benchmarks.md).
+            intrinsics and points with a Cauchy loss (:data:`FINAL_ADJUSTMENT_LOSS_SCALE` pixels);
+            only with a budget (without one the mapper ends with its own global adjustment).
+        final_adjustment_iterations: solver iterations of that adjustment (most of its gain comes
+            in the first few; see docs/benchmarks.md).
     """
 
     mapper: str = "incremental"
@@ -51,11 +63,26 @@ class MappingConfig:
     num_threads: int = -1
     seed: int = 0
     budget: MappingBudget | None = field(default_factory=MappingBudget)
-    final_adjustment: bool = False
+    max_reprojection_error: float = 2.0
+    final_adjustment: bool = True
+    final_adjustment_iterations: int = 10
 
     def __post_init__(self) -> None:
         if self.mapper not in MAPPERS:
             raise ValueError(f"mapper {self.mapper!r} is not one of {', '.join(MAPPERS)}")
+        if not self.max_reprojection_error > 0:
+            raise ValueError(f"max_reprojection_error must be a positive number of pixels, "
+                             f"got {self.max_reprojection_error}")
+        if self.final_adjustment_iterations < 1:
+            raise ValueError(f"final_adjustment_iterations must be at least 1, got {self.final_adjustment_iterations}")
+
+
+COLMAP_MAPPING = MappingConfig(budget=None, max_reprojection_error=4.0, final_adjustment=False)
+"""COLMAP's incremental mapping as it is: every match, COLMAP's 4 px filter (the benchmarks' SIFT baseline)."""
+
+FINAL_ADJUSTMENT_LOSS_SCALE = 0.5
+"""Pixels: the Cauchy loss of the final adjustment grows quadratically up to about this residual
+and logarithmically beyond (the median error of dense inlier matches is near half a pixel)."""
 
 
 def read_model(path: Path) -> pycolmap.Reconstruction:
@@ -71,6 +98,9 @@ def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineO
     options.min_num_matches = config.min_num_matches
     options.num_threads = config.num_threads
     options.random_seed = config.seed
+    options.mapper.filter_max_reproj_error = config.max_reprojection_error
+    options.triangulation.complete_max_reproj_error = config.max_reprojection_error
+    options.triangulation.merge_max_reproj_error = config.max_reprojection_error
     return options
 
 
@@ -172,10 +202,10 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     """Triangulate every match of ``database`` into ``model`` with its poses fixed.
 
     The model's points are kept and extended (tracks are continued and merged) and refined with
-    the poses fixed; with ``config.final_adjustment`` one global bundle adjustment then refines
-    poses, intrinsics and points with the mapper's settings. Points whose reprojection error
-    exceeds the mapper's filter threshold (or whose triangulation angle is below its minimum)
-    are dropped.
+    the poses fixed; with ``config.final_adjustment`` one global bundle adjustment with a robust
+    loss then refines poses, intrinsics and points. Observations whose reprojection error exceeds
+    ``config.max_reprojection_error`` are dropped, and so are points whose triangulation angle is
+    below the mapper's minimum.
 
     Args:
         model: a model mapped on a database with the same images and keypoints as ``database``.
@@ -194,6 +224,9 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     if config.final_adjustment:
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False
+        adjustment.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+        adjustment.ceres.loss_function_scale = FINAL_ADJUSTMENT_LOSS_SCALE
+        adjustment.ceres.solver_options.max_num_iterations = config.final_adjustment_iterations
         # The adjuster itself, not pycolmap.bundle_adjustment: that one resets COLMAP's log level to INFO.
         problem = pycolmap.BundleAdjustmentConfig()
         for image_id in completed.reg_image_ids():

@@ -40,7 +40,7 @@ class MappingBudget:
             most pairs (``None``: no cap beyond ``per_image``).
     """
 
-    per_image: int = 1000
+    per_image: int = 500
     grid: int = 8
     per_pair: int | None = None
 

@@ -84,10 +84,21 @@ def test_budgeted_mapping_sees_fewer_matches_and_returns_every_point(scene_dir, 
     assert errors["median_rotation_error_deg"] < 0.1 and errors["auc@5"] > 90
 
 
+def observation_errors(model: pycolmap.Reconstruction) -> np.ndarray:
+    """Reprojection error in pixels of every observation of every point of ``model``."""
+    errors = []
+    for point in model.points3D.values():
+        for element in point.track.elements:
+            image = model.image(element.image_id)
+            projected = image.camera.img_from_cam(image.cam_from_world() * point.xyz)
+            errors.append(np.linalg.norm(projected - image.points2D[element.point2D_idx].xy))
+    return np.array(errors)
+
+
 def test_the_final_adjustment_refines_the_completed_model(scene_dir, tmp_path):
     image_dir, truth, oracle = scene_dir
-    reconstruct(image_dir, tmp_path / "run", ReconstructConfig(mapping=MappingConfig(budget=MappingBudget(400))),
-                matcher=oracle)
+    reconstruct(image_dir, tmp_path / "run", ReconstructConfig(mapping=MappingConfig(
+        budget=MappingBudget(400), final_adjustment=False)), matcher=oracle)
     config = MappingConfig(budget=MappingBudget(per_image=400), final_adjustment=True)
     adjusted = run_mapping(tmp_path / "run" / "database.db", image_dir, tmp_path / "sparse", config)[0]
     plain = pycolmap.Reconstruction(str(tmp_path / "run" / "sparse" / "0"))
@@ -97,3 +108,19 @@ def test_the_final_adjustment_refines_the_completed_model(scene_dir, tmp_path):
     assert max(moved) > 0  # the poses were refined, not only the points
     errors = pose_errors(adjusted, pycolmap.Reconstruction(str(truth))).summary()
     assert errors["median_rotation_error_deg"] < 0.1
+
+
+@pytest.mark.parametrize("max_error", [0.5, 1.0])
+def test_no_observation_is_farther_than_the_reprojection_threshold(scene_dir, tmp_path, max_error):
+    image_dir, _, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "run", ReconstructConfig(mapping=MappingConfig(budget=None)), matcher=oracle)
+    config = MappingConfig(budget=MappingBudget(per_image=400), max_reprojection_error=max_error)
+    model = run_mapping(tmp_path / "run" / "database.db", image_dir, tmp_path / "sparse", config)[0]
+    # The oracle's matches carry 0.3 px of noise, so the default 2 px would keep errors above these.
+    assert model.num_reg_images() == 6 and observation_errors(model).max() <= max_error + 1e-6
+
+
+@pytest.mark.parametrize("field, value", [("max_reprojection_error", 0.0), ("final_adjustment_iterations", 0)])
+def test_bad_mapping_settings_are_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        MappingConfig(**{field: value})
