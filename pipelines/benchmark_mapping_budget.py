@@ -1,20 +1,23 @@
-"""Mapping budget sweep: mapping seconds and pose error of one database under several budgets.
+"""Mapping sweep: mapping seconds and pose error of one database under several mapping settings.
 
-Maps a verified COLMAP database (a reconstruction's ``database.db``) once per budget, each in
-its own process (its peak memory is the budget's), and scores every model against the ground truth::
+Maps a verified COLMAP database (a reconstruction's ``database.db``) once per combination of
+budget, reprojection filter and final adjustment, each in its own process (its peak memory is
+the setting's), and scores every model against the ground truth::
 
     python -m pipelines.benchmark_mapping_budget RUN/database.db IMAGES GROUND_TRUTH \\
-        -o benchmark_results/mapping_budget --per-image 500 1000 2000 off
+        -o benchmark_results/mapping_budget --per-image 500 1000 2000 off \\
+        --max-reprojection-error 4 2 --final-adjustment on off --loss-scale 0.5 0.25
 
-``off`` maps the whole database (no budget, no completion pass); ``--final-adjustment`` adds
-the optional global bundle adjustment after the completion pass. Writes ``results.json`` and a
-``README.md`` table into the output folder; each row is the budget, what the mapper saw, the
-seconds, registered images, median rotation error and AUC.
+``off`` maps the whole database (no budget, no completion pass, so no final adjustment either);
+``--loss-scale`` is the final adjustment's Cauchy scale.
+Writes ``results.json`` and a ``README.md`` table into the output folder; each row is the
+setting, what the mapper saw, the seconds, registered images, median rotation error and AUC.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from dataclasses import asdict
@@ -27,20 +30,23 @@ from pmatch_sfm.sfm.mapping_budget import MappingBudget
 
 
 def measure(database: Path, images: Path, truth: Path, output: Path, budget_text: str,
-            per_pair: int | None, final_adjustment: bool) -> dict:
-    """One budget's row: map in a child process (its peak memory is the budget's), score the model."""
+            per_pair: int | None, max_error: float, loss_scale: float | None) -> dict:
+    """One setting's row: map in a child process (its peak memory is the setting's), score the model.
+
+    ``loss_scale`` is the final adjustment's Cauchy scale, ``None`` for no final adjustment.
+    """
     command = [sys.executable, "-m", "pipelines.benchmark_mapping_budget", "--map-only", str(database), str(images),
-               str(truth), "-o", str(output), "--per-image", budget_text]
+               str(truth), "-o", str(output), "--per-image", budget_text, "--max-reprojection-error", str(max_error),
+               "--final-adjustment", "off" if loss_scale is None else "on", "--loss-scale", str(loss_scale or 1.0)]
     if per_pair is not None:
         command += ["--per-pair", str(per_pair)]
-    if final_adjustment:
-        command.append("--final-adjustment")
     status, seconds, peak = run_command(command, output.parent / f"{output.name}.log", timeout=None)
     models = read_models(output) if status == 0 else []
     report = read_budget_report(output) if models else None
     budget = parse_budget(budget_text, per_pair)
     errors = pose_errors(models[0], read_model(truth)).summary() if models else {}
-    return {"budget": asdict(budget) if budget else None, "final_adjustment": final_adjustment,
+    return {"budget": asdict(budget) if budget else None, "max_reprojection_error": max_error,
+            "final_adjustment": loss_scale is not None, "loss_scale": loss_scale,
             "seconds": round(seconds, 1), "peak_mib": round(peak),
             "models": len(models), "registered": models[0].num_reg_images() if models else 0,
             "points": models[0].num_points3D() if models else 0,
@@ -49,10 +55,10 @@ def measure(database: Path, images: Path, truth: Path, output: Path, budget_text
 
 def markdown(rows: list[dict], command: str) -> str:
     """The results as a README table."""
-    lines = ["# Mapping budget sweep", "", f"Command: `{command}`", "",
-             "| per image | per pair | final adjustment | matches the mapper saw | max obs./image | mapping s "
-             "| registered | points | median rot. err (deg) | AUC@5 | peak MiB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["# Mapping sweep", "", f"Command: `{command}`", "",
+             "| per image | per pair | filter px | final adjustment | matches the mapper saw | max obs./image "
+             "| mapping s | registered | points | median rot. err (deg) | AUC@5 | peak MiB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         budget, seen, errors = row["budget"], row["seen"], row["errors"]
         per_image = budget["per_image"] if budget else "off"
@@ -62,9 +68,11 @@ def markdown(rows: list[dict], command: str) -> str:
         rot = f"{errors['median_rotation_error_deg']:.3f}" if errors.get("median_rotation_error_deg") is not None \
             else "-"
         auc = f"{errors['auc@5']:.1f}" if errors.get("auc@5") is not None else "-"
-        adjusted = "yes" if row.get("final_adjustment") else "no"
-        lines.append(f"| {per_image} | {per_pair} | {adjusted} | {matches} | {obs} | {row['seconds']} | "
-                     f"{row['registered']} | {row['points']} | {rot} | {auc} | {row['peak_mib']} |")
+        adjusted = f"Cauchy {row['loss_scale']:g} px" if row.get("loss_scale") else \
+            ("yes" if row.get("final_adjustment") else "no")  # earlier sweeps: plain least squares
+        max_error = row.get("max_reprojection_error", 4.0)  # earlier sweeps ran with COLMAP's filter
+        lines.append(f"| {per_image} | {per_pair} | {max_error:g} | {adjusted} | {matches} | {obs} | "
+                     f"{row['seconds']} | {row['registered']} | {row['points']} | {rot} | {auc} | {row['peak_mib']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -83,15 +91,21 @@ def main() -> None:
     parser.add_argument("--per-image", nargs="+", default=["500", "1000", "2000", "off"],
                         help="budgets to try: observation counts per image, or off")
     parser.add_argument("--per-pair", type=int, default=None, help="a per-pair match cap for every budget")
-    parser.add_argument("--final-adjustment", action="store_true",
-                        help="a global bundle adjustment after the completion pass")
+    parser.add_argument("--max-reprojection-error", nargs="+", type=float,
+                        default=[MappingConfig().max_reprojection_error], help="reprojection filters to try, px")
+    parser.add_argument("--final-adjustment", nargs="+", choices=("on", "off"), default=["on"],
+                        help="with and/or without the robust bundle adjustment after the completion pass")
+    parser.add_argument("--loss-scale", nargs="+", type=float, default=[MappingConfig().final_adjustment_loss_scale],
+                        help="Cauchy scales of the final adjustment to try, px")
     parser.add_argument("--map-only", action="store_true",
                         help="map into OUTPUT with the one budget given and stop (the sweep's child process)")
     args = parser.parse_args()
     if args.map_only:
         budget = parse_budget(args.per_image[0], args.per_pair)
         run_mapping(args.database, args.images, args.output,
-                    MappingConfig(budget=budget, final_adjustment=args.final_adjustment))
+                    MappingConfig(budget=budget, max_reprojection_error=args.max_reprojection_error[0],
+                                  final_adjustment=args.final_adjustment[0] == "on",
+                                  final_adjustment_loss_scale=args.loss_scale[0]))
         return
     for path in (args.database, args.images, args.ground_truth):
         if not path.exists():
@@ -99,11 +113,15 @@ def main() -> None:
     args.output.mkdir(parents=True, exist_ok=True)
     results = args.output / "results.json"
     rows = json.loads(results.read_text()) if results.exists() else []
-    for text in args.per_image:
-        name = text + ("" if args.per_pair is None else f"-pair{args.per_pair}") + \
-            ("-adjusted" if args.final_adjustment else "")
+    # Without a budget there is no final adjustment: "off" budgets run once per filter.
+    settings = dict.fromkeys(
+        (text, max_error, scale if adjusted == "on" and text != "off" else None) for text, max_error, adjusted, scale
+        in itertools.product(args.per_image, args.max_reprojection_error, args.final_adjustment, args.loss_scale))
+    for text, max_error, scale in settings:
+        name = text + ("" if args.per_pair is None else f"-pair{args.per_pair}") + f"-filter{max_error:g}" + \
+            ("" if scale is None else f"-cauchy{scale:g}")
         row = measure(args.database, args.images, args.ground_truth, args.output / "models" / name, text,
-                      args.per_pair, args.final_adjustment)
+                      args.per_pair, max_error, scale)
         print(json.dumps(row), flush=True)
         rows.append(row)
         results.write_text(json.dumps(rows, indent=2))

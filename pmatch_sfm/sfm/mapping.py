@@ -2,15 +2,16 @@
 
 With a :class:`~pmatch_sfm.sfm.mapping_budget.MappingBudget` (the default) the mapper registers
 the images on a copy of the database that holds at most a fixed number of well-spread, strongest
-keypoints per image and their matches; then, with the poses fixed, every match of the full
-database is triangulated, the points are refined (poses fixed) and filtered at the mapper's
+keypoints per image and their matches; then, with the poses fixed, every verified match of the
+full database is triangulated, the points are refined (poses fixed) and filtered at the mapper's
 reprojection threshold. The user gets the dense model; the mapper's cost follows the budget. A
 final bundle adjustment with a robust loss then refines poses, intrinsics and points together
 over every match.
 
-Dense matches are less precise than SIFT's and many lie 1-4 px from the truth, inside COLMAP's
-4 px filter: mapping keeps only observations within ``max_reprojection_error`` (2 px by default),
-and the final adjustment's Cauchy loss keeps the rest of that tail from pulling the poses.
+Dense matches are less precise than SIFT's, with a long tail of errors of one to a few pixels
+that COLMAP's 4 px filter keeps: mapping keeps only observations within
+``max_reprojection_error`` (2 px by default), and the final adjustment's Cauchy loss keeps the
+rest of that tail from pulling the poses.
 
 Every sub-model is kept and written to ``sparse/<i>`` in order of decreasing number of
 registered images, so ``sparse/0`` is always the largest; ``sparse/budget.json`` records what
@@ -30,7 +31,7 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import pycolmap
 from tqdm import tqdm
 
-from .mapping_budget import BudgetReport, MappingBudget, write_budget_database
+from .mapping_budget import BudgetReport, MappingBudget, copy_verified_matches, write_budget_database
 
 logger = logging.getLogger(__name__)
 
@@ -52,10 +53,13 @@ class MappingConfig:
             its own angular filter) and in the triangulation pass, and not used there to
             continue or merge tracks (COLMAP's default is 4).
         final_adjustment: after the triangulation pass, one global bundle adjustment of poses,
-            intrinsics and points with a Cauchy loss (:data:`FINAL_ADJUSTMENT_LOSS_SCALE` pixels);
-            only with a budget (without one the mapper ends with its own global adjustment).
+            intrinsics and points with a Cauchy loss; only with a budget (without one the mapper
+            ends with its own global adjustment).
         final_adjustment_iterations: solver iterations of that adjustment (most of its gain comes
             in the first few; see docs/benchmarks.md).
+        final_adjustment_loss_scale: pixels; the Cauchy loss grows quadratically up to about
+            this residual and logarithmically beyond, so that the poses follow the most precise
+            observations (chosen by the mapping sweep in docs/benchmarks.md).
     """
 
     mapper: str = "incremental"
@@ -66,6 +70,7 @@ class MappingConfig:
     max_reprojection_error: float = 2.0
     final_adjustment: bool = True
     final_adjustment_iterations: int = 10
+    final_adjustment_loss_scale: float = 0.25
 
     def __post_init__(self) -> None:
         if self.mapper not in MAPPERS:
@@ -75,14 +80,13 @@ class MappingConfig:
                              f"got {self.max_reprojection_error}")
         if self.final_adjustment_iterations < 1:
             raise ValueError(f"final_adjustment_iterations must be at least 1, got {self.final_adjustment_iterations}")
+        if not self.final_adjustment_loss_scale > 0:
+            raise ValueError(f"final_adjustment_loss_scale must be a positive number of pixels, "
+                             f"got {self.final_adjustment_loss_scale}")
 
 
 COLMAP_MAPPING = MappingConfig(budget=None, max_reprojection_error=4.0, final_adjustment=False)
 """COLMAP's incremental mapping as it is: every match, COLMAP's 4 px filter (the benchmarks' SIFT baseline)."""
-
-FINAL_ADJUSTMENT_LOSS_SCALE = 0.5
-"""Pixels: the Cauchy loss of the final adjustment grows quadratically up to about this residual
-and logarithmically beyond (the median error of dense inlier matches is near half a pixel)."""
 
 
 def read_model(path: Path) -> pycolmap.Reconstruction:
@@ -138,13 +142,14 @@ def run_mapping(database: Path, image_root: Path, output: Path,
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=SCRATCH_PREFIX) as scratch:
         mapped_database, report = Path(database), None
         if config.budget is not None:
-            mapped_database = Path(scratch) / "budget.db"
-            report = write_budget_database(database, mapped_database, config.budget)
+            verified, mapped_database = Path(scratch) / "verified.db", Path(scratch) / "budget.db"
+            copy_verified_matches(database, verified)
+            report = write_budget_database(verified, mapped_database, config.budget)
             logger.info("mapping budget: %d of %d keypoints, %d of %d matches", report.picked_keypoints,
                         report.keypoints, report.picked_matches, report.matches)
         models = _map(mapped_database, image_root, Path(scratch) / "models", config)
         if config.budget is not None:
-            models = [complete_model(model, database, image_root, Path(scratch) / f"complete{index}", config)
+            models = [complete_model(model, verified, image_root, Path(scratch) / f"complete{index}", config)
                       for index, model in enumerate(tqdm(models, desc="mapping: triangulating every match",
                                                          unit="model", disable=not models))]
         ordered = sorted(models, key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
@@ -225,7 +230,7 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False
         adjustment.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
-        adjustment.ceres.loss_function_scale = FINAL_ADJUSTMENT_LOSS_SCALE
+        adjustment.ceres.loss_function_scale = config.final_adjustment_loss_scale
         adjustment.ceres.solver_options.max_num_iterations = config.final_adjustment_iterations
         # The adjuster itself, not pycolmap.bundle_adjustment: that one resets COLMAP's log level to INFO.
         problem = pycolmap.BundleAdjustmentConfig()

@@ -176,6 +176,19 @@ def _rank_within(group: np.ndarray, keys: tuple[np.ndarray, ...]) -> np.ndarray:
     return rank
 
 
+def copy_verified_matches(database: Path, output: Path) -> None:
+    """Copy ``database`` to ``output`` (replaced if it exists) without its raw matches.
+
+    Mapping and triangulation read only the verified two-view geometries; the raw matches of a
+    dense database are about as many and only cost loading time.
+    """
+    output = Path(output)
+    output.unlink(missing_ok=True)
+    shutil.copyfile(database, output)
+    with pycolmap.Database.open(str(output)) as db:
+        db.clear_matches()
+
+
 def write_budget_database(database: Path, output: Path, budget: MappingBudget) -> BudgetReport:
     """Copy ``database`` to ``output`` with only the picked verified matches (:func:`pick_matches`).
 
@@ -191,9 +204,7 @@ def write_budget_database(database: Path, output: Path, budget: MappingBudget) -
     Returns:
         Counts of what was kept.
     """
-    output = Path(output)
-    output.unlink(missing_ok=True)
-    shutil.copyfile(database, output)
+    copy_verified_matches(database, output)
     with pycolmap.Database.open(str(output)) as db:
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
         images = sorted(db.read_all_images(), key=lambda image: image.image_id)
@@ -205,7 +216,6 @@ def write_budget_database(database: Path, output: Path, budget: MappingBudget) -
         pair_images = np.array([[index_of[a], index_of[b]] for a, b in id_pairs], np.int64).reshape(-1, 2)
         matches = [np.asarray(g.inlier_matches, np.int64).reshape(-1, 2) for g in geometries]
         masks, report = pick_matches(keypoints, sizes, pair_images, matches, budget)
-        db.clear_matches()
         for (a, b), geometry, m, keep in zip(id_pairs, geometries, matches, masks, strict=True):
             geometry.inlier_matches = m[keep].astype(np.uint32)
             db.update_two_view_geometry(a, b, geometry)

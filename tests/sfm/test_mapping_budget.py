@@ -120,7 +120,8 @@ def test_no_observation_is_farther_than_the_reprojection_threshold(scene_dir, tm
     assert model.num_reg_images() == 6 and observation_errors(model).max() <= max_error + 1e-6
 
 
-@pytest.mark.parametrize("field, value", [("max_reprojection_error", 0.0), ("final_adjustment_iterations", 0)])
+@pytest.mark.parametrize("field, value", [("max_reprojection_error", 0.0), ("final_adjustment_iterations", 0),
+                                          ("final_adjustment_loss_scale", -1.0)])
 def test_bad_mapping_settings_are_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         MappingConfig(**{field: value})
