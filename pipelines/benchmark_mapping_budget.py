@@ -88,8 +88,8 @@ def main() -> None:
     parser.add_argument("images", type=Path, help="its image folder")
     parser.add_argument("ground_truth", type=Path, help="a COLMAP model of the true cameras")
     parser.add_argument("-o", "--output", type=Path, required=True)
-    parser.add_argument("--per-image", nargs="+", default=["500", "1000", "2000", "off"],
-                        help="budgets to try: observation counts per image, or off")
+    parser.add_argument("--per-image", nargs="+", default=[str(MappingBudget().per_image)],
+                        help="budgets to try: observation counts per image, or off (default: the default budget)")
     parser.add_argument("--per-pair", type=int, default=None, help="a per-pair match cap for every budget")
     parser.add_argument("--max-reprojection-error", nargs="+", type=float,
                         default=[MappingConfig().max_reprojection_error], help="reprojection filters to try, px")

@@ -55,8 +55,8 @@ class MappingConfig:
         final_adjustment: after the triangulation pass, one global bundle adjustment of poses,
             intrinsics and points with a Cauchy loss; only with a budget (without one the mapper
             ends with its own global adjustment).
-        final_adjustment_iterations: solver iterations of that adjustment (most of its gain comes
-            in the first few; see docs/benchmarks.md).
+        final_adjustment_iterations: solver iterations of that adjustment (it stops there whether
+            or not it has converged; the sweep in docs/benchmarks.md ran with 10).
         final_adjustment_loss_scale: pixels; the Cauchy loss grows quadratically up to about
             this residual and logarithmically beyond, so that the poses follow the most precise
             observations (chosen by the mapping sweep in docs/benchmarks.md).
@@ -149,9 +149,10 @@ def run_mapping(database: Path, image_root: Path, output: Path,
                         report.keypoints, report.picked_matches, report.matches)
         models = _map(mapped_database, image_root, Path(scratch) / "models", config)
         if config.budget is not None:
+            stage = "triangulating every match" + (" and adjusting" if config.final_adjustment else "")
             models = [complete_model(model, verified, image_root, Path(scratch) / f"complete{index}", config)
-                      for index, model in enumerate(tqdm(models, desc="mapping: triangulating every match",
-                                                         unit="model", disable=not models))]
+                      for index, model in enumerate(tqdm(models, desc=f"mapping: {stage}", unit="model",
+                                                         disable=not models))]
         ordered = sorted(models, key=lambda m: (-m.num_reg_images(), -m.num_points3D()))
         output.mkdir(parents=True)
         for index, model in enumerate(ordered):
