@@ -36,8 +36,9 @@ def measure(database: Path, images: Path, truth: Path, output: Path, budget_text
     ``loss_scale`` is the final adjustment's Cauchy scale, ``None`` for no final adjustment.
     """
     command = [sys.executable, "-m", "pipelines.benchmark_mapping_budget", "--map-only", str(database), str(images),
-               str(truth), "-o", str(output), "--per-image", budget_text, "--max-reprojection-error", str(max_error),
-               "--final-adjustment", "off" if loss_scale is None else "on", "--loss-scale", str(loss_scale or 1.0)]
+               str(truth), "-o", str(output), "--per-image", budget_text, "--max-reprojection-error", str(max_error)]
+    command += ["--final-adjustment", "off"] if loss_scale is None else \
+        ["--final-adjustment", "on", "--loss-scale", str(loss_scale)]
     if per_pair is not None:
         command += ["--per-pair", str(per_pair)]
     status, seconds, peak = run_command(command, output.parent / f"{output.name}.log", timeout=None)
