@@ -449,6 +449,9 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
                           "rendered-scene pairs. Re-running with the same folder resumes from its last.pth.")
     _add_schedule_arguments(f, "finetune")
     f.add_argument("--init", type=Path, help="pmatch-sfm checkpoint to start from (e.g. from `train transfer`)")
+    f.add_argument("--train-only", nargs="+", metavar="MODULE",
+                   help="train only these submodules (e.g. refiners, refiners.2); the rest keeps its weights "
+                        "and BatchNorm statistics")
     f.set_defaults(run=_run_finetune)
     pre = stages.add_parser("pretrain", help="paired masked image modelling (pMIM)",
                             description="pMIM pretraining on synthetic pairs (their ground truth is unused). "
@@ -496,6 +499,8 @@ def _run_finetune(args: argparse.Namespace) -> int:
     from .training.finetune import FinetuneConfig, finetune
 
     config = _stage_config(FinetuneConfig, "finetune", args)
+    if args.train_only:
+        config = dataclasses.replace(config, trainable=tuple(args.train_only))
     _report_best(finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes))
     return 0
 

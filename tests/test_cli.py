@@ -187,3 +187,17 @@ def test_mapping_budget_and_screening_options():
     for bad in ("0", "many"):
         with pytest.raises(SystemExit):
             parse("--mapping-budget", bad)
+
+
+def test_train_finetune_only_the_named_submodules(tmp_path, monkeypatch):
+    from pmatch_sfm.training import finetune as ft
+
+    seen = {}
+
+    def finetune(run_dir, config, **kwargs):
+        seen["config"] = config
+        return run_dir / "best.pth"
+    monkeypatch.setattr(ft, "finetune", finetune)
+    assert main(["train", "finetune", "--run-dir", str(tmp_path / "run"), "--config", "cpu-small",
+                 "--train-only", "refiners.2", "refiners.1"]) == 0
+    assert seen["config"].trainable == ("refiners.2", "refiners.1") and seen["config"].lr == 2e-4

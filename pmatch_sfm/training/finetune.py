@@ -19,6 +19,7 @@ from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
 from ..model.pmatch import SCALES, DenseDirection, PMatch
 from .datasets import open_dataset
+from .freezing import freeze_all_but
 from .homography_pairs import HomographyConfig, sample_pair
 from .loop import Schedule, train
 from .losses import (
@@ -49,6 +50,8 @@ class FinetuneConfig(Schedule):
             (e.g. ``colmap:sparse/0:images``), mixed in with share ``real_fraction``.
         refine_radius: DKM's rule: at scale s only pixels whose previous-scale error is below this
             (normalised units) are supervised by the refinement loss.
+        trainable: submodules to train (:mod:`pmatch_sfm.training.freezing`), e.g.
+            ``["refiners"]``; empty: the whole model.
     """
 
     preset: str = "small"
@@ -60,6 +63,7 @@ class FinetuneConfig(Schedule):
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     losses: LossWeights = field(default_factory=LossWeights)
     refine_radius: tuple[tuple[int, float], ...] = ((4, 0.125), (2, 0.03125), (1, 0.015625))
+    trainable: tuple[str, ...] = ()
 
 
 class SyntheticPairs(Dataset):
@@ -257,8 +261,11 @@ class FinetuneTask:
     def build(self, state: dict[str, Any] | None) -> PMatch:
         """The model to train: resumed from ``state``, else from ``init`` or the preset's random weights."""
         if state is not None:
-            return PMatch.from_checkpoint_dict(state, "last.pth")
-        return load_matcher(self.init) if self.init else PMatch.from_preset(self.config.preset)
+            model = PMatch.from_checkpoint_dict(state, "last.pth")
+        else:
+            model = load_matcher(self.init) if self.init else PMatch.from_preset(self.config.preset)
+        freeze_all_but(model, self.config.trainable)
+        return model
 
     def state(self, model: PMatch) -> dict[str, Any]:
         """The model's checkpoint dictionary, as stored in ``last.pth``."""
@@ -267,6 +274,7 @@ class FinetuneTask:
     def loss(self, model: PMatch, batch: dict[str, torch.Tensor], step: int,
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         """The paper's finetuning loss of one batch and its parts for the log."""
+        freeze_all_but(getattr(model, "module", model), self.config.trainable)  # frozen parts back in eval mode
         return compute_loss(model, batch, self.config, generator)
 
     def validate(self, model: PMatch) -> dict[str, float]:

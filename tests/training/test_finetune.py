@@ -173,3 +173,20 @@ def test_the_correctness_target_marks_wrong_matches_uncertain_at_the_finest_scal
     assert not target[0, 1, 2] and target[0, 2, 3] and target.sum() == 31
     assert ft.certainty_target(warp, truth, weights, scale=2).all()
     assert ft.certainty_target(warp, truth, LossWeights(), scale=1).all()
+
+
+def test_training_only_the_refiners_leaves_the_rest_and_its_statistics_unchanged(tmp_path, synthetic_photos):
+    init = tmp_path / "init.pth"
+    PMatch.from_preset("small").save_checkpoint(init)
+    before = PMatch.from_pretrained(init).state_dict()
+    ft.finetune(tmp_path / "run", tiny_config(trainable=("refiners.2", "refiners.1")), init=init, device="cpu")
+    after = torch.load(tmp_path / "run" / "last.pth", weights_only=True)["model"]["state_dict"]
+    changed = {name for name, value in after.items() if not torch.equal(value, before[name])}
+    assert changed and all(name.startswith(("refiners.2.", "refiners.1.")) for name in changed)
+    assert any(name.endswith("running_mean") for name in changed)  # the trained part's BatchNorm still learns
+    assert not any(name.startswith(("encoder.", "refiners.8.")) for name in changed)  # frozen statistics kept
+
+
+def test_unknown_trainable_names_are_refused_with_the_submodule_names(tmp_path, synthetic_photos):
+    with pytest.raises(ValueError, match=r"'refiner'.*'refiners'"):
+        ft.finetune(tmp_path, tiny_config(trainable=("refiner",)), device="cpu")

@@ -1,0 +1,46 @@
+"""Training only part of a model: every submodule outside the named ones stays as it is.
+
+A name is a dotted prefix of parameter names: ``"refiners"`` trains all four refiners,
+``"refiners.2"`` only the stride-2 one. Frozen parameters get no gradient, so the backward pass
+stops where the trained part begins (finetuning the refiners alone skips the encoder's and the
+transformers' backward), and frozen submodules run in eval mode, so their BatchNorm layers keep
+their statistics and normalise with them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from torch import nn
+
+
+def _within(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def check_trainable(model: nn.Module, trainable: Sequence[str]) -> None:
+    """Raise ``ValueError`` unless every name of ``trainable`` is a prefix of some parameter's name."""
+    names = [name for name, _ in model.named_parameters()]
+    unknown = [prefix for prefix in trainable if not any(_within(name, prefix) for name in names)]
+    if unknown:
+        top_level = sorted({name.split(".")[0] for name in names})
+        raise ValueError(f"trainable names {unknown} match no parameter of the model; use submodule names "
+                         f"such as {top_level} or a dotted part of one (e.g. 'refiners.2')")
+
+
+def freeze_all_but(model: nn.Module, trainable: Sequence[str]) -> None:
+    """Train only the submodules named in ``trainable`` (all of the model if it is empty).
+
+    Sets ``requires_grad`` of every parameter and puts each submodule whose parameters are all
+    frozen in eval mode. Call it again after ``model.train()``, which puts every submodule back in
+    training mode.
+    """
+    if not trainable:
+        return
+    check_trainable(model, trainable)
+    for name, parameter in model.named_parameters():
+        parameter.requires_grad_(any(_within(name, prefix) for prefix in trainable))
+    for module in model.modules():
+        own = list(module.parameters(recurse=True))
+        if own and not any(p.requires_grad for p in own):
+            module.eval()
