@@ -131,10 +131,11 @@ def direction_losses(direction: DenseDirection, truths: dict[int, DenseTruth], c
     """Refinement, certainty and homography losses of one direction at every scale."""
     warps = {s: direction.warps[s].permute(0, 2, 3, 1) for s in SCALES}
     masks = refinement_masks(warps, truths, dict(config.refine_radius))
+    pixels_hw = tuple(truths[min(SCALES)].warp.shape[1:3]) if config.losses.refinement_in_pixels else None
     losses: dict[str, dict[int, torch.Tensor]] = {"refinement": {}, "certainty": {}, "homography": {}}
     for s in SCALES:
         truth = truths[s]
-        losses["refinement"][s] = refinement_loss(warps[s], truth.warp, masks[s])
+        losses["refinement"][s] = refinement_loss(warps[s], truth.warp, masks[s], pixels_hw)
         losses["certainty"][s] = certainty_loss(direction.certainty_logits[s][:, 0],
                                                 certainty_target(warps[s], truth, config.losses, s), truth.known)
         losses["homography"][s] = homography_loss(warps[s], truth.warp, truth.valid, truth.plane,

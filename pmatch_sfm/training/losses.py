@@ -111,15 +111,21 @@ def _mean(values: torch.Tensor) -> torch.Tensor:
     return values.sum() / max(values.numel(), 1)
 
 
-def refinement_loss(warp: torch.Tensor, truth_warp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def refinement_loss(warp: torch.Tensor, truth_warp: torch.Tensor, mask: torch.Tensor,
+                    pixels_hw: tuple[int, int] | None = None) -> torch.Tensor:
     """Mean L2 end-point error ``|T - T_gt|_2`` over ``mask``.
 
     Args:
-        warp: ``(B, H, W, 2)`` predicted warp.
+        warp: ``(B, H, W, 2)`` predicted warp, normalised support coordinates.
         truth_warp: ``(B, H, W, 2)`` ground-truth warp.
         mask: ``(B, H, W)`` bool, the pixels that count.
+        pixels_hw: ``(H, W)`` of the support image to measure the error in its pixels; ``None``:
+            in normalised units (the paper).
     """
-    return _masked_mean((warp - truth_warp).norm(dim=-1), mask)
+    error = warp - truth_warp
+    if pixels_hw is not None:
+        error = error * error.new_tensor([pixels_hw[1] / 2, pixels_hw[0] / 2])
+    return _masked_mean(error.norm(dim=-1), mask)
 
 
 def refinement_masks(warps: dict[int, torch.Tensor], truths: dict[int, DenseTruth],
@@ -193,6 +199,14 @@ class LossWeights:
     is farther than this from the truth (pixels of the training image) is a negative, so that
     certainty learns where the warp is wrong (occlusion boundaries above all), not only where
     the two views overlap.
+
+    ``refinement_in_pixels`` (not in the paper, which measures the end-point error in normalised
+    units) measures the refinement loss in pixels of the training image. Each refiner learns from
+    its own scale's refinement and certainty terms only; in normalised units the certainty term's
+    gradient outweighs the refinement term's at the fine strides (by an order of magnitude at
+    stride 1 for the shipped weights at 384x512), so their displacement output hardly learns. In
+    pixels the refinement term leads at every stride. It also outweighs the global matching loss, so it is
+    meant for finetuning the refiners alone (``FinetuneConfig.trainable``).
     """
 
     certainty: float = 0.01
@@ -200,6 +214,7 @@ class LossWeights:
     homography: float = 0.02
     homography_samples: int = 600
     certainty_max_error_px: float | None = None
+    refinement_in_pixels: bool = False
 
 
 def total_loss(refinement: dict[int, torch.Tensor], certainty: dict[int, torch.Tensor], global_matching: torch.Tensor,

@@ -1,0 +1,33 @@
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from pipelines import loss_gradients
+from pmatch_sfm import PMatch
+from pmatch_sfm.model.pmatch import SCALES
+from pmatch_sfm.training import finetune as ft
+from pmatch_sfm.training.homography_pairs import HomographyConfig
+from pmatch_sfm.training.losses import LossWeights
+from tests.conftest import textured_image
+
+
+def test_pixel_units_scale_each_refiners_refinement_gradient_by_the_image_size(monkeypatch):
+    monkeypatch.setattr(ft, "photo_files", lambda split: [Path(f"{split}.png")])
+    monkeypatch.setattr(ft, "load_photos", lambda files, max_side=1280: [textured_image(200, 260, seed=1)])
+    h, w = 48, 64
+    everywhere = ((4, 10.0), (2, 10.0), (1, 10.0))  # random weights: supervise every pixel at every scale
+    config = ft.FinetuneConfig(batch_size=2, scene_fraction=0.0, homography=HomographyConfig(image_size=(h, w)),
+                               refine_radius=everywhere)
+    pairs = ft.SyntheticPairs.for_training(config)
+    batch = torch.utils.data.default_collate([pairs[0], pairs[1]])
+    model = PMatch.from_preset("small").train()
+    normalised = loss_gradients.term_gradients(model, batch, config)
+    pixels = loss_gradients.term_gradients(
+        model, batch, dataclasses.replace(config, losses=LossWeights(refinement_in_pixels=True)))
+    for scale in SCALES:
+        assert normalised["refinement"][scale] > 0
+        ratio = pixels["refinement"][scale] / normalised["refinement"][scale]
+        assert h / 2 * 0.99 <= ratio <= w / 2 * 1.01  # each axis scaled by half the image side
+        assert pixels["certainty"][scale] == pytest.approx(normalised["certainty"][scale])
