@@ -452,6 +452,8 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     f.add_argument("--train-only", nargs="+", metavar="MODULE",
                    help="train only these submodules (e.g. refiners, refiners.2); the rest keeps its weights "
                         "and BatchNorm statistics")
+    f.add_argument("--keep-batchnorm-statistics", action="store_true",
+                   help="keep the running statistics of every BatchNorm layer, trained ones too (only weights learn)")
     f.set_defaults(run=_run_finetune)
     pre = stages.add_parser("pretrain", help="paired masked image modelling (pMIM)",
                             description="pMIM pretraining on synthetic pairs (their ground truth is unused). "
@@ -501,6 +503,8 @@ def _run_finetune(args: argparse.Namespace) -> int:
     config = _stage_config(FinetuneConfig, "finetune", args)
     if args.train_only:
         config = dataclasses.replace(config, trainable=tuple(args.train_only))
+    if args.keep_batchnorm_statistics:
+        config = dataclasses.replace(config, batchnorm_statistics=False)
     _report_best(finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes))
     return 0
 

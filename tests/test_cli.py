@@ -199,5 +199,6 @@ def test_train_finetune_only_the_named_submodules(tmp_path, monkeypatch):
         return run_dir / "best.pth"
     monkeypatch.setattr(ft, "finetune", finetune)
     assert main(["train", "finetune", "--run-dir", str(tmp_path / "run"), "--config", "cpu-small",
-                 "--train-only", "refiners.2", "refiners.1"]) == 0
+                 "--train-only", "refiners.2", "refiners.1", "--keep-batchnorm-statistics"]) == 0
     assert seen["config"].trainable == ("refiners.2", "refiners.1") and seen["config"].lr == 2e-4
+    assert not seen["config"].batchnorm_statistics

@@ -52,6 +52,9 @@ class FinetuneConfig(Schedule):
             (normalised units) are supervised by the refinement loss.
         trainable: submodules to train (:mod:`pmatch_sfm.training.freezing`), e.g.
             ``["refiners"]``; empty: the whole model.
+        batchnorm_statistics: update the running statistics of the trained BatchNorm layers
+            (PyTorch's training mode); false keeps every BatchNorm layer's statistics as
+            initialised, so that only weights learn.
     """
 
     preset: str = "small"
@@ -64,6 +67,7 @@ class FinetuneConfig(Schedule):
     losses: LossWeights = field(default_factory=LossWeights)
     refine_radius: tuple[tuple[int, float], ...] = ((4, 0.125), (2, 0.03125), (1, 0.015625))
     trainable: tuple[str, ...] = ()
+    batchnorm_statistics: bool = True
 
 
 class SyntheticPairs(Dataset):
@@ -265,7 +269,7 @@ class FinetuneTask:
             model = PMatch.from_checkpoint_dict(state, "last.pth")
         else:
             model = load_matcher(self.init) if self.init else PMatch.from_preset(self.config.preset)
-        freeze_all_but(model, self.config.trainable)
+        freeze_all_but(model, self.config.trainable, self.config.batchnorm_statistics)
         return model
 
     def state(self, model: PMatch) -> dict[str, Any]:
@@ -275,7 +279,8 @@ class FinetuneTask:
     def loss(self, model: PMatch, batch: dict[str, torch.Tensor], step: int,
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         """The paper's finetuning loss of one batch and its parts for the log."""
-        freeze_all_but(getattr(model, "module", model), self.config.trainable)  # frozen parts back in eval mode
+        freeze_all_but(getattr(model, "module", model), self.config.trainable,  # frozen parts back in eval mode
+                       self.config.batchnorm_statistics)
         return compute_loss(model, batch, self.config, generator)
 
     def validate(self, model: PMatch) -> dict[str, float]:

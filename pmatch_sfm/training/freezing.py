@@ -4,7 +4,9 @@ A name is a dotted prefix of parameter names: ``"refiners"`` trains all four ref
 ``"refiners.2"`` only the stride-2 one. Frozen parameters get no gradient, so the backward pass
 stops where the trained part begins (finetuning the refiners alone skips the encoder's and the
 transformers' backward), and frozen submodules run in eval mode, so their BatchNorm layers keep
-their statistics and normalise with them.
+their statistics and normalise with them. The trained part's BatchNorm statistics can be kept
+too: a short finetune on data whose image statistics differ (stronger photometric changes, say)
+otherwise moves the running statistics before the weights have learned anything.
 """
 
 from __future__ import annotations
@@ -28,19 +30,24 @@ def check_trainable(model: nn.Module, trainable: Sequence[str]) -> None:
                          f"such as {top_level} or a dotted part of one (e.g. 'refiners.2')")
 
 
-def freeze_all_but(model: nn.Module, trainable: Sequence[str]) -> None:
+def freeze_all_but(model: nn.Module, trainable: Sequence[str], batchnorm_statistics: bool = True) -> None:
     """Train only the submodules named in ``trainable`` (all of the model if it is empty).
 
     Sets ``requires_grad`` of every parameter and puts each submodule whose parameters are all
-    frozen in eval mode. Call it again after ``model.train()``, which puts every submodule back in
-    training mode.
+    frozen in eval mode. With ``batchnorm_statistics`` false, every BatchNorm layer is in eval
+    mode too: the trained ones keep their running statistics and normalise with them, so only
+    their weights learn. Call it again after ``model.train()``, which puts every submodule back
+    in training mode.
     """
-    if not trainable:
-        return
-    check_trainable(model, trainable)
-    for name, parameter in model.named_parameters():
-        parameter.requires_grad_(any(_within(name, prefix) for prefix in trainable))
-    for module in model.modules():
-        own = list(module.parameters(recurse=True))
-        if own and not any(p.requires_grad for p in own):
-            module.eval()
+    if trainable:
+        check_trainable(model, trainable)
+        for name, parameter in model.named_parameters():
+            parameter.requires_grad_(any(_within(name, prefix) for prefix in trainable))
+        for module in model.modules():
+            own = list(module.parameters(recurse=True))
+            if own and not any(p.requires_grad for p in own):
+                module.eval()
+    if not batchnorm_statistics:
+        for module in model.modules():
+            if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                module.eval()

@@ -187,6 +187,18 @@ def test_training_only_the_refiners_leaves_the_rest_and_its_statistics_unchanged
     assert not any(name.startswith(("encoder.", "refiners.8.")) for name in changed)  # frozen statistics kept
 
 
+def test_kept_batchnorm_statistics_leave_every_running_statistic_as_initialised(tmp_path, synthetic_photos):
+    init = tmp_path / "init.pth"
+    PMatch.from_preset("small").save_checkpoint(init)
+    before = PMatch.from_pretrained(init).state_dict()
+    ft.finetune(tmp_path / "run", tiny_config(trainable=("refiners",), batchnorm_statistics=False), init=init,
+                device="cpu")
+    after = torch.load(tmp_path / "run" / "last.pth", weights_only=True)["model"]["state_dict"]
+    changed = {name for name, value in after.items() if not torch.equal(value, before[name])}
+    assert any(name.startswith("refiners.") and name.endswith(".weight") for name in changed)
+    assert not any(name.endswith(("running_mean", "running_var", "num_batches_tracked")) for name in changed)
+
+
 def test_unknown_trainable_names_are_refused_with_the_submodule_names(tmp_path, synthetic_photos):
     with pytest.raises(ValueError, match=r"'refiner'.*'refiners'"):
         ft.finetune(tmp_path, tiny_config(trainable=("refiner",)), device="cpu")

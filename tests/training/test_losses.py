@@ -90,7 +90,8 @@ def test_refinement_loss_is_the_mean_end_point_error_on_the_mask():
     assert refinement_loss(warp, truth, mask).item() == pytest.approx(5 / 3)
     assert refinement_loss(warp, truth, torch.zeros_like(mask)).item() == 0.0
     # In pixels of a 100x400 support image: x errors count 200x, y errors 50x.
-    assert refinement_loss(warp, truth, mask, pixels_hw=(100, 400)).item() == pytest.approx((600**2 + 200**2) ** 0.5 / 3)
+    in_pixels = refinement_loss(warp, truth, mask, pixels_hw=(100, 400)).item()
+    assert in_pixels == pytest.approx((600**2 + 200**2) ** 0.5 / 3)
 
 
 def test_certainty_loss_balances_positives_and_negatives():
