@@ -1,16 +1,15 @@
 """Which loss term trains each refiner? Gradient norms of the refinement and certainty terms.
 
-    python -m pipelines.loss_gradients --weights small-v0.10 --config cpu-small-occlusion \\
-        --image-size 384 512 --batches 2
+    python -m pipelines.loss_gradients --weights small-v0.10 --config cpu-small-512 --batches 2
 
 Each refiner's parameters receive gradients from its own scale's refinement and certainty terms
 only (the warp and certainty are detached between scales). For a few training batches of a
 finetuning config, this prints the norm of each term's gradient on each refiner's parameters,
 as the total loss weights them (``1/4 L_r`` and ``1/4 w_c L_c`` of the image-0 direction; the
-rest of the network frozen, as ``--train-only refiners`` trains), once
-with the config's losses and once with the refinement error in pixels
-(``losses.refinement_in_pixels``). Where the certainty term's gradient is the larger, Adam moves
-that refiner mostly as the certainty loss asks, and its displacement output hardly learns.
+rest of the network frozen, as ``--train-only refiners`` trains), once with the config's losses
+and once with the refinement error in pixels (``losses.refinement_in_pixels``). Where the
+certainty term's gradient is the larger, Adam moves that refiner mostly as the certainty loss
+asks, and its displacement output hardly learns.
 """
 
 from __future__ import annotations
@@ -18,15 +17,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from pathlib import Path
 
 import torch
 
-from pmatch_sfm.model.pmatch import SCALES, PMatch
+from pmatch_sfm.model.pmatch import SCALES
 from pmatch_sfm.training import finetune as ft
 from pmatch_sfm.training.freezing import freeze_all_but
 from pmatch_sfm.training.loop import load_stage_config
 from pmatch_sfm.training.supervision import truths_from_sample
+from pmatch_sfm.weights import resolve_weights
 
 FIRST_ITEM = 1_000_000
 """Dataset index of the first batch's first pair (beyond what short runs train on)."""
@@ -38,7 +37,7 @@ def gradient_norms(model: torch.nn.Module, loss: torch.Tensor) -> dict[int, floa
     for scale in SCALES:
         parameters = list(model.refiners[str(scale)].parameters())
         grads = torch.autograd.grad(loss, parameters, retain_graph=True, allow_unused=True)
-        norms[scale] = float(torch.sqrt(sum((g ** 2).sum() for g in grads if g is not None) or torch.tensor(0.0)))
+        norms[scale] = sum(float((g ** 2).sum()) for g in grads if g is not None) ** 0.5
     return norms
 
 
@@ -57,15 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--weights", default="small-v0.10", help="shipped weights name or checkpoint")
     parser.add_argument("--config", default="cpu-small-occlusion", help="finetuning preset or JSON file")
-    parser.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="pairs at this size")
     parser.add_argument("--batches", type=int, default=2, help="batches to average over")
     args = parser.parse_args(argv)
     config = load_stage_config(ft.FinetuneConfig, "finetune", args.config)
-    if args.image_size:
-        config = dataclasses.replace(config, homography=dataclasses.replace(config.homography,
-                                                                            image_size=tuple(args.image_size)))
-    weights = Path(args.weights)
-    model = ft.load_matcher(weights) if weights.is_file() else PMatch.from_pretrained(args.weights)
+    model = ft.load_matcher(resolve_weights(args.weights))
     freeze_all_but(model.train(), ["refiners"])  # gradients of the refiners only, as when training them alone
     pairs = ft.SyntheticPairs.for_training(config)
     batches = [torch.utils.data.default_collate([pairs[FIRST_ITEM + b * config.batch_size + i]

@@ -19,7 +19,7 @@ from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
 from ..model.pmatch import SCALES, DenseDirection, PMatch
 from .datasets import open_dataset
-from .freezing import freeze_all_but
+from .freezing import freeze_all_but, frozen_parts_to_eval
 from .homography_pairs import HomographyConfig, sample_pair
 from .loop import Schedule, train
 from .losses import (
@@ -279,8 +279,7 @@ class FinetuneTask:
     def loss(self, model: PMatch, batch: dict[str, torch.Tensor], step: int,
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         """The paper's finetuning loss of one batch and its parts for the log."""
-        freeze_all_but(getattr(model, "module", model), self.config.trainable,  # frozen parts back in eval mode
-                       self.config.batchnorm_statistics)
+        frozen_parts_to_eval(getattr(model, "module", model), self.config.batchnorm_statistics)
         return compute_loss(model, batch, self.config, generator)
 
     def validate(self, model: PMatch) -> dict[str, float]:

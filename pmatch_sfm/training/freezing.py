@@ -33,21 +33,26 @@ def check_trainable(model: nn.Module, trainable: Sequence[str]) -> None:
 def freeze_all_but(model: nn.Module, trainable: Sequence[str], batchnorm_statistics: bool = True) -> None:
     """Train only the submodules named in ``trainable`` (all of the model if it is empty).
 
-    Sets ``requires_grad`` of every parameter and puts each submodule whose parameters are all
-    frozen in eval mode. With ``batchnorm_statistics`` false, every BatchNorm layer is in eval
-    mode too: the trained ones keep their running statistics and normalise with them, so only
-    their weights learn. Call it again after ``model.train()``, which puts every submodule back
-    in training mode.
+    Sets ``requires_grad`` of every parameter, then puts the frozen parts in eval mode
+    (:func:`frozen_parts_to_eval`).
     """
     if trainable:
         check_trainable(model, trainable)
         for name, parameter in model.named_parameters():
             parameter.requires_grad_(any(_within(name, prefix) for prefix in trainable))
-        for module in model.modules():
-            own = list(module.parameters(recurse=True))
-            if own and not any(p.requires_grad for p in own):
-                module.eval()
-    if not batchnorm_statistics:
-        for module in model.modules():
-            if isinstance(module, nn.modules.batchnorm._BatchNorm):
-                module.eval()
+    frozen_parts_to_eval(model, batchnorm_statistics)
+
+
+def frozen_parts_to_eval(model: nn.Module, batchnorm_statistics: bool = True) -> None:
+    """Eval mode for each submodule whose parameters are all frozen (``requires_grad`` false).
+
+    With ``batchnorm_statistics`` false, every BatchNorm layer is in eval mode too: the trained
+    ones keep their running statistics and normalise with them, so only their weights learn.
+    Call it after every ``model.train()``, which puts every submodule back in training mode.
+    """
+    for module in model.modules():
+        parameters = list(module.parameters())
+        if parameters and not any(p.requires_grad for p in parameters):
+            module.eval()
+        elif not batchnorm_statistics and isinstance(module, nn.modules.batchnorm._BatchNorm):
+            module.eval()
