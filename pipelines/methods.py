@@ -6,8 +6,9 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 ``dense(image0, image1)`` returning a :class:`pmatch_sfm.model.result.MatchResult`.
 
 * ``pmatch`` / ``pmatch:<weights>``: this project, shipped weights by name or a checkpoint path;
-  a suffix ``-subpixel:<spelling>`` sets the sub-pixel refinement as ``--subpixel`` does
-  (``pmatch-subpixel:off``, ``pmatch:<weights>-subpixel:5:0.7:0.8``);
+  suffixes ``-propagation:<spelling>`` and ``-subpixel:<spelling>`` set the propagation and the
+  sub-pixel refinement as ``--propagation`` and ``--subpixel`` do (``pmatch-propagation:off``,
+  ``pmatch:<weights>-subpixel:5:0.7:0.8``, ``pmatch-propagation:off-subpixel:off``);
 * ``sift``: COLMAP's SIFT extraction and matching through pycolmap, with COLMAP's defaults
   (ratio 0.8, distance 0.7, cross-check), on the CPU;
 * the learned sparse peers of :mod:`pipelines.peers` (``aliked-lightglue``, ``disk-lightglue``,
@@ -17,6 +18,7 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 from __future__ import annotations
 
 import argparse
+import re
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -25,9 +27,10 @@ import numpy as np
 import pycolmap
 import torch
 
-from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
-from pmatch_sfm.matching.dense import DenseMatchingConfig
-from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
+from pmatch_sfm.cli import parse_propagation, parse_subpixel, propagation_spelling, subpixel_spelling
+from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair
+from pmatch_sfm.matching.propagation import PropagationConfig
+from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.model.result import MatchResult
@@ -47,12 +50,14 @@ class PMatchMethod:
     ``upsample_size``: long side of an extra stride-1 refinement pass (``None``: the weights'
     default, ``0``: none);
     ``max_cycle_error``: forward-backward check of the sampling (``None``: off);
+    ``propagation``: neighbours' warps compete with the sampled matches (``None``: off);
     ``subpixel``: photometric refinement of the sampled matches (``None``: off).
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
                  working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
-                 upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig()):
+                 upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig(),
+                 propagation: PropagationConfig | None = PropagationConfig()):
         self.weights = weights
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
@@ -62,16 +67,19 @@ class PMatchMethod:
             self.name += f"-up:{upsample_size or 'off'}"
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
             self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
+        if propagation != PropagationConfig():
+            self.name += f"-propagation:{propagation_spelling(propagation)}"
         if subpixel != SubpixelConfig():
             self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
-        self.max_cycle_error, self.upsample_size, self.subpixel = max_cycle_error, upsample_size, subpixel
+        self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
+        self.propagation, self.subpixel = propagation, subpixel
 
     def matching_config(self) -> DenseMatchingConfig:
         """These settings as ``pmatch-sfm reconstruct`` takes them."""
         return DenseMatchingConfig(num_matches=self.num, threshold=self.threshold, max_cycle_error=self.max_cycle_error,
                                    working_size=self.working_size, upsample_size=self.upsample_size,
-                                   subpixel=self.subpixel)
+                                   propagation=self.propagation, subpixel=self.subpixel)
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
@@ -79,10 +87,7 @@ class PMatchMethod:
                                     upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        result = self.dense(image0, image1)
-        sparse = self.model.sample(result, self.num, threshold=self.threshold, max_cycle_error=self.max_cycle_error)
-        if self.subpixel is not None:
-            sparse = refine_matches(image0, image1, sparse, result, self.subpixel)
+        sparse = sample_pair(self.model, self.dense(image0, image1), image0, image1, self.matching_config(), seed=0)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
 
@@ -109,18 +114,28 @@ class SiftMethod:
         return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
 
 
+_PMATCH_SUFFIXES = {"propagation": parse_propagation, "subpixel": parse_subpixel}
+
+
+def _split_pmatch_name(name: str) -> tuple[str, dict[str, str]]:
+    """``pmatch[:<weights>]`` and the spelling of each ``-<step>:<spelling>`` suffix."""
+    base, *suffixes = re.split(f"-({'|'.join(_PMATCH_SUFFIXES)}):", name)
+    return base, dict(zip(suffixes[::2], suffixes[1::2], strict=True))
+
+
 def _is_pmatch(name: str) -> bool:
-    return name.partition("-subpixel:")[0] == "pmatch" or name.startswith("pmatch:")
+    base, _ = _split_pmatch_name(name)
+    return base == "pmatch" or base.startswith("pmatch:")
 
 
 def _pmatch_method(name: str) -> PMatchMethod:
-    """``pmatch[:<weights>][-subpixel:<spelling>]`` (see the module docstring)."""
-    base, marker, spelling = name.rpartition("-subpixel:") if "-subpixel:" in name else (name, "", "")
+    """``pmatch[:<weights>][-propagation:<spelling>][-subpixel:<spelling>]`` (see the module docstring)."""
+    base, spellings = _split_pmatch_name(name)
     try:
-        subpixel = parse_subpixel(spelling) if marker else SubpixelConfig()
+        steps = {step: _PMATCH_SUFFIXES[step](spelling) for step, spelling in spellings.items()}
     except argparse.ArgumentTypeError as error:
         raise ValueError(f"method {name!r}: {error}") from None
-    return PMatchMethod(base.partition(":")[2] or None, subpixel=subpixel)
+    return PMatchMethod(base.partition(":")[2] or None, **steps)
 
 
 def build_methods(names: Sequence[str]) -> dict[str, Method]:

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 from . import __version__
 from .log import configure_logging
 from .matching.dense import DenseMatchingConfig
+from .matching.propagation import PropagationConfig
 from .matching.screening import ScreeningConfig
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
@@ -126,6 +127,40 @@ def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
                    f"(e.g. 5:0.7:0.8), or 'off' (default {default.radius}:{default.sigma}, nothing dropped)")
 
 
+def parse_propagation(text: str) -> PropagationConfig | None:
+    """Parses ``--propagation``: ``DISTANCES[:MARGIN]`` or ``off`` (``None``).
+
+    ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` a patch
+    correlation (e.g. ``4,8,12,16,24:0.05``).
+    """
+    if text == "off":
+        return None
+    distances, _, margin = text.partition(":")
+    try:
+        options: dict = {"distances": tuple(float(d) for d in distances.split(","))}
+        if margin:
+            options["margin"] = float(margin)
+        return PropagationConfig(**options)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected DISTANCES, DISTANCES:MARGIN (e.g. 4,8,12:0.05) or 'off', got {text!r} ({error})") from None
+
+
+def propagation_spelling(config: PropagationConfig | None) -> str:
+    """The ``--propagation`` spelling of ``config``, the inverse of :func:`parse_propagation`."""
+    if config is None:
+        return "off"
+    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}"
+
+
+def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
+    default = PropagationConfig()
+    p.add_argument("--propagation", type=parse_propagation, default=default, metavar="DISTANCES[:MARGIN]|off",
+                   help="sampled matches take the warp of a neighbour on rings of these radii (pixels) when "
+                   "its patch correlates MARGIN better, which mends depth edges; or 'off' "
+                   f"(default {propagation_spelling(default)})")
+
+
 def _add_num_matches_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-matches", type=int,
                    help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
@@ -151,6 +186,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the working resolution (default: the model's)")
     _add_upsample_argument(p)
+    _add_propagation_argument(p)
     _add_subpixel_argument(p)
     _add_model_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
@@ -165,7 +201,8 @@ def _run_match(args: argparse.Namespace) -> int:
 
     check_output_folder(args.output)
     model = load_model(args.weights, args.device, args.official_settings)
-    config = with_given(DenseMatchingConfig(max_cycle_error=args.max_cycle_error, subpixel=args.subpixel),
+    config = with_given(DenseMatchingConfig(max_cycle_error=args.max_cycle_error, propagation=args.propagation,
+                                            subpixel=args.subpixel),
                         num_matches=args.num, threshold=args.threshold, working_size=args.working_size,
                         upsample_size=args.upsample_size)
     summary = match_pair(args.image0, args.image1, args.output, model, config, seed=args.seed,
@@ -213,6 +250,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     _add_cycle_argument(p)
     p.add_argument("--working-size", type=int, help="long side of the matching resolution (default: the model's)")
     _add_upsample_argument(p)
+    _add_propagation_argument(p)
     _add_subpixel_argument(p)
     p.add_argument("--batch-size", type=int,
                    help=f"pairs per forward pass (default {default_of(DenseMatchingConfig, 'batch_size')})")
@@ -289,9 +327,9 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
         device=args.device, ransac_max_error=args.ransac_max_error,
         camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
         pairing=pairing, merge=merge, mapping=mapping,
-        # --max-cycle-error and --subpixel always have a value: their 'off' is None.
+        # --max-cycle-error, --propagation and --subpixel always have a value: their 'off' is None.
         matching=with_given(dataclasses.replace(defaults.matching, max_cycle_error=args.max_cycle_error,
-                                                subpixel=args.subpixel),
+                                                propagation=args.propagation, subpixel=args.subpixel),
                             num_matches=args.num_matches, threshold=args.threshold, working_size=args.working_size,
                             upsample_size=args.upsample_size, batch_size=args.batch_size))
 

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from ..images import load_image
 from ..model.pmatch import PMatch
+from ..model.result import MatchResult, SparseMatches
 from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, DEFAULT_NUM_MATCHES, DEFAULT_THRESHOLD, check_max_cycle_error
 from ..storage import WRITE_MARGIN, require_free_space
 from .h5 import (
@@ -35,6 +36,7 @@ from .h5 import (
     valid_arrays,
     write_group,
 )
+from .propagation import PropagationConfig, propagate_matches
 from .subpixel import SubpixelConfig, local_affine, refine_matches
 from .types import Pair, PairMatches
 
@@ -60,8 +62,10 @@ class DenseMatchingConfig:
         max_load_side: images with a longer side are downscaled right after decoding, so memory
             stays bounded for huge photos; keypoints are scaled back to the original pixels.
         batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).
-        subpixel: photometric refinement of the sampled matches in the loaded images
-            (:mod:`pmatch_sfm.matching.subpixel`; ``None``: off).
+        propagation: sampled matches take a neighbouring pixel's warp where its patch fits
+            better, which mends depth edges (:mod:`pmatch_sfm.matching.propagation`; ``None``: off).
+        subpixel: photometric refinement of the sampled matches in the loaded images, after the
+            propagation (:mod:`pmatch_sfm.matching.subpixel`; ``None``: off).
     """
 
     num_matches: int = DEFAULT_NUM_MATCHES
@@ -71,6 +75,7 @@ class DenseMatchingConfig:
     upsample_size: int | None = None
     max_load_side: int = 1600
     batch_size: int = 1
+    propagation: PropagationConfig | None = field(default_factory=PropagationConfig)
     subpixel: SubpixelConfig | None = field(default_factory=SubpixelConfig)
 
     def __post_init__(self) -> None:
@@ -83,6 +88,31 @@ class DenseMatchingConfig:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.max_load_side < 64:
             raise ValueError(f"max_load_side must be at least 64, got {self.max_load_side}")
+
+
+def sample_pair(model: PMatch, result: MatchResult, image0: np.ndarray, image1: np.ndarray,
+                config: DenseMatchingConfig, seed: int) -> SparseMatches:
+    """The matches kept of one pair's dense result: sampled, propagated, refined.
+
+    Args:
+        model: the matcher that produced ``result``.
+        result: a single-pair symmetric :class:`MatchResult`.
+        image0: the ``(H, W, 3)`` RGB image 0 as matched (of size ``result.size0``).
+        image1: image 1 likewise.
+        config: the sampling (``num_matches``, ``threshold``, ``max_cycle_error``) and the
+            photometric steps (``propagation``, ``subpixel``).
+        seed: the sampling seed.
+
+    Returns:
+        :class:`SparseMatches` in COLMAP pixels of ``image0`` and ``image1``.
+    """
+    matches = model.sample(result, config.num_matches, threshold=config.threshold,
+                           max_cycle_error=config.max_cycle_error, seed=seed)
+    if config.propagation is not None:
+        matches = propagate_matches(image0, image1, matches, result, config.propagation)
+    if config.subpixel is not None:
+        matches = refine_matches(image0, image1, matches, result, config.subpixel)
+    return matches
 
 
 def pair_seed(name0: str, name1: str) -> int:
@@ -125,10 +155,7 @@ class PMatchPairMatcher:
                                             upsample_size=self.config.upsample_size) for f, s in loaded]
         out = []
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
-            sparse = self.model.sample(result, self.config.num_matches, threshold=self.config.threshold,
-                                       max_cycle_error=self.config.max_cycle_error, seed=pair_seed(name0, name1))
-            if self.config.subpixel is not None:
-                sparse = refine_matches(first[0], second[0], sparse, result, self.config.subpixel)
+            sparse = sample_pair(self.model, result, first[0], second[0], self.config, pair_seed(name0, name1))
             scale0, scale1 = _scale(first[0].shape[:2], first[1]), _scale(second[0].shape[:2], second[1])
             affine = local_affine(result, sparse.keypoints0).numpy()
             out.append(PairMatches(name0, name1, sparse.keypoints0.numpy() * scale0,

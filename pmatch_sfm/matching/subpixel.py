@@ -26,8 +26,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..coordinates import pixels_to_normalized
 from ..model.result import MatchResult, SparseMatches
+from .patches import sample_at_pixels, smoothed_grey, square_offsets, standardize
 
 
 @dataclass(frozen=True)
@@ -74,24 +74,6 @@ class SubpixelConfig:
             raise ValueError(f"discard_below must be in [-1, 1) or None, got {self.discard_below}")
 
 
-def smoothed_grey(image: np.ndarray, sigma: float) -> np.ndarray:
-    """``(H, W)`` float32 grey level in ``[0, 1]``, smoothed by ``sigma``.
-
-    The image is an ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 or uint16 array.
-    """
-    if not isinstance(image, np.ndarray) or image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3):
-        raise ValueError("expected an (H, W, 3) RGB or (H, W) grey uint8/uint16 array, got "
-                         f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
-    if image.ndim == 3:
-        if image.shape[2] != 3:
-            raise ValueError(f"expected 3 colour channels, got {image.shape[2]}")
-        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-    grey = image.astype(np.float32) / np.iinfo(image.dtype).max
-    if sigma > 0:
-        grey = cv2.GaussianBlur(grey, (0, 0), sigma)
-    return grey
-
-
 def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
     """``(3, H, W)`` float32: :func:`smoothed_grey` and its x and y derivatives per pixel."""
     grey = smoothed_grey(image, sigma)
@@ -101,14 +83,27 @@ def intensity_and_gradients(image: np.ndarray, sigma: float) -> torch.Tensor:
     return torch.from_numpy(np.stack([grey, dx, dy]))
 
 
-def _sample(channels: torch.Tensor, points: torch.Tensor, size_hw: tuple[int, int] | None = None) -> torch.Tensor:
-    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` ``channels`` at ``(N, P, 2)`` COLMAP pixels.
+def warp_and_jacobian(result: MatchResult, span: int = 2) -> torch.Tensor:
+    """The dense warp 0 -> 1 and its Jacobian on the working grid, ``(6, h, w)`` float32.
 
-    The pixels are those of an image of ``size_hw`` (default ``(h, w)``) that ``channels`` covers.
+    Channels: the image-1 pixel ``(x, y)`` of each grid cell, then the Jacobian's columns
+    ``(dx/dx0, dy/dx0, dx/dy0, dy/dy0)`` in original pixels of both images, by central
+    differences over ``span`` cells on each side. Sample it at image-0 COLMAP pixels with
+    :func:`.patches.sample_at_pixels` and ``size_hw=result.size0``.
     """
-    grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
-    return F.grid_sample(channels[None], grid[None], mode="bilinear", padding_mode="border",
-                         align_corners=False)[0]
+    _, target = result.pixels("0to1")
+    target = target[0].permute(2, 0, 1).float()  # (2, h, w) image-1 pixels
+    h, w = target.shape[-2:]
+    padded = F.pad(target[None], (span,) * 4, mode="replicate")[0]
+    # Grid cells are size0 / (h, w) original pixels apart.
+    d_dx = (padded[:, span:-span, 2 * span:] - padded[:, span:-span, :-2 * span]) * w / (2 * span * result.size0[1])
+    d_dy = (padded[:, 2 * span:, span:-span] - padded[:, :-2 * span, span:-span]) * h / (2 * span * result.size0[0])
+    return torch.cat([target, d_dx, d_dy])
+
+
+def affine_maps(columns: torch.Tensor) -> torch.Tensor:
+    """``(N, 2, 2)`` matrices from the ``(4, N)`` Jacobian columns of :func:`warp_and_jacobian`."""
+    return columns.T.reshape(-1, 2, 2).transpose(1, 2)
 
 
 def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -> torch.Tensor:
@@ -118,21 +113,8 @@ def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -
     image 1, both in original pixels. Central differences over ``span`` cells of the working grid
     on each side, bilinearly interpolated at the keypoints (COLMAP pixels of image 0, ``(N, 2)``).
     """
-    _, target = result.pixels("0to1")
-    target = target[0].permute(2, 0, 1).float().to(keypoints0.device)  # (2, h, w) image-1 pixels
-    h, w = target.shape[-2:]
-    padded = F.pad(target[None], (span,) * 4, mode="replicate")[0]
-    # Grid cells are size0 / (h, w) original pixels apart.
-    d_dx = (padded[:, span:-span, 2 * span:] - padded[:, span:-span, :-2 * span]) * w / (2 * span * result.size0[1])
-    d_dy = (padded[:, 2 * span:, span:-span] - padded[:, :-2 * span, span:-span]) * h / (2 * span * result.size0[0])
-    columns = _sample(torch.cat([d_dx, d_dy]), keypoints0.float()[:, None], result.size0)[:, :, 0]  # (4, N)
-    return columns.T.reshape(-1, 2, 2).transpose(1, 2)
-
-
-def _standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Zero-mean, unit-variance rows of ``(N, P)`` values, and each row's standard deviation."""
-    deviation = values.std(dim=1, keepdim=True)
-    return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation
+    field = warp_and_jacobian(result, span)[2:].to(keypoints0.device)
+    return affine_maps(sample_at_pixels(field, keypoints0.float()[:, None], result.size0)[:, :, 0])
 
 
 def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult,
@@ -176,14 +158,13 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
     channels0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]  # no gradients needed
     channels1 = intensity_and_gradients(image1, config.sigma)
-    steps = torch.arange(-config.radius, config.radius + 1, dtype=torch.float32)
-    offsets0 = torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1).reshape(-1, 2)  # (P, 2)
+    offsets0 = square_offsets(config.radius)  # (P, 2)
     offsets1 = torch.einsum("nij,pj->npi", local_affine(result, keypoints0, config.jacobian_span), offsets0)
-    template, template_deviation = _standardize(_sample(channels0, keypoints0[:, None] + offsets0)[0])
+    template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
 
     def correlation_and_step(points1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        samples = _sample(channels1, points1[:, None] + offsets1)  # (3, N, P)
-        patch, deviation = _standardize(samples[0])
+        samples = sample_at_pixels(channels1, points1[:, None] + offsets1)  # (3, N, P)
+        patch, deviation = standardize(samples[0])
         gradient = samples[1:].permute(1, 2, 0)  # (N, P, 2)
         jacobian = (gradient - gradient.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6)[..., None]
         hessian = torch.einsum("npi,npj->nij", jacobian, jacobian)

@@ -1,0 +1,60 @@
+"""Grey-level patches sampled at sub-pixel positions, and their normalised correlation.
+
+Shared by the photometric steps that run on sampled matches (:mod:`.propagation`,
+:mod:`.subpixel`). Points are COLMAP pixels: the top-left pixel's centre is ``(0.5, 0.5)``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..coordinates import pixels_to_normalized
+
+
+def smoothed_grey(image: np.ndarray, sigma: float) -> np.ndarray:
+    """``(H, W)`` float32 grey level in ``[0, 1]``, smoothed by ``sigma``.
+
+    The image is an ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 or uint16 array.
+    """
+    if not isinstance(image, np.ndarray) or image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3):
+        raise ValueError("expected an (H, W, 3) RGB or (H, W) grey uint8/uint16 array, got "
+                         f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', type(image).__name__)}")
+    if image.ndim == 3:
+        if image.shape[2] != 3:
+            raise ValueError(f"expected 3 colour channels, got {image.shape[2]}")
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    grey = image.astype(np.float32) / np.iinfo(image.dtype).max
+    if sigma > 0:
+        grey = cv2.GaussianBlur(grey, (0, 0), sigma)
+    return grey
+
+
+def sample_at_pixels(channels: torch.Tensor, points: torch.Tensor,
+                     size_hw: tuple[int, int] | None = None) -> torch.Tensor:
+    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` ``channels`` at ``(N, P, 2)`` COLMAP pixels.
+
+    The pixels are those of an image of ``size_hw`` (default ``(h, w)``) that ``channels`` covers;
+    points outside take the border's values.
+    """
+    grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
+    return F.grid_sample(channels[None], grid[None], mode="bilinear", padding_mode="border",
+                         align_corners=False)[0]
+
+
+def square_offsets(radius: int) -> torch.Tensor:
+    """``(P, 2)`` float32 ``(x, y)`` offsets of a square patch of ``2 * radius + 1`` pixels a side."""
+    steps = torch.arange(-radius, radius + 1, dtype=torch.float32)
+    return torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1).reshape(-1, 2)
+
+
+def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zero-mean, unit-variance rows of ``(N, P)`` values, and each row's ``(N, 1)`` standard deviation.
+
+    The mean over a row of the product of two standardised rows is their zero-mean normalised
+    correlation, in ``[-1, 1]``.
+    """
+    deviation = values.std(dim=1, keepdim=True)
+    return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation

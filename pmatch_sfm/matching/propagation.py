@@ -1,0 +1,154 @@
+"""Sampled matches take the dense warp of a neighbouring pixel when its patch fits better.
+
+Not in the paper. Near depth edges the dense warp of the shipped weights bleeds across the edge:
+pixels of the background next to a foreground object take the foreground's motion, in both
+directions alike, so the forward-backward check keeps them. The right motion is usually that of
+a pixel a few pixels away, on the same side of the edge. As in PatchMatch's propagation step,
+every sampled match is compared with the candidates its neighbours propose:
+
+* the neighbours lie on rings around the match's image-0 point (``distances`` x
+  ``directions``);
+* a neighbour's candidate is its own match carried back to the image-0 point by the local
+  affine map of the warp at the neighbour, so the candidate follows the neighbour's surface
+  (zoom, rotation and foreshortening included);
+* each candidate is scored by the zero-mean normalised correlation of the image-0 patch with the
+  image-1 patch warped by that same affine map; the best candidate replaces the match when it
+  correlates ``margin`` better.
+
+A patch centred on one side of an edge is mostly that side, so the motion of that side fits it
+best. Texture-less patches keep the network's match.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..model.result import MatchResult, SparseMatches
+from .patches import sample_at_pixels, smoothed_grey, square_offsets, standardize
+from .subpixel import affine_maps, warp_and_jacobian
+
+SAME_SURFACE_PX = 1.0
+"""Candidates closer than this to the match they would replace are not scored."""
+
+
+@dataclass(frozen=True)
+class PropagationConfig:
+    """Parameters of :func:`propagate_matches` (pixels of the images given to it).
+
+    Attributes:
+        distances: radii of the rings of neighbours around each image-0 point.
+        directions: neighbours per ring, evenly spread in angle.
+        radius: half side of the compared patches (``2 * radius + 1`` pixels a side).
+        sigma: standard deviation of the Gaussian that smooths both images first; 0 for none.
+        margin: correlation, in ``[0, 2)``, by which a candidate must beat the match it replaces.
+        jacobian_span: half width, in cells of the dense grid, of the central differences that
+            give the local affine maps.
+    """
+
+    distances: tuple[float, ...] = (4.0, 8.0, 12.0, 16.0, 24.0)
+    directions: int = 8
+    radius: int = 5
+    sigma: float = 0.7
+    margin: float = 0.05
+    jacobian_span: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.distances or not all(d > 0 for d in self.distances):
+            raise ValueError(f"distances must be one or more positive radii, got {self.distances}")
+        if self.directions < 1:
+            raise ValueError(f"directions must be at least 1, got {self.directions}")
+        if self.radius < 1:
+            raise ValueError(f"radius must be at least 1 pixel, got {self.radius}")
+        if self.sigma < 0:
+            raise ValueError(f"sigma must be 0 (no smoothing) or positive, got {self.sigma}")
+        if not 0 <= self.margin < 2:
+            raise ValueError(f"margin must be in [0, 2), got {self.margin}")
+        if self.jacobian_span < 1:
+            raise ValueError(f"jacobian_span must be at least 1 cell, got {self.jacobian_span}")
+
+
+def neighbour_offsets(config: PropagationConfig) -> torch.Tensor:
+    """``(K, 2)`` float32 ``(x, y)`` offsets of the neighbours, ring by ring."""
+    angles = torch.arange(config.directions, dtype=torch.float64) * (2 * np.pi / config.directions)
+    unit = torch.stack([angles.cos(), angles.sin()], dim=1)
+    return torch.cat([distance * unit for distance in config.distances]).float()
+
+
+def _inside(points: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
+    """``(N,)`` whether COLMAP pixels ``(N, 2)`` lie inside an image of ``size_hw``."""
+    return ((points >= 0) & (points <= points.new_tensor([size_hw[1], size_hw[0]]))).all(dim=-1)
+
+
+def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult,
+                      config: PropagationConfig = PropagationConfig()) -> SparseMatches:
+    """``matches`` whose image-1 keypoints moved to a neighbour's candidate where it fits better.
+
+    Args:
+        image0: the ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8/uint16 image 0 matched, of size
+            ``result.size0``.
+        image1: image 1 likewise, of size ``result.size1``.
+        matches: sampled from ``result`` (:meth:`PMatch.sample`), COLMAP pixels of these images.
+        result: the single-pair dense result; its 0 -> 1 warp gives the neighbours' candidates.
+        config: see :class:`PropagationConfig`.
+
+    Returns:
+        New :class:`SparseMatches` of the same length: image-0 keypoints and scores unchanged,
+        image-1 keypoints replaced where a candidate won.
+
+    Example:
+        >>> import numpy as np
+        >>> import torch
+        >>> from pmatch_sfm import PMatch
+        >>> model = PMatch.from_pretrained()
+        >>> rng = np.random.default_rng(0)
+        >>> texture = (np.kron(rng.random((17, 23, 3)), np.ones((8, 8, 1))) * 255).astype(np.uint8)
+        >>> image0, image1 = texture[:120, 8:168], texture[:120, :160]  # image 1: image 0 moved 8 px right
+        >>> result = model.match(image0, image1, working_size=160, upsample_size=0)
+        >>> matches = model.sample(result, 500)
+        >>> propagated = propagate_matches(image0, image1, matches, result)
+        >>> len(propagated) == len(matches)
+        True
+    """
+    for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
+        if tuple(image.shape[:2]) != tuple(size):
+            raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
+    if len(matches) == 0:
+        return matches
+    keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
+    best_points = keypoints1.clone()
+    grey0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]
+    grey1 = torch.from_numpy(smoothed_grey(image1, config.sigma))[None]
+    patch = square_offsets(config.radius)  # (P, 2)
+    template, deviation = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
+
+    def correlation(points1: torch.Tensor, affine: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """Correlation of the image-0 patches of ``rows`` with image-1 patches at ``points1`` through ``affine``."""
+        patches1 = points1[:, None] + torch.einsum("nij,pj->npi", affine, patch)
+        values, _ = standardize(sample_at_pixels(grey1, patches1)[0])
+        return (values * template[rows]).mean(dim=1)
+
+    field = warp_and_jacobian(result, config.jacobian_span)  # (6, h, w)
+
+    def warp_at(points0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The warp ``(N, 2)`` and its affine map ``(N, 2, 2)`` at image-0 points ``(N, 2)``."""
+        values = sample_at_pixels(field, points0[:, None], result.size0)[:, :, 0]
+        return values[:2].T, affine_maps(values[2:])
+
+    # The score to beat: the match's own correlation plus the margin, then the best candidate's.
+    best = correlation(keypoints1, warp_at(keypoints0)[1], torch.arange(len(matches))) + config.margin
+    for offset in neighbour_offsets(config):
+        neighbours = keypoints0 + offset
+        warped, affine = warp_at(neighbours)
+        candidates = warped - affine @ offset
+        # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
+        rows = torch.nonzero(((candidates - keypoints1).norm(dim=1) > SAME_SURFACE_PX)
+                             & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
+        score = correlation(candidates[rows], affine[rows], rows)
+        wins = rows[score > best[rows]]
+        best[wins] = score[score > best[rows]]
+        best_points[wins] = candidates[wins]
+    textured = deviation[:, 0] > 1e-4
+    return SparseMatches(matches.keypoints0, torch.where(textured[:, None], best_points, keypoints1), matches.scores)
