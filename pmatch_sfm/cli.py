@@ -128,36 +128,40 @@ def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
 
 
 def parse_propagation(text: str) -> PropagationConfig | None:
-    """Parses ``--propagation``: ``DISTANCES[:MARGIN]`` or ``off`` (``None``).
+    """Parses ``--propagation``: ``DISTANCES[:MARGIN[:MIN_CORRELATION]]`` or ``off`` (``None``).
 
-    ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` a patch
-    correlation (e.g. ``4,8,12,16,24:0.05``).
+    ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` and
+    ``MIN_CORRELATION`` patch correlations (e.g. ``4,8,12,16,24:0.05:0.8``).
     """
     if text == "off":
         return None
-    distances, _, margin = text.partition(":")
+    fields = text.split(":")
     try:
-        options: dict = {"distances": tuple(float(d) for d in distances.split(","))}
-        if margin:
-            options["margin"] = float(margin)
+        if len(fields) > 3:
+            raise ValueError("too many fields")
+        options: dict = {"distances": tuple(float(d) for d in fields[0].split(","))}
+        for name, value in zip(("margin", "min_correlation"), fields[1:], strict=False):
+            options[name] = float(value)
         return PropagationConfig(**options)
     except ValueError as error:
-        raise argparse.ArgumentTypeError(
-            f"expected DISTANCES, DISTANCES:MARGIN (e.g. 4,8,12:0.05) or 'off', got {text!r} ({error})") from None
+        raise argparse.ArgumentTypeError(f"expected DISTANCES[:MARGIN[:MIN_CORRELATION]] (e.g. 4,8,12:0.05:0.8) "
+                                         f"or 'off', got {text!r} ({error})") from None
 
 
 def propagation_spelling(config: PropagationConfig | None) -> str:
     """The ``--propagation`` spelling of ``config``, the inverse of :func:`parse_propagation`."""
     if config is None:
         return "off"
-    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}"
+    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}"
 
 
 def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
     default = PropagationConfig()
-    p.add_argument("--propagation", type=parse_propagation, default=default, metavar="DISTANCES[:MARGIN]|off",
+    p.add_argument("--propagation", type=parse_propagation, default=default,
+                   metavar="DISTANCES[:MARGIN[:MIN_CORRELATION]]|off",
                    help="sampled matches take the warp of a neighbour on rings of these radii (pixels) when "
-                   "its patch correlates MARGIN better, which mends depth edges; or 'off' "
+                   "its patch correlates MARGIN better and at least MIN_CORRELATION, which mends depth edges; "
+                   "or 'off' "
                    f"(default {propagation_spelling(default)})")
 
 

@@ -13,7 +13,7 @@ every sampled match is compared with the candidates its neighbours propose:
   (zoom, rotation and foreshortening included);
 * each candidate is scored by the zero-mean normalised correlation of the image-0 patch with the
   image-1 patch warped by that same affine map; the best candidate replaces the match when it
-  correlates ``margin`` better.
+  correlates ``margin`` better, and at least ``min_correlation``.
 
 A patch centred on one side of an edge is mostly that side, so the motion of that side fits it
 best. Texture-less patches keep the network's match.
@@ -44,6 +44,9 @@ class PropagationConfig:
         radius: half side of the compared patches (``2 * radius + 1`` pixels a side).
         sigma: standard deviation of the Gaussian that smooths both images first; 0 for none.
         margin: correlation, in ``[0, 2)``, by which a candidate must beat the match it replaces.
+        min_correlation: a candidate must correlate at least this much, in ``[-1, 1)``: where the
+            views differ too much in illumination, blur or scale for patches to compare, the
+            network's match stays.
         jacobian_span: half width, in cells of the dense grid, of the central differences that
             give the local affine maps.
     """
@@ -53,6 +56,7 @@ class PropagationConfig:
     radius: int = 5
     sigma: float = 0.7
     margin: float = 0.05
+    min_correlation: float = 0.8
     jacobian_span: int = 2
 
     def __post_init__(self) -> None:
@@ -66,6 +70,8 @@ class PropagationConfig:
             raise ValueError(f"sigma must be 0 (no smoothing) or positive, got {self.sigma}")
         if not 0 <= self.margin < 2:
             raise ValueError(f"margin must be in [0, 2), got {self.margin}")
+        if not -1 <= self.min_correlation < 1:
+            raise ValueError(f"min_correlation must be in [-1, 1), got {self.min_correlation}")
         if self.jacobian_span < 1:
             raise ValueError(f"jacobian_span must be at least 1 cell, got {self.jacobian_span}")
 
@@ -139,6 +145,7 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
 
     # The score to beat: the match's own correlation plus the margin, then the best candidate's.
     best = correlation(keypoints1, warp_at(keypoints0)[1], torch.arange(len(matches))) + config.margin
+    best = best.clamp_min(config.min_correlation)
     for offset in neighbour_offsets(config):
         neighbours = keypoints0 + offset
         warped, affine = warp_at(neighbours)
@@ -146,6 +153,8 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
         rows = torch.nonzero(((candidates - keypoints1).norm(dim=1) > SAME_SURFACE_PX)
                              & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
+        if len(rows) == 0:
+            continue
         score = correlation(candidates[rows], affine[rows], rows)
         wins = rows[score > best[rows]]
         best[wins] = score[score > best[rows]]

@@ -44,3 +44,18 @@ def test_pmatch_method_names_set_the_subpixel_refinement():
     assert [m.subpixel for m in methods.values()] == [SubpixelConfig(), None, SubpixelConfig(discard_below=0.8)]
     with pytest.raises(ValueError, match="pmatch-subpixel:wide"):
         build_methods(["pmatch-subpixel:wide"])
+
+
+def test_pmatch_method_names_set_the_propagation():
+    from pipelines.methods import build_methods
+    from pmatch_sfm.matching.propagation import PropagationConfig
+    from pmatch_sfm.matching.subpixel import SubpixelConfig
+
+    names = ["pmatch-propagation:off", "pmatch-propagation:4,8:0.1:0.8-subpixel:off"]
+    methods = list(build_methods(names).values())
+    assert [m.name for m in methods] == names
+    assert [(m.propagation, m.subpixel) for m in methods] == [
+        (None, SubpixelConfig()), (PropagationConfig(distances=(4, 8), margin=0.1), None)]
+    assert methods[1].matching_config().propagation == PropagationConfig(distances=(4, 8), margin=0.1)
+    with pytest.raises(ValueError, match="pmatch-propagation:near"):
+        build_methods(["pmatch-propagation:near"])

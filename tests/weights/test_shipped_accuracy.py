@@ -5,36 +5,37 @@ The thresholds sit just under what the shipped checkpoint measures with the benc
 that loses accuracy fails here. Raise them whenever better weights are shipped.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
 from pmatch_sfm import PMatch
-from pmatch_sfm.matching.subpixel import SubpixelConfig, refine_matches
+from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
 # small-v0.10 (step 13,950; working size 512, upsample pass 768) measures 78.3 % and 32.5 % as
-# sampled, 79.3 % and 61.4 % after the default sub-pixel refinement (this module's own protocol).
-# small-v0.9 measured 81.2 / 35.2 and 81.8 / 62.7: the new weights are more accurate everywhere
-# else (model card), slightly less on this pair.
+# sampled, 79.3 % and 61.4 % after the sub-pixel refinement alone, 82.4 % and 64.6 % after the
+# default propagation and sub-pixel refinement (this module's own protocol).
 MIN_PRECISION_3PX = 77.0
 MIN_PRECISION_1PX = 31.0
 MIN_REFINED_PRECISION_3PX = 78.0
 MIN_REFINED_PRECISION_1PX = 60.0
+MIN_DEFAULT_PRECISION_3PX = 81.5
+MIN_DEFAULT_PRECISION_1PX = 63.0
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
+AS_SAMPLED = DenseMatchingConfig(propagation=None, subpixel=None)
 
 
-def _motorcycle_precision(model: PMatch, working_size: int | None = None, upsample_size: int | None = None,
-                          subpixel: SubpixelConfig | None = None) -> tuple[dict[str, float], int]:
-    """Precision within 1/3/5 px of 5,000 sampled motorcycle matches (sampled as the benchmark
-    samples them, refined with ``subpixel`` if given) and how many have a ground-truth disparity."""
+def _motorcycle_precision(model: PMatch, config: DenseMatchingConfig = AS_SAMPLED) -> tuple[dict[str, float], int]:
+    """Precision within 1/3/5 px of 5,000 sampled motorcycle matches (matched, sampled and refined
+    as ``config`` says, like the benchmark) and how many have a ground-truth disparity."""
     data = pytest.importorskip("skimage.data")
     left, right, disparity = data.stereo_motorcycle()
     with torch.inference_mode():
-        result = model.match(left, right, working_size=working_size, upsample_size=upsample_size)
-        matches = model.sample(result, 5000, threshold=0.05)
-        if subpixel is not None:
-            matches = refine_matches(left, right, matches, result, subpixel)
+        result = model.match(left, right, working_size=config.working_size, upsample_size=config.upsample_size)
+        matches = sample_pair(model, result[0], left, right, config, seed=0)
     errors, valid = disparity_errors(disparity, matches.keypoints0.numpy().astype(np.float64),
                                      matches.keypoints1.numpy().astype(np.float64))
     return precision_at(errors[valid]), int(valid.sum())
@@ -47,11 +48,19 @@ def test_motorcycle_precision_of_the_shipped_weights():
     assert precision["@1px"] >= MIN_PRECISION_1PX
 
 
-def test_the_default_subpixel_refinement_keeps_its_measured_precision():
-    precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(), subpixel=SubpixelConfig())
+def test_the_subpixel_refinement_alone_keeps_its_measured_precision():
+    precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(),
+                                             replace(DenseMatchingConfig(), propagation=None))
     assert valid >= MIN_MATCHES
     assert precision["@3px"] >= MIN_REFINED_PRECISION_3PX
     assert precision["@1px"] >= MIN_REFINED_PRECISION_1PX
+
+
+def test_the_default_photometric_steps_keep_their_measured_precision():
+    precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(), DenseMatchingConfig())
+    assert valid >= MIN_MATCHES
+    assert precision["@3px"] >= MIN_DEFAULT_PRECISION_3PX
+    assert precision["@1px"] >= MIN_DEFAULT_PRECISION_1PX
 
 
 def test_the_default_inference_settings_are_no_worse_than_the_training_resolution():
@@ -60,5 +69,5 @@ def test_the_default_inference_settings_are_no_worse_than_the_training_resolutio
     the resolution the weights were trained at."""
     model = PMatch.from_pretrained().eval()
     trained = max(model.metadata["train_config"]["homography"]["image_size"])
-    plain = _motorcycle_precision(model, trained, upsample_size=0)[0]["@3px"]
+    plain = _motorcycle_precision(model, replace(AS_SAMPLED, working_size=trained, upsample_size=0))[0]["@3px"]
     assert _motorcycle_precision(model)[0]["@3px"] >= plain

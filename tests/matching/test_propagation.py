@@ -1,0 +1,148 @@
+"""Propagation of neighbours' warps at a synthetic depth edge whose warp bleeds across it."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from pmatch_sfm.cli import parse_propagation, propagation_spelling
+from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
+from pmatch_sfm.matching.dense import DenseMatchingConfig
+from pmatch_sfm.matching.propagation import PropagationConfig, neighbour_offsets, propagate_matches
+from pmatch_sfm.matching.screening import ScreeningConfig
+from pmatch_sfm.model.result import MatchResult, SparseMatches
+from pmatch_sfm.sfm.reconstruct import screening_matching
+
+from .test_subpixel import smooth_texture
+
+SIZE = (120, 200)  # (H, W) of both images
+# A foreground square (columns [FRONT_LEFT, FRONT_RIGHT) of image 0) moves DISPARITY px to the
+# left in image 1; the background stays. The network-like warp gives the foreground's motion to
+# BLEED px of background on its right, where the background is visible in both images.
+FRONT_LEFT, FRONT_RIGHT, FRONT_TOP, FRONT_BOTTOM = 60, 120, 20, 100
+DISPARITY, BLEED = 16.0, 8.0
+
+
+def depth_edge_pair() -> tuple[np.ndarray, np.ndarray]:
+    """Image 0 and image 1 of the scene: two different textures, the front one shifted in image 1."""
+    background, front = smooth_texture(SIZE, seed=3), smooth_texture(SIZE, seed=4)
+    image0, image1 = background.copy(), background.copy()
+    rows = slice(FRONT_TOP, FRONT_BOTTOM)
+    image0[rows, FRONT_LEFT:FRONT_RIGHT] = front[rows, FRONT_LEFT:FRONT_RIGHT]
+    shift = int(DISPARITY)
+    image1[rows, FRONT_LEFT - shift:FRONT_RIGHT - shift] = front[rows, FRONT_LEFT:FRONT_RIGHT]
+    return image0, image1
+
+
+def in_front(points: torch.Tensor, right: float = FRONT_RIGHT) -> torch.Tensor:
+    """Whether COLMAP pixels of image 0 lie on the foreground square (extended to ``right``)."""
+    x, y = points[..., 0], points[..., 1]
+    return (x >= FRONT_LEFT) & (x < right) & (y >= FRONT_TOP) & (y < FRONT_BOTTOM)
+
+
+def true_matches(points0: torch.Tensor) -> torch.Tensor:
+    """Image-1 pixels of image-0 points: the foreground moves, the background does not."""
+    return points0 - torch.where(in_front(points0), DISPARITY, 0.0)[..., None] * torch.tensor([1.0, 0.0])
+
+
+def bleeding_result() -> MatchResult:
+    """A one-direction dense result on the pixel grid: the true warp, except that the foreground's
+    motion covers ``BLEED`` px of background on the square's right."""
+    source = normalized_to_pixels(normalized_grid(*SIZE), SIZE)
+    bled = in_front(source, right=FRONT_RIGHT + BLEED)
+    target = source - torch.where(bled, DISPARITY, 0.0)[..., None] * torch.tensor([1.0, 0.0])
+    return MatchResult(pixels_to_normalized(target, SIZE)[None], torch.ones(1, *SIZE), None, None, SIZE, SIZE)
+
+
+def matches_of(result: MatchResult, points0: torch.Tensor) -> SparseMatches:
+    """The result's warp at image-0 pixel centres ``points0`` as sparse matches."""
+    source, target = result.pixels("0to1")
+    rows, columns = (points0[:, 1] - 0.5).long(), (points0[:, 0] - 0.5).long()
+    torch.testing.assert_close(source[rows, columns], points0)
+    return SparseMatches(points0, target[0, rows, columns], torch.ones(len(points0)))
+
+
+def grid_points(x_range: tuple[int, int], y_range: tuple[int, int]) -> torch.Tensor:
+    """Pixel centres of image 0 in a box, ``(N, 2)``."""
+    ys, xs = torch.meshgrid(torch.arange(*y_range), torch.arange(*x_range), indexing="ij")
+    return torch.stack([xs, ys], dim=-1).reshape(-1, 2).float() + 0.5
+
+
+def test_matches_in_the_bleeding_band_take_the_background_motion():
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    # Background pixels 2 to 8 px right of the edge, away from the square's corners.
+    points0 = grid_points((FRONT_RIGHT + 2, FRONT_RIGHT + int(BLEED)), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    matches = matches_of(result, points0)
+    before = (matches.keypoints1 - true_matches(points0)).norm(dim=1)
+    assert before.min() > DISPARITY - 1e-3  # every match starts on the wrong side
+    propagated = propagate_matches(image0, image1, matches, result)
+    after = (propagated.keypoints1 - true_matches(points0)).norm(dim=1)
+    assert float((after < 0.5).float().mean()) > 0.95
+    torch.testing.assert_close(propagated.keypoints0, matches.keypoints0)
+    torch.testing.assert_close(propagated.scores, matches.scores)
+
+
+def test_correct_matches_on_both_sides_of_the_edge_stay():
+    """Within a few pixels of the edge a patch is nearly half the other side, and the other
+    side's motion may fit it by chance; 4 px away it holds."""
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    front = grid_points((FRONT_LEFT + 4, FRONT_RIGHT - 4), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    back = grid_points((FRONT_RIGHT + int(BLEED) + 4, SIZE[1] - 4), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    points0 = torch.cat([front, back])
+    matches = matches_of(result, points0)
+    propagated = propagate_matches(image0, image1, matches, result)
+    torch.testing.assert_close(propagated.keypoints1, true_matches(points0))
+
+
+def test_texture_less_patches_keep_the_network_match():
+    flat = np.full((*SIZE, 3), 128, np.uint8)
+    result = bleeding_result()
+    points0 = grid_points((FRONT_RIGHT + 2, FRONT_RIGHT + int(BLEED)), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    matches = matches_of(result, points0)
+    torch.testing.assert_close(propagate_matches(flat, flat, matches, result).keypoints1, matches.keypoints1)
+
+
+def test_no_matches_and_mismatched_images():
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    empty = SparseMatches(torch.zeros(0, 2), torch.zeros(0, 2), torch.zeros(0))
+    assert len(propagate_matches(image0, image1, empty, result)) == 0
+    with pytest.raises(ValueError, match="image1 is"):
+        propagate_matches(image0, image1[:-1], empty, result)
+
+
+def test_neighbours_lie_on_the_rings():
+    config = PropagationConfig(distances=(3.0, 10.0), directions=6)
+    offsets = neighbour_offsets(config)
+    assert offsets.shape == (12, 2)
+    torch.testing.assert_close(offsets.norm(dim=1), torch.tensor([3.0] * 6 + [10.0] * 6))
+
+
+@pytest.mark.parametrize("options", [{"distances": ()}, {"distances": (4.0, -1.0)}, {"directions": 0},
+                                     {"radius": 0}, {"sigma": -1.0}, {"margin": -0.1}, {"margin": 2.0},
+                                     {"min_correlation": 1.0}, {"min_correlation": -1.5},
+                                     {"jacobian_span": 0}])
+def test_invalid_settings_are_refused(options):
+    with pytest.raises(ValueError):
+        PropagationConfig(**options)
+
+
+def test_propagation_spelling_round_trips():
+    assert parse_propagation("off") is None
+    assert parse_propagation("4,8:0.1") == PropagationConfig(distances=(4.0, 8.0), margin=0.1)
+    assert parse_propagation("4:0.1:0.5") == PropagationConfig(distances=(4.0,), margin=0.1, min_correlation=0.5)
+    for config in (None, PropagationConfig(), PropagationConfig(distances=(2.5, 6.0), margin=0.2, min_correlation=0)):
+        assert parse_propagation(propagation_spelling(config)) == config
+    for bad in ("", "4,x", "4:0.1:2", "4:0.1:0.5:1", "-4"):
+        with pytest.raises(argparse.ArgumentTypeError, match="DISTANCES"):
+            parse_propagation(bad)
+
+
+def test_matching_propagates_by_default_but_screening_does_not():
+    assert DenseMatchingConfig().propagation == PropagationConfig()
+    assert screening_matching(DenseMatchingConfig(), ScreeningConfig()).propagation is None
