@@ -51,13 +51,14 @@ class PMatchMethod:
     default, ``0``: none);
     ``max_cycle_error``: forward-backward check of the sampling (``None``: off);
     ``propagation``: neighbours' warps compete with the sampled matches (``None``: off);
-    ``subpixel``: photometric refinement of the sampled matches (``None``: off).
+    ``subpixel``: photometric refinement of the sampled matches (``None``: off);
+    ``seed``: the sampling seed.
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
                  working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
                  upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig(),
-                 propagation: PropagationConfig | None = PropagationConfig()):
+                 propagation: PropagationConfig | None = PropagationConfig(), seed: int = 0):
         self.weights = weights
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
@@ -73,7 +74,7 @@ class PMatchMethod:
             self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
-        self.propagation, self.subpixel = propagation, subpixel
+        self.propagation, self.subpixel, self.seed = propagation, subpixel, seed
 
     def matching_config(self) -> DenseMatchingConfig:
         """These settings as ``pmatch-sfm reconstruct`` takes them."""
@@ -87,7 +88,8 @@ class PMatchMethod:
                                     upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sparse = sample_pair(self.model, self.dense(image0, image1), image0, image1, self.matching_config(), seed=0)
+        sparse = sample_pair(self.model, self.dense(image0, image1), image0, image1, self.matching_config(),
+                             seed=self.seed)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
 
