@@ -28,7 +28,7 @@ import pycolmap
 import torch
 
 from pmatch_sfm.cli import parse_propagation, parse_subpixel, propagation_spelling, subpixel_spelling
-from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair
+from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.matching.types import PairMatches
@@ -88,8 +88,7 @@ class PMatchMethod:
                                     upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        sparse = sample_pair(self.model, self.dense(image0, image1), image0, image1, self.matching_config(),
-                             seed=self.seed)
+        sparse = sample_pair_matches(self.dense(image0, image1), image0, image1, self.matching_config(), self.seed)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
 
@@ -122,7 +121,10 @@ _PMATCH_SUFFIXES = {"propagation": parse_propagation, "subpixel": parse_subpixel
 def _split_pmatch_name(name: str) -> tuple[str, dict[str, str]]:
     """``pmatch[:<weights>]`` and the spelling of each ``-<step>:<spelling>`` suffix."""
     base, *suffixes = re.split(f"-({'|'.join(_PMATCH_SUFFIXES)}):", name)
-    return base, dict(zip(suffixes[::2], suffixes[1::2], strict=True))
+    steps = suffixes[::2]
+    if len(set(steps)) < len(steps):
+        raise ValueError(f"method {name!r} sets a step twice")
+    return base, dict(zip(steps, suffixes[1::2], strict=True))
 
 
 def _is_pmatch(name: str) -> bool:

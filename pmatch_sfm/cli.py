@@ -149,7 +149,10 @@ def parse_propagation(text: str) -> PropagationConfig | None:
 
 
 def propagation_spelling(config: PropagationConfig | None) -> str:
-    """The ``--propagation`` spelling of ``config``, the inverse of :func:`parse_propagation`."""
+    """The ``--propagation`` spelling of ``config``.
+
+    It is the inverse of :func:`parse_propagation` for the parameters that one sets.
+    """
     if config is None:
         return "off"
     return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}"

@@ -25,7 +25,13 @@ from tqdm import tqdm
 from ..images import load_image
 from ..model.pmatch import PMatch
 from ..model.result import MatchResult, SparseMatches
-from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR, DEFAULT_NUM_MATCHES, DEFAULT_THRESHOLD, check_max_cycle_error
+from ..model.sampling import (
+    DEFAULT_MAX_CYCLE_ERROR,
+    DEFAULT_NUM_MATCHES,
+    DEFAULT_THRESHOLD,
+    check_max_cycle_error,
+    sample_matches,
+)
 from ..storage import WRITE_MARGIN, require_free_space
 from .h5 import (
     UnreadableFileError,
@@ -90,12 +96,11 @@ class DenseMatchingConfig:
             raise ValueError(f"max_load_side must be at least 64, got {self.max_load_side}")
 
 
-def sample_pair(model: PMatch, result: MatchResult, image0: np.ndarray, image1: np.ndarray,
-                config: DenseMatchingConfig, seed: int) -> SparseMatches:
+def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndarray,
+                        config: DenseMatchingConfig, seed: int) -> SparseMatches:
     """The matches kept of one pair's dense result: sampled, propagated, refined.
 
     Args:
-        model: the matcher that produced ``result``.
         result: a single-pair symmetric :class:`MatchResult`.
         image0: the ``(H, W, 3)`` RGB image 0 as matched (of size ``result.size0``).
         image1: image 1 likewise.
@@ -106,8 +111,8 @@ def sample_pair(model: PMatch, result: MatchResult, image0: np.ndarray, image1: 
     Returns:
         :class:`SparseMatches` in COLMAP pixels of ``image0`` and ``image1``.
     """
-    matches = model.sample(result, config.num_matches, threshold=config.threshold,
-                           max_cycle_error=config.max_cycle_error, seed=seed)
+    matches = sample_matches(result, config.num_matches, threshold=config.threshold,
+                             max_cycle_error=config.max_cycle_error, seed=seed)
     if config.propagation is not None:
         matches = propagate_matches(image0, image1, matches, result, config.propagation)
     if config.subpixel is not None:
@@ -155,7 +160,7 @@ class PMatchPairMatcher:
                                             upsample_size=self.config.upsample_size) for f, s in loaded]
         out = []
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
-            sparse = sample_pair(self.model, result, first[0], second[0], self.config, pair_seed(name0, name1))
+            sparse = sample_pair_matches(result, first[0], second[0], self.config, pair_seed(name0, name1))
             scale0, scale1 = _scale(first[0].shape[:2], first[1]), _scale(second[0].shape[:2], second[1])
             affine = local_affine(result, sparse.keypoints0).numpy()
             out.append(PairMatches(name0, name1, sparse.keypoints0.numpy() * scale0,

@@ -14,7 +14,7 @@ from .. import visualize
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
-from .dense import DenseMatchingConfig, sample_pair
+from .dense import DenseMatchingConfig, sample_pair_matches
 from .h5 import write_pair_matches
 
 logger = logging.getLogger(__name__)
@@ -63,7 +63,7 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: 
     start = time.perf_counter()
     result = model.match(rgb0, rgb1, symmetric=True, working_size=config.working_size,
                          upsample_size=config.upsample_size)
-    matches = sample_pair(model, result, rgb0, rgb1, config, seed)
+    matches = sample_pair_matches(result, rgb0, rgb1, config, seed)
     seconds = time.perf_counter() - start
     output.mkdir(parents=True, exist_ok=True)
     h5_path = output / "matches.h5"

@@ -53,8 +53,8 @@ def square_offsets(radius: int) -> torch.Tensor:
 def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Zero-mean, unit-variance rows of ``(N, P)`` values, and each row's ``(N, 1)`` standard deviation.
 
-    The mean over a row of the product of two standardised rows is their zero-mean normalised
-    correlation, in ``[-1, 1]``.
+    The deviation is the unbiased one, so the mean over a row of the product of two standardised
+    rows is ``(P - 1) / P`` times their zero-mean normalised correlation.
     """
     deviation = values.std(dim=1, keepdim=True)
     return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation

@@ -16,7 +16,7 @@ every sampled match is compared with the candidates its neighbours propose:
   correlates ``margin`` better, and at least ``min_correlation``.
 
 A patch centred on one side of an edge is mostly that side, so the motion of that side fits it
-best. Texture-less patches keep the network's match.
+best. Texture-less patches correlate with nothing, so they keep the network's match.
 """
 
 from __future__ import annotations
@@ -115,9 +115,14 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         >>> result = model.match(image0, image1, working_size=160, upsample_size=0)
         >>> matches = model.sample(result, 500)
         >>> propagated = propagate_matches(image0, image1, matches, result)
-        >>> len(propagated) == len(matches)
+        >>> def median_error(m):  # distance to the true match, 8 px to the right
+        ...     return float((m.keypoints1 - m.keypoints0 - torch.tensor([8.0, 0.0])).norm(dim=1).median())
+        >>> torch.equal(propagated.keypoints0, matches.keypoints0) and median_error(propagated) <= median_error(matches)
         True
     """
+    if result.batch_size != 1:
+        raise ValueError(f"propagation needs a single pair, got a batch of {result.batch_size}; "
+                         "use result[i] to pick one")
     for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
         if tuple(image.shape[:2]) != tuple(size):
             raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
@@ -128,7 +133,7 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
     grey0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]
     grey1 = torch.from_numpy(smoothed_grey(image1, config.sigma))[None]
     patch = square_offsets(config.radius)  # (P, 2)
-    template, deviation = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
+    template, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
 
     def correlation(points1: torch.Tensor, affine: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """Correlation of the image-0 patches of ``rows`` with image-1 patches at ``points1`` through ``affine``."""
@@ -136,7 +141,7 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         values, _ = standardize(sample_at_pixels(grey1, patches1)[0])
         return (values * template[rows]).mean(dim=1)
 
-    field = warp_and_jacobian(result, config.jacobian_span)  # (6, h, w)
+    field = warp_and_jacobian(result, config.jacobian_span).to(keypoints0.device)  # (6, h, w)
 
     def warp_at(points0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The warp ``(N, 2)`` and its affine map ``(N, 2, 2)`` at image-0 points ``(N, 2)``."""
@@ -156,8 +161,8 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         if len(rows) == 0:
             continue
         score = correlation(candidates[rows], affine[rows], rows)
-        wins = rows[score > best[rows]]
-        best[wins] = score[score > best[rows]]
+        better = score > best[rows]
+        wins = rows[better]
+        best[wins] = score[better]
         best_points[wins] = candidates[wins]
-    textured = deviation[:, 0] > 1e-4
-    return SparseMatches(matches.keypoints0, torch.where(textured[:, None], best_points, keypoints1), matches.scores)
+    return SparseMatches(matches.keypoints0, best_points, matches.scores)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -24,12 +25,22 @@ SIZE = (120, 200)  # (H, W) of both images
 # BLEED px of background on its right, where the background is visible in both images.
 FRONT_LEFT, FRONT_RIGHT, FRONT_TOP, FRONT_BOTTOM = 60, 120, 20, 100
 DISPARITY, BLEED = 16.0, 8.0
+STILL = (np.eye(2), np.zeros(2))
+# A background that zooms, shears and moves instead (q = A p + c in COLMAP pixels): A is far from
+# symmetric, so carrying a neighbour's match with A.T instead of A misses by 1 px or more.
+SHEARED = (np.array([[1.1, 0.15], [-0.1, 1.05]]), np.array([-22.0, -4.0]))
 
 
-def depth_edge_pair() -> tuple[np.ndarray, np.ndarray]:
-    """Image 0 and image 1 of the scene: two different textures, the front one shifted in image 1."""
+def depth_edge_pair(background_motion: tuple[np.ndarray, np.ndarray] = STILL) -> tuple[np.ndarray, np.ndarray]:
+    """Image 0 and image 1 of the scene: two different textures, the front one shifted in image 1,
+    the background moved by ``background_motion`` ``(A, c)``."""
     background, front = smooth_texture(SIZE, seed=3), smooth_texture(SIZE, seed=4)
-    image0, image1 = background.copy(), background.copy()
+    a, c = background_motion
+    # OpenCV pixels are COLMAP pixels - 0.5: q' = A p' + c + (A - I) 0.5.
+    forward = np.hstack([a, (c + (a - np.eye(2)) @ [0.5, 0.5])[:, None]])
+    image0 = background.copy()
+    image1 = cv2.warpAffine(background, forward, (SIZE[1], SIZE[0]), flags=cv2.INTER_CUBIC,
+                            borderMode=cv2.BORDER_REFLECT)
     rows = slice(FRONT_TOP, FRONT_BOTTOM)
     image0[rows, FRONT_LEFT:FRONT_RIGHT] = front[rows, FRONT_LEFT:FRONT_RIGHT]
     shift = int(DISPARITY)
@@ -43,17 +54,20 @@ def in_front(points: torch.Tensor, right: float = FRONT_RIGHT) -> torch.Tensor:
     return (x >= FRONT_LEFT) & (x < right) & (y >= FRONT_TOP) & (y < FRONT_BOTTOM)
 
 
-def true_matches(points0: torch.Tensor) -> torch.Tensor:
-    """Image-1 pixels of image-0 points: the foreground moves, the background does not."""
-    return points0 - torch.where(in_front(points0), DISPARITY, 0.0)[..., None] * torch.tensor([1.0, 0.0])
+def true_matches(points0: torch.Tensor, background_motion: tuple[np.ndarray, np.ndarray] = STILL,
+                 right: float = FRONT_RIGHT) -> torch.Tensor:
+    """Image-1 pixels of image-0 points ``(..., 2)``: the foreground (extended to ``right``) moves
+    ``DISPARITY`` px to the left, the background by ``background_motion``."""
+    a, c = (torch.from_numpy(x).float() for x in background_motion)
+    front = points0 - torch.tensor([DISPARITY, 0.0])
+    return torch.where(in_front(points0, right)[..., None], front, points0 @ a.T + c)
 
 
-def bleeding_result() -> MatchResult:
+def bleeding_result(background_motion: tuple[np.ndarray, np.ndarray] = STILL) -> MatchResult:
     """A one-direction dense result on the pixel grid: the true warp, except that the foreground's
     motion covers ``BLEED`` px of background on the square's right."""
     source = normalized_to_pixels(normalized_grid(*SIZE), SIZE)
-    bled = in_front(source, right=FRONT_RIGHT + BLEED)
-    target = source - torch.where(bled, DISPARITY, 0.0)[..., None] * torch.tensor([1.0, 0.0])
+    target = true_matches(source, background_motion, right=FRONT_RIGHT + BLEED)
     return MatchResult(pixels_to_normalized(target, SIZE)[None], torch.ones(1, *SIZE), None, None, SIZE, SIZE)
 
 
@@ -86,6 +100,26 @@ def test_matches_in_the_bleeding_band_take_the_background_motion():
     torch.testing.assert_close(propagated.scores, matches.scores)
 
 
+def test_candidates_follow_the_neighbours_affine_motion():
+    image0, image1 = depth_edge_pair(SHEARED)
+    result = bleeding_result(SHEARED)
+    points0 = grid_points((FRONT_RIGHT + 2, FRONT_RIGHT + int(BLEED)), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    truth = true_matches(points0, SHEARED)
+    assert bool(((truth > 8) & (truth < torch.tensor([SIZE[1] - 8, SIZE[0] - 8]))).all())  # inside image 1
+    propagated = propagate_matches(image0, image1, matches_of(result, points0), result)
+    after = (propagated.keypoints1 - truth).norm(dim=1)
+    assert float((after < 0.25).float().mean()) > 0.9
+
+
+def test_matches_at_the_image_border_stay():
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    points0 = torch.cat([grid_points((0, 3), (30, 90)), grid_points((SIZE[1] - 3, SIZE[1]), (30, 90)),
+                         grid_points((20, 180), (0, 3))])
+    matches = matches_of(result, points0)
+    torch.testing.assert_close(propagate_matches(image0, image1, matches, result).keypoints1, matches.keypoints1)
+
+
 def test_correct_matches_on_both_sides_of_the_edge_stay():
     """Within a few pixels of the edge a patch is nearly half the other side, and the other
     side's motion may fit it by chance; 4 px away it holds."""
@@ -114,6 +148,10 @@ def test_no_matches_and_mismatched_images():
     assert len(propagate_matches(image0, image1, empty, result)) == 0
     with pytest.raises(ValueError, match="image1 is"):
         propagate_matches(image0, image1[:-1], empty, result)
+    batch = MatchResult(result.warp0to1.repeat(2, 1, 1, 1), result.certainty0to1.repeat(2, 1, 1), None, None,
+                        SIZE, SIZE)
+    with pytest.raises(ValueError, match="single pair"):
+        propagate_matches(image0, image1, empty, batch)
 
 
 def test_neighbours_lie_on_the_rings():

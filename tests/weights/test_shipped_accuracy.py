@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from pmatch_sfm import PMatch
-from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair
+from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
 # small-v0.10 (step 13,950; working size 512, upsample pass 768) measures 78.3 % and 32.5 % as
@@ -35,7 +35,7 @@ def _motorcycle_precision(model: PMatch, config: DenseMatchingConfig = AS_SAMPLE
     left, right, disparity = data.stereo_motorcycle()
     with torch.inference_mode():
         result = model.match(left, right, working_size=config.working_size, upsample_size=config.upsample_size)
-        matches = sample_pair(model, result[0], left, right, config, seed=0)
+        matches = sample_pair_matches(result[0], left, right, config, seed=0)
     errors, valid = disparity_errors(disparity, matches.keypoints0.numpy().astype(np.float64),
                                      matches.keypoints1.numpy().astype(np.float64))
     return precision_at(errors[valid]), int(valid.sum())
