@@ -7,7 +7,7 @@ import contextlib
 import dataclasses
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -86,26 +86,37 @@ def _add_cycle_argument(p: argparse.ArgumentParser) -> None:
                    f"(default {DEFAULT_MAX_CYCLE_ERROR})")
 
 
-def parse_subpixel(text: str) -> SubpixelConfig | None:
-    """Parses ``--subpixel``: ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` or ``off`` (``None``).
+def _parse_colon_fields(text: str, max_fields: int, build: Callable[[list[str]], Config],
+                        expected: str) -> Config | None:
+    """``None`` for ``off``; otherwise ``build`` of the ``:``-separated fields of ``text``.
 
-    The radius and sigma are in pixels, the discard threshold a patch correlation.
+    Too many fields, or a ``ValueError`` of ``build``, is an ``ArgumentTypeError`` that says what
+    was ``expected``.
     """
     if text == "off":
         return None
     fields = text.split(":")
     try:
-        if len(fields) > 3:
+        if len(fields) > max_fields:
             raise ValueError("too many fields")
+        return build(fields)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected {expected} or 'off', got {text!r} ({error})") from None
+
+
+def parse_subpixel(text: str) -> SubpixelConfig | None:
+    """Parses ``--subpixel``: ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` or ``off`` (``None``).
+
+    The radius and sigma are in pixels, the discard threshold a patch correlation.
+    """
+    def build(fields: list[str]) -> SubpixelConfig:
         options = {"radius": int(fields[0])}
         if len(fields) > 1 and fields[1]:
             options["sigma"] = float(fields[1])
         if len(fields) > 2:
             options["discard_below"] = float(fields[2])
         return SubpixelConfig(**options)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(
-            f"expected RADIUS, RADIUS:SIGMA, RADIUS:SIGMA:DISCARD_BELOW or 'off', got {text!r} ({error})") from None
+    return _parse_colon_fields(text, 3, build, "RADIUS, RADIUS:SIGMA, RADIUS:SIGMA:DISCARD_BELOW")
 
 
 def subpixel_spelling(config: SubpixelConfig | None) -> str:
@@ -133,19 +144,12 @@ def parse_propagation(text: str) -> PropagationConfig | None:
     ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` and
     ``MIN_CORRELATION`` patch correlations (e.g. ``4,8,12,16,24:0.05:0.8``).
     """
-    if text == "off":
-        return None
-    fields = text.split(":")
-    try:
-        if len(fields) > 3:
-            raise ValueError("too many fields")
+    def build(fields: list[str]) -> PropagationConfig:
         options: dict = {"distances": tuple(float(d) for d in fields[0].split(","))}
         for name, value in zip(("margin", "min_correlation"), fields[1:], strict=False):
             options[name] = float(value)
         return PropagationConfig(**options)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected DISTANCES[:MARGIN[:MIN_CORRELATION]] (e.g. 4,8,12:0.05:0.8) "
-                                         f"or 'off', got {text!r} ({error})") from None
+    return _parse_colon_fields(text, 3, build, "DISTANCES[:MARGIN[:MIN_CORRELATION]] (e.g. 4,8,12:0.05:0.8)")
 
 
 def propagation_spelling(config: PropagationConfig | None) -> str:

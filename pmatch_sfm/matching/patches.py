@@ -12,6 +12,14 @@ import torch
 import torch.nn.functional as F
 
 from ..coordinates import pixels_to_normalized
+from ..model.result import MatchResult
+
+
+def check_matched_images(image0: np.ndarray, image1: np.ndarray, result: MatchResult) -> None:
+    """Raise ``ValueError`` unless the images are the ``result.size0`` and ``result.size1`` matched."""
+    for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
+        if tuple(image.shape[:2]) != tuple(size):
+            raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
 
 
 def smoothed_grey(image: np.ndarray, sigma: float) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..model.result import MatchResult, SparseMatches
-from .patches import sample_at_pixels, smoothed_grey, square_offsets, standardize
+from .patches import check_matched_images, sample_at_pixels, smoothed_grey, square_offsets, standardize
 from .subpixel import affine_maps, warp_and_jacobian
 
 SAME_SURFACE_PX = 1.0
@@ -123,9 +123,7 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
     if result.batch_size != 1:
         raise ValueError(f"propagation needs a single pair, got a batch of {result.batch_size}; "
                          "use result[i] to pick one")
-    for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
-        if tuple(image.shape[:2]) != tuple(size):
-            raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
+    check_matched_images(image0, image1, result)
     if len(matches) == 0:
         return matches
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from ..model.result import MatchResult, SparseMatches
-from .patches import sample_at_pixels, smoothed_grey, square_offsets, standardize
+from .patches import check_matched_images, sample_at_pixels, smoothed_grey, square_offsets, standardize
 
 
 @dataclass(frozen=True)
@@ -150,9 +150,7 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         >>> len(refined) == len(matches) and median_error(refined) < median_error(matches)
         True
     """
-    for image, size, which in ((image0, result.size0, 0), (image1, result.size1, 1)):
-        if tuple(image.shape[:2]) != tuple(size):
-            raise ValueError(f"image{which} is {image.shape[:2]} but the result was matched at {size}")
+    check_matched_images(image0, image1, result)
     if len(matches) == 0:
         return matches
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
