@@ -110,11 +110,11 @@ def run_command(command: list[str], log: Path, timeout: float | None) -> tuple[i
 
 
 def pair_seconds(matches: Path, pairs: list[tuple[str, str]]) -> float:
-    """Sum of the recorded matching seconds of ``pairs`` in a match file."""
-    from pmatch_sfm.matching.h5 import pair_key
+    """Sum of the recorded matching seconds of ``pairs`` (stored either way round) in a match file."""
+    from pmatch_sfm.matching.h5 import find_pair
 
     with h5py.File(matches, "r") as f:
-        return float(sum(f[pair_key(a, b)].attrs["seconds"] for a, b in pairs))
+        return float(sum(f[find_pair(a, b, f)[0]].attrs["seconds"] for a, b in pairs))
 
 
 def run_pairs(run: Path) -> list[tuple[str, str]]:

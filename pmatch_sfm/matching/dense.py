@@ -37,13 +37,14 @@ from .h5 import (
     UnreadableFileError,
     copy_readable_pairs,
     file_fingerprint,
+    find_pair,
     pair_key,
     stored_pairs,
     valid_arrays,
     write_group,
 )
 from .propagation import PropagationConfig, propagate_matches
-from .subpixel import SubpixelConfig, local_affine, refine_matches
+from .subpixel import SubpixelConfig, matches_affine, refine_matches
 from .types import Pair, PairMatches
 
 logger = logging.getLogger(__name__)
@@ -162,7 +163,7 @@ class PMatchPairMatcher:
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
             sparse = sample_pair_matches(result, first[0], second[0], self.config, pair_seed(name0, name1))
             scale0, scale1 = _scale(first[0].shape[:2], first[1]), _scale(second[0].shape[:2], second[1])
-            affine = local_affine(result, sparse.keypoints0).numpy()
+            affine = matches_affine(result, sparse).numpy()
             out.append(PairMatches(name0, name1, sparse.keypoints0.numpy() * scale0,
                                    sparse.keypoints1.numpy() * scale1, sparse.scores.numpy().astype(np.float32),
                                    affine * scale1[:, None] / scale0[None, :]))
@@ -281,7 +282,8 @@ def pending_pairs(pairs: Sequence[Pair], path: Path, fingerprint: str | None,
         digests: image name -> content hash, as for :func:`match_pairs`.
 
     Returns:
-        The number of pairs missing, invalid or unreadable.
+        The number of pairs missing, invalid or unreadable (a pair stored the other way round
+        counts as stored).
     """
     try:
         if path.exists() and fingerprint is not None and file_fingerprint(path) != fingerprint:
@@ -289,7 +291,7 @@ def pending_pairs(pairs: Sequence[Pair], path: Path, fingerprint: str | None,
         valid, _ = stored_pairs(path, sizes, digests)
     except UnreadableFileError:
         return len(pairs)
-    return sum(pair_key(*pair) not in valid for pair in pairs)
+    return sum(find_pair(*pair, valid) is None for pair in pairs)
 
 
 def _write_batch(output: Path, batch: Sequence[Pair], results: Sequence[PairMatches],
@@ -313,8 +315,9 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
 
     Args:
         pairs: ``(name0, name1)`` image names.
-        output: the HDF5 cache; valid pairs in it are skipped, partial or damaged ones redone.
-            Each pair records the seconds the matcher took for it (attribute ``seconds``).
+        output: the HDF5 cache; valid pairs in it, either way round, are skipped, partial or
+            damaged ones redone. Each pair records the seconds the matcher took for it
+            (attribute ``seconds``).
         matcher: called with batches of up to ``batch_size`` pairs.
         sizes: ``(H, W)`` of every image, stored with the pairs (a stored pair of images whose size
             changed since is matched again).
@@ -334,7 +337,7 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
     """
     output.parent.mkdir(parents=True, exist_ok=True)
     done = _open_cache(output, overwrite, fingerprint, sizes, digests)
-    todo = [pair for pair in pairs if pair_key(*pair) not in done]
+    todo = [pair for pair in pairs if find_pair(*pair, done) is None]
     if len(todo) < len(pairs):
         logger.info("%s: %d of %d pairs already matched", output.name, len(pairs) - len(todo), len(pairs))
     with tqdm(total=len(todo), desc="matching", unit="pair", disable=not progress) as bar:
@@ -358,7 +361,8 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
         pairs: ``(name0, name1)`` image names.
 
     Returns:
-        One :class:`PairMatches` per pair.
+        One :class:`PairMatches` per pair, in the pair's order (a pair stored the other way round
+        is :meth:`PairMatches.reversed`).
 
     Raises:
         KeyError: naming the first pair missing, or failing its checksum.
@@ -366,11 +370,12 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
     out = []
     with h5py.File(path, "r") as f:
         for name0, name1 in pairs:
-            key = pair_key(name0, name1)
-            arrays = valid_arrays(f[key]) if key in f else None
+            found = find_pair(name0, name1, f)
+            arrays = valid_arrays(f[found[0]]) if found is not None else None
             if arrays is None:
                 raise KeyError(f"{path} has no valid matches for {name0} - {name1}; run the matching stage")
-            out.append(PairMatches(name0, name1, **arrays))
+            stored = PairMatches(name1, name0, **arrays) if found[1] else PairMatches(name0, name1, **arrays)
+            out.append(stored.reversed() if found[1] else stored)
     return out
 
 

@@ -50,6 +50,19 @@ def pair_key(name0: str, name1: str) -> str:
     return f"{image_key(name0)}|{image_key(name1)}"
 
 
+def find_pair(name0: str, name1: str, keys: set[str] | h5py.File) -> tuple[str, bool] | None:
+    """Where a pair is stored among ``keys`` (a set of pair keys, or an open file), either way round.
+
+    Returns:
+        ``(key, reversed)``: the group's key and whether it holds the pair as ``name1 - name0``
+        (its ``keypoints0`` are in ``name1``); ``None`` if the pair is stored neither way.
+    """
+    for key, reversed_ in ((pair_key(name0, name1), False), (pair_key(name1, name0), True)):
+        if key in keys:
+            return key, reversed_
+    return None
+
+
 def write_pair_matches(path: str | Path, name0: str, name1: str, matches: SparseMatches,
                        size0: tuple[int, int], size1: tuple[int, int], *, overwrite: bool = False) -> None:
     """Add the matches of one pair to ``path`` (created if missing).
@@ -269,9 +282,10 @@ def file_fingerprint(path: str | Path) -> str | None:
 
 
 def read_pair_matches(path: str | Path, name0: str, name1: str) -> dict[str, np.ndarray]:
-    """The arrays of one pair: ``keypoints0``, ``keypoints1``, ``scores`` (and ``affine`` if stored).
+    """The arrays of one pair as stored: ``keypoints0``, ``keypoints1``, ``scores`` (and ``affine``).
 
-    Raises ``KeyError`` naming the pair if it is not in the file.
+    Raises ``KeyError`` naming the pair if it is not stored in this order
+    (:func:`pmatch_sfm.matching.dense.read_matches` reads pairs stored either way round).
     """
     with h5py.File(path, "r") as f:
         key = pair_key(name0, name1)

@@ -102,7 +102,9 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
 
     Returns:
         New :class:`SparseMatches` of the same length: image-0 keypoints and scores unchanged,
-        image-1 keypoints replaced where a candidate won.
+        image-1 keypoints replaced where a candidate won, and ``affine`` set for every match: the
+        winning neighbour's map where a candidate won (the dense warp's Jacobian at the image-0
+        keypoint is the bled motion's there), the match's own elsewhere.
 
     Example:
         >>> import numpy as np
@@ -146,8 +148,9 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         values = sample_at_pixels(field, points0[:, None], result.size0)[:, :, 0]
         return values[:2].T, affine_maps(values[2:])
 
+    best_affine = matches.affine.float().clone() if matches.affine is not None else warp_at(keypoints0)[1]
     # The score to beat: the match's own correlation plus the margin, then the best candidate's.
-    best = correlation(keypoints1, warp_at(keypoints0)[1], torch.arange(len(matches))) + config.margin
+    best = correlation(keypoints1, best_affine, torch.arange(len(matches))) + config.margin
     best = best.clamp_min(config.min_correlation)
     for offset in neighbour_offsets(config):
         neighbours = keypoints0 + offset
@@ -163,4 +166,5 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         wins = rows[better]
         best[wins] = score[better]
         best_points[wins] = candidates[wins]
-    return SparseMatches(matches.keypoints0, best_points, matches.scores)
+        best_affine[wins] = affine[wins]
+    return SparseMatches(matches.keypoints0, best_points, matches.scores, best_affine)

@@ -117,6 +117,15 @@ def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -
     return affine_maps(sample_at_pixels(field, keypoints0.float()[:, None], result.size0)[:, :, 0])
 
 
+def matches_affine(result: MatchResult, matches: SparseMatches, span: int = 2) -> torch.Tensor:
+    """``(N, 2, 2)`` local affine maps of ``matches``.
+
+    Their own (``matches.affine``) where a step set them, else the dense warp's Jacobian at their
+    image-0 keypoints (:func:`local_affine`).
+    """
+    return matches.affine if matches.affine is not None else local_affine(result, matches.keypoints0, span)
+
+
 def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult,
                    config: SubpixelConfig = SubpixelConfig()) -> SparseMatches:
     """``matches`` with image-1 keypoints moved to where their patches align best with image 0's.
@@ -126,12 +135,13 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
             ``result.size0``.
         image1: image 1 likewise, of size ``result.size1``.
         matches: sampled from ``result`` (:meth:`PMatch.sample`), COLMAP pixels of these images.
-        result: the single-pair dense result, for the local affine maps.
+        result: the single-pair dense result, for the local affine maps of the matches that do
+            not carry their own (:func:`matches_affine`).
         config: see :class:`SubpixelConfig`.
 
     Returns:
-        New :class:`SparseMatches`: image-0 keypoints and scores unchanged; image-1 keypoints
-        refined where the alignment was accepted, unchanged elsewhere; with
+        New :class:`SparseMatches`: image-0 keypoints, scores and affine maps unchanged; image-1
+        keypoints refined where the alignment was accepted, unchanged elsewhere; with
         ``config.discard_below``, only the matches that correlate at least that much.
 
     Example:
@@ -157,7 +167,7 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     channels0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]  # no gradients needed
     channels1 = intensity_and_gradients(image1, config.sigma)
     offsets0 = square_offsets(config.radius)  # (P, 2)
-    offsets1 = torch.einsum("nij,pj->npi", local_affine(result, keypoints0, config.jacobian_span), offsets0)
+    offsets1 = torch.einsum("nij,pj->npi", matches_affine(result, matches, config.jacobian_span), offsets0)
     template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
 
     def correlation_and_step(points1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -182,8 +192,8 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     end, _ = correlation_and_step(points1)
     accept = ((end > start) & (end >= config.min_correlation) & (template_deviation[:, 0] > 1e-4)
               & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
-    refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores)
+    refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores,
+                            matches.affine)
     if config.discard_below is None:
         return refined
-    keep = torch.where(accept, end, start) >= config.discard_below
-    return SparseMatches(refined.keypoints0[keep], refined.keypoints1[keep], refined.scores[keep])
+    return refined.select(torch.where(accept, end, start) >= config.discard_below)

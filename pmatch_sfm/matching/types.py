@@ -36,3 +36,11 @@ class PairMatches:
                              f"match {n} scores; expected ({n}, 2, 2)")
         if self.name0 == self.name1:
             raise ValueError(f"pair {self.name0} - {self.name1} matches an image with itself")
+
+    def reversed(self) -> PairMatches:
+        """The same matches as the pair ``name1 - name0``.
+
+        Keypoints swapped, affine maps inverted (the pseudo-inverse where a map is singular).
+        """
+        affine = None if self.affine is None else np.linalg.pinv(self.affine.astype(np.float64)).astype(np.float32)
+        return PairMatches(self.name1, self.name0, self.keypoints1, self.keypoints0, self.scores, affine)

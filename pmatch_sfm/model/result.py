@@ -85,11 +85,21 @@ class SparseMatches:
         keypoints0: ``(N, 2)`` float32 ``(x, y)`` in image 0.
         keypoints1: ``(N, 2)`` float32 ``(x, y)`` in image 1.
         scores: ``(N,)`` certainty of each match in ``[0, 1]``.
+        affine: ``(N, 2, 2)`` local affine map of each match (``affine[n] @ (dx, dy)`` is where a
+            small step from keypoint ``n`` in image 0 lands in image 1, original pixels of both),
+            set by a step that moved the match onto another pixel's motion; ``None``: the dense
+            warp's Jacobian at ``keypoints0`` is the match's map.
     """
 
     keypoints0: torch.Tensor
     keypoints1: torch.Tensor
     scores: torch.Tensor
+    affine: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.scores.shape[0]
+
+    def select(self, keep: torch.Tensor) -> SparseMatches:
+        """The matches where the ``(N,)`` boolean ``keep`` is true (or at the indices ``keep``)."""
+        return SparseMatches(self.keypoints0[keep], self.keypoints1[keep], self.scores[keep],
+                             None if self.affine is None else self.affine[keep])

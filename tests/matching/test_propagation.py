@@ -111,6 +111,23 @@ def test_candidates_follow_the_neighbours_affine_motion():
     assert float((after < 0.25).float().mean()) > 0.9
 
 
+def test_moved_matches_take_the_winning_neighbours_affine_map():
+    """The dense warp's Jacobian at a bled point is the foreground's (a translation); a match moved
+    onto the background's motion carries the background's map, the others keep their own."""
+    image0, image1 = depth_edge_pair(SHEARED)
+    result = bleeding_result(SHEARED)
+    bled = grid_points((FRONT_RIGHT + 2, FRONT_RIGHT + int(BLEED) - 2), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    front = grid_points((FRONT_LEFT + 4, FRONT_RIGHT - 4), (FRONT_TOP + 10, FRONT_BOTTOM - 10))
+    matches = matches_of(result, torch.cat([bled, front]))
+    propagated = propagate_matches(image0, image1, matches, result)
+    moved = (propagated.keypoints1 - matches.keypoints1).norm(dim=1) > 1
+    assert bool(moved[:len(bled)].float().mean() > 0.9) and not bool(moved[len(bled):].any())
+    background = torch.from_numpy(SHEARED[0]).float().expand(int(moved.sum()), 2, 2)
+    torch.testing.assert_close(propagated.affine[moved], background, atol=1e-3, rtol=0)
+    torch.testing.assert_close(propagated.affine[~moved], torch.eye(2).expand(int((~moved).sum()), 2, 2),
+                               atol=1e-3, rtol=0)
+
+
 def test_matches_at_the_image_border_stay():
     image0, image1 = depth_edge_pair()
     result = bleeding_result()

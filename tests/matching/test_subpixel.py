@@ -81,6 +81,29 @@ def test_refinement_recovers_a_known_warp_to_a_small_fraction_of_a_pixel():
     torch.testing.assert_close(refined.keypoints0, torch.from_numpy(points0).float())
 
 
+def test_a_match_s_own_affine_map_shapes_its_patch_and_stays_with_it():
+    """A result whose warp is a plain translation has the wrong Jacobian; matches that carry the
+    true map (as propagated ones do) still refine, and keep the map through the verification."""
+    image0 = smooth_texture(SIZE0, seed=6)
+    image1 = warp_image(image0)
+    points0 = interior_points(200)
+    source = normalized_to_pixels(normalized_grid(80, 100), SIZE0)
+    translation = MatchResult(pixels_to_normalized(source + torch.tensor([12.0, -8.0]), SIZE1)[None],
+                              torch.ones(1, 80, 100), None, None, SIZE0, SIZE1)
+    error = np.random.default_rng(7).uniform(-1.5, 1.5, (len(points0), 2))
+    plain = matches_with_error(points0, error)
+    carried = SparseMatches(plain.keypoints0, plain.keypoints1, plain.scores,
+                            torch.from_numpy(A).float().expand(len(points0), 2, 2).clone())
+
+    def median_error(matches: SparseMatches) -> float:
+        return float(np.median(np.linalg.norm(matches.keypoints1.numpy() - truth(points0), axis=1)))
+    assert median_error(refine_matches(image0, image1, carried, translation)) < 0.05
+    assert median_error(refine_matches(image0, image1, plain, translation)) > 0.2
+    verified = refine_matches(image0, image1, carried, translation, SubpixelConfig(discard_below=0.5))
+    assert len(verified) > 0.9 * len(points0)
+    torch.testing.assert_close(verified.affine, carried.affine[: len(verified)])
+
+
 def test_gain_and_bias_changes_do_not_stop_the_refinement():
     image0 = smooth_texture(SIZE0, seed=3)
     image1 = (0.5 * warp_image(image0).astype(np.float32) + 60).astype(np.uint8)

@@ -8,8 +8,8 @@ import pytest
 
 from pmatch_sfm.matching.dense import read_matches
 from pmatch_sfm.matching.h5 import pair_key, stored_pairs
-from pmatch_sfm.sfm.pairs import exhaustive_pairs
-from pmatch_sfm.sfm.reconstruct import reconstruct
+from pmatch_sfm.sfm.pairs import exhaustive_pairs, write_pairs
+from pmatch_sfm.sfm.reconstruct import PairingConfig, ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import write_scene
 from tests.sfm.conftest import Oracle
 
@@ -103,3 +103,23 @@ def test_a_damaged_match_file_is_noticed_on_rerun_and_only_the_lost_pairs_are_ma
         np.testing.assert_array_equal(got.keypoints0, want.keypoints0)
     if damage is not _corrupt_data:  # a file whose structure is damaged is set aside, under a name saying so
         assert (out / "matches.h5.corrupt").is_file()
+
+
+def test_pairs_listed_the_other_way_round_reuse_the_stored_matches(run_copy, tmp_path):
+    image_dir, out, oracle = run_copy
+    names = sorted(p.name for p in image_dir.iterdir())
+    stored = exhaustive_pairs(names)
+    flipped = [(b, a) for a, b in stored]
+    write_pairs(tmp_path / "flipped.txt", flipped)
+    recording = Recording(oracle)
+    config = ReconstructConfig(pairing=PairingConfig(pairs_file=str(tmp_path / "flipped.txt")))
+    summary = reconstruct(image_dir, out, config, matcher=recording)
+    assert recording.pairs == [] and summary["registered_images"] == 6
+    for got, want in zip(read_matches(out / "matches.h5", flipped), read_matches(out / "matches.h5", stored),
+                         strict=True):
+        assert (got.name0, got.name1) == (want.name1, want.name0)
+        np.testing.assert_array_equal(got.keypoints0, want.keypoints1)
+        np.testing.assert_array_equal(got.keypoints1, want.keypoints0)
+        if want.affine is not None:
+            np.testing.assert_allclose(got.affine @ want.affine, np.broadcast_to(np.eye(2), want.affine.shape),
+                                       atol=1e-4)
