@@ -1,15 +1,17 @@
 """Accuracy of PMatch weights versus the inference settings, in one run: the matching
 resolution (long side), an optional stride-1 refinement pass at a larger size, the sampling's
-forward-backward check, the propagation at depth edges and the photometric sub-pixel refinement.
+forward-backward check, the propagation at depth edges, the photometric sub-pixel refinement and
+the selection by patch correlation.
 
 For each ``--sizes`` x ``--upsample-sizes`` x ``--max-cycle-errors`` x ``--propagation`` x
-``--subpixel`` x ``--seeds`` setting the weights match the real pairs (Middlebury motorcycle,
+``--subpixel`` x ``--selection`` x ``--seeds`` setting the weights match the real pairs (Middlebury motorcycle,
 graf1 -> graf3) and ``--pose-pairs`` rendered-scene pairs: precision within 1/3 px (on the
 motorcycle also near and away from depth edges), homography corner error, relative-pose AUC, the
 pose matches' Sampson distance to the true epipolar geometry and seconds per pair. This is how
 the shipped weights' default ``working_size`` and ``upsample_size``, the sampling's default
-``max_cycle_error``, the default :class:`pmatch_sfm.matching.propagation.PropagationConfig` and
-:class:`pmatch_sfm.matching.subpixel.SubpixelConfig` are chosen. Several sampling ``--seeds``
+``max_cycle_error``, the default :class:`pmatch_sfm.matching.propagation.PropagationConfig`,
+:class:`pmatch_sfm.matching.subpixel.SubpixelConfig` and
+:class:`pmatch_sfm.matching.selection.SelectionConfig` are chosen. Several sampling ``--seeds``
 show how much of a difference in pose AUC the choice of the sampled matches alone makes.
 
     python -m pipelines.benchmark_working_size --sizes 256 320 384 480 640
@@ -19,6 +21,8 @@ show how much of a difference in pose AUC the choice of the sampled matches alon
     python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 \
         --propagation off 4,8,12,16,24:0.05:-1 4,8,12,16,24:0.05:0.8 --seeds 0 1 2 --pose-pairs 40 \
         --all-homography-pairs
+    python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 --selection off 2:16 3:16 \
+        --seeds 0 1 2 --pose-pairs 40 --all-homography-pairs
 """
 
 from __future__ import annotations
@@ -34,11 +38,14 @@ import torch
 from pmatch_sfm.cli import (
     parse_max_cycle_error,
     parse_propagation,
+    parse_selection,
     parse_subpixel,
     propagation_spelling,
+    selection_spelling,
     subpixel_spelling,
 )
 from pmatch_sfm.matching.propagation import PropagationConfig
+from pmatch_sfm.matching.selection import SelectionConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 
@@ -50,23 +57,24 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
           upsample_sizes: Sequence[int] = (0,),
           subpixels: Sequence[SubpixelConfig | None] = (SubpixelConfig(),),
           propagations: Sequence[PropagationConfig | None] = (PropagationConfig(),),
-          seeds: Sequence[int] = (0,), homography_pairs: bool = False) -> list[dict]:
+          seeds: Sequence[int] = (0,), homography_pairs: bool = False,
+          selections: Sequence[SelectionConfig | None] = (SelectionConfig(),)) -> list[dict]:
     """One row per (size, upsample size, forward-backward threshold, propagation, sub-pixel
-    refinement, sampling seed): motorcycle and graf numbers, the homography suite's corner-error
+    refinement, selection, sampling seed): motorcycle and graf numbers, the homography suite's corner-error
     AUC (its 6 quick pairs, or all 30 with ``homography_pairs``), rendered-scene pose AUC.
     Upsample size 0 is no pass; sizes not above the working size are skipped."""
     pairs = rendered_pose_pairs(pose_pairs)
     rows = []
-    for size, upsample, cycle, propagation, subpixel, seed in itertools.product(
-            sizes, upsample_sizes, cycle_errors, propagations, subpixels, seeds):
+    for size, upsample, cycle, propagation, subpixel, selection, seed in itertools.product(
+            sizes, upsample_sizes, cycle_errors, propagations, subpixels, selections, seeds):
         if upsample and upsample <= size:
             continue
         method = PMatchMethod(weights, working_size=size, max_cycle_error=cycle, upsample_size=upsample,
-                              subpixel=subpixel, propagation=propagation, seed=seed)
+                              subpixel=subpixel, propagation=propagation, selection=selection, seed=seed)
         torch.manual_seed(0)
         row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle,
                "propagation": propagation_spelling(propagation), "subpixel": subpixel_spelling(subpixel),
-               "seed": seed}
+               "selection": selection_spelling(selection), "seed": seed}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -87,15 +95,16 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
 
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"`{command}`", "",
-             "| long side | upsample pass | max cycle error | propagation | sub-pixel | seed | motorcycle % <1 px | "
+             "| long side | upsample pass | max cycle error | propagation | sub-pixel | selection | seed | "
+             "motorcycle % <1 px | "
              "% <3 px | near edges | off edges | graf % <1 px | % <3 px | graf corner err px | homography AUC@3 | "
              "@5 | @10 | pose AUC@5 | @10 | @20 | pose Sampson % <1 px | median px | s/pair (pose) |",
-             "|---" * 22 + "|"]
+             "|---" * 23 + "|"]
     for r in rows:
         cycle = "off" if r["max_cycle_error"] is None else r["max_cycle_error"]
         upsample = r.get("upsample_size") or "-"
         lines.append(f"| {r['working_size']} | {upsample} | {cycle} | {r.get('propagation', 'off')} | "
-                     f"{r.get('subpixel', 'off')} | {r.get('seed', 0)} | "
+                     f"{r.get('subpixel', 'off')} | {r.get('selection', 'off')} | {r.get('seed', 0)} | "
                      f"{r.get('moto_@1px')} | {r.get('moto_@3px')} | {r.get('moto_@3px_near_edges')} | "
                      f"{r.get('moto_@3px_off_edges')} | {r.get('graf_@1px')} | "
                      f"{r.get('graf_@3px')} | {r.get('graf_corner_error_px')} | {r['homography_auc@3']} | "
@@ -124,6 +133,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="sub-pixel refinements: RADIUS[:SIGMA[:DISCARD_BELOW]] or 'off'")
     parser.add_argument("--propagation", nargs="+", type=parse_propagation, default=[PropagationConfig()],
                         help="propagations at depth edges: DISTANCES[:MARGIN[:MIN_CORRELATION]] or 'off'")
+    parser.add_argument("--selection", nargs="+", type=parse_selection, default=[SelectionConfig()],
+                        help="selections by patch correlation: OVERSAMPLE[:BINS] or 'off'")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="sampling seeds")
     parser.add_argument("--pose-pairs", type=int, default=20)
     parser.add_argument("--all-homography-pairs", action="store_true",
@@ -134,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
     rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs, args.upsample_sizes,
-                 args.subpixel, args.propagation, args.seeds, args.all_homography_pairs)
+                 args.subpixel, args.propagation, args.seeds, args.all_homography_pairs, args.selection)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

@@ -13,8 +13,14 @@ distance to the nearest depth edge (``DEPTH_EDGE_BAND_PX`` of the benchmark). Fo
 * ``auroc``: the chance that a random correct match is more certain than a random wrong one;
 * a calibration table: share correct per certainty bin.
 
-Writes ``results.json``, ``README.md`` and ``ranking.png`` (calibration and precision against the
-share kept, near edges and away from them).
+The same metrics rank the matches the pipeline keeps (the default sampling, propagation and
+sub-pixel refinement of ``pmatch-sfm reconstruct``) twice: by their certainty, and by the
+normalised correlation of their two patches (11x11, the image-1 patch through the match's affine
+map), the score that photometric verification (``--subpixel 5:0.7:DISCARD``) thresholds. The
+correlation is mapped from ``[-1, 1]`` to ``[0, 1]`` for the calibration table.
+
+Writes ``results.json``, ``README.md``, ``ranking.png`` (dense pixels: calibration and precision
+against the share kept, near edges and away from them) and ``kept_ranking.png`` (the kept matches).
 """
 
 from __future__ import annotations
@@ -30,6 +36,9 @@ import torch
 
 from pipelines.benchmark import DEPTH_EDGE_BAND_PX, _benchmark_photos
 from pipelines.plot_training import offscreen_pyplot, save_figure
+from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
+from pmatch_sfm.matching.patches import match_correlation
+from pmatch_sfm.matching.subpixel import matches_affine
 from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, distance_to_edges, values_at_pixels
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
@@ -135,36 +144,91 @@ def rendered_pixels(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, np.n
     return np.concatenate(correct), np.concatenate(certainty), np.concatenate(edges)
 
 
-def evaluate(weights: str, pairs: list[tuple]) -> dict:
-    """The rows of one weights file: per data set, near depth edges, away from them, and all."""
+def kept_matches(model: PMatch, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``certainty (N,)`` and ``correlation (N,)`` in
+    ``[0, 1]`` of the matches ``pmatch-sfm reconstruct`` keeps with its default settings."""
+    with torch.inference_mode():
+        result = model.match(image0, image1, symmetric=True)
+        matches = sample_pair_matches(result, image0, image1, DenseMatchingConfig(), seed=0)
+        correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
+                                        matches_affine(result, matches))
+    return (matches.keypoints0.numpy().astype(np.float64), matches.keypoints1.numpy().astype(np.float64),
+            matches.scores.numpy(), ((correlation.numpy() + 1) / 2).clip(0, 1))
+
+
+def motorcycle_kept(model: PMatch) -> tuple[np.ndarray, ...]:
+    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the motorcycle's kept matches."""
+    from skimage import data
+
+    left, right, disparity = data.stereo_motorcycle()
+    keypoints0, keypoints1, certainty, correlation = kept_matches(model, left, right)
+    errors, valid = disparity_errors(disparity, keypoints0, keypoints1)
+    edges = values_at_pixels(distance_to_depth_edges(disparity), keypoints0)
+    return errors[valid] <= CORRECT_PX, certainty[valid], correlation[valid], edges[valid]
+
+
+def rendered_kept(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, ...]:
+    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the rendered pairs' kept matches."""
+    out = []
+    for image0, image1, warp, covisible, edge_distance, known in pairs:
+        keypoints0, keypoints1, certainty, correlation = kept_matches(model, image0, image1)
+        rows = np.clip(np.floor(keypoints0[:, 1]).astype(int), 0, warp.shape[0] - 1)
+        cols = np.clip(np.floor(keypoints0[:, 0]).astype(int), 0, warp.shape[1] - 1)
+        inside = known[rows, cols]
+        correct = covisible[rows, cols] & (np.linalg.norm(warp[rows, cols] - keypoints1, axis=1) <= CORRECT_PX)
+        out.append([a[inside] for a in (correct, certainty, correlation, edge_distance[rows, cols])])
+    return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
+
+
+def by_region(correct: np.ndarray, score: np.ndarray, edges: np.ndarray) -> dict:
+    """:func:`ranking` near depth edges, away from them, and over all."""
+    near = edges < DEPTH_EDGE_BAND_PX
+    return {"near edges": ranking(correct[near], score[near]), "off edges": ranking(correct[~near], score[~near]),
+            "all": ranking(correct, score)}
+
+
+def evaluate(weights: str, pairs: list[tuple]) -> tuple[dict, dict]:
+    """The rows of one weights file, per data set and region: of the dense pixels by certainty, and
+    of the kept matches by each score (``{label: {data set: {region: ranking}}}``)."""
     model = PMatch.from_pretrained(weights).eval()
-    out = {}
-    for name, (correct, certainty, edges) in {"motorcycle": motorcycle_pixels(model),
-                                              "rendered clutter": rendered_pixels(model, pairs)}.items():
-        near = edges < DEPTH_EDGE_BAND_PX
-        out[name] = {"near edges": ranking(correct[near], certainty[near]),
-                     "off edges": ranking(correct[~near], certainty[~near]), "all": ranking(correct, certainty)}
-    return out
+    dense = {"motorcycle": by_region(*motorcycle_pixels(model)),
+             "rendered clutter": by_region(*rendered_pixels(model, pairs))}
+    kept: dict[str, dict] = {f"{weights}, kept, by certainty": {}, f"{weights}, kept, by patch correlation": {}}
+    for data, (correct, certainty, correlation, edges) in {"motorcycle": motorcycle_kept(model),
+                                                          "rendered clutter": rendered_kept(model, pairs)}.items():
+        kept[f"{weights}, kept, by certainty"][data] = by_region(correct, certainty, edges)
+        kept[f"{weights}, kept, by patch correlation"][data] = by_region(correct, correlation, edges)
+    return {weights: dense}, kept
 
 
-def markdown(results: dict, command: str) -> str:
-    """The summary table of the README."""
-    lines = ["# Certainty ranking of dense matches", "", f"Command: `{command}`", "",
-             f"A match is correct within {CORRECT_PX:g} px; near edges: within {DEPTH_EDGE_BAND_PX:g} px of a "
-             "depth edge. Precision of all pixels, of the 10/25/50% most certain, and AUROC (x100).", "",
-             "| weights | data | region | pixels | precision | top 10% | top 25% | top 50% | AUROC |",
+def table(results: dict) -> list[str]:
+    """Markdown rows of ``{label: {data set: {region: ranking}}}``."""
+    lines = ["| weights | data | region | matches | precision | top 10% | top 25% | top 50% | AUROC |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for weights, sets in results.items():
+    for label, sets in results.items():
         for data, regions in sets.items():
             for region, r in regions.items():
                 if r["pixels"]:
-                    lines.append(f"| {weights} | {data} | {region} | {r['pixels']} | {r['precision']:.1f} | "
+                    lines.append(f"| {label} | {data} | {region} | {r['pixels']} | {r['precision']:.1f} | "
                                  f"{r['top10']:.1f} | {r['top25']:.1f} | {r['top50']:.1f} | {100 * r['auroc']:.1f} |")
-    return "\n".join(lines) + "\n\n![calibration and ranking](ranking.png)\n"
+    return lines
+
+
+def markdown(dense: dict, kept: dict, command: str) -> str:
+    """The summary tables of the README."""
+    lines = ["# Certainty ranking of dense matches", "", f"Command: `{command}`", "",
+             f"A match is correct within {CORRECT_PX:g} px; near edges: within {DEPTH_EDGE_BAND_PX:g} px of a "
+             "depth edge. Precision of all matches, of the 10/25/50% ranked first, and AUROC (x100).", "",
+             "## Every pixel of the dense warp, by certainty", "", *table(dense), "",
+             "![calibration and ranking](ranking.png)", "",
+             "## The matches kept (default sampling, propagation, sub-pixel), by certainty and by patch correlation",
+             "", *table(kept), "", "![kept matches](kept_ranking.png)"]
+    return "\n".join(lines) + "\n"
 
 
 def plot(results: dict, output: Path) -> None:
-    """Calibration (share correct per certainty bin) and precision against share kept, per data set and region."""
+    """Calibration (share correct per score bin) and precision against share kept, per data set and
+    region, of ``{label: {data set: {region: ranking}}}``."""
     plt = offscreen_pyplot()
     data_sets = list(next(iter(results.values())))
     fig, axes = plt.subplots(2, 2 * len(data_sets), figsize=(5 * len(data_sets) * 2, 8))
@@ -179,9 +243,9 @@ def plot(results: dict, output: Path) -> None:
             curve = np.array(r["precision_by_share_kept"])
             axes[1, column].plot(100 * curve[:, 0], curve[:, 1], label=weights)
         axes[0, column].plot([0, 1], [0, 100], "k:", lw=0.8)
-        axes[0, column].set(title=f"{data}, {region}", xlabel="certainty", ylabel=f"% correct (<= {CORRECT_PX:g} px)",
+        axes[0, column].set(title=f"{data}, {region}", xlabel="score", ylabel=f"% correct (<= {CORRECT_PX:g} px)",
                             ylim=(0, 100))
-        axes[1, column].set(xscale="log", xlabel="% kept, most certain first", ylabel="% correct", ylim=(0, 100))
+        axes[1, column].set(xscale="log", xlabel="% kept, highest score first", ylabel="% correct", ylim=(0, 100))
         axes[0, column].legend(fontsize=8)
     save_figure(fig, output)
 
@@ -194,14 +258,19 @@ def main() -> None:
                         help="shipped weights by name or checkpoint paths")
     args = parser.parse_args()
     pairs = rendered_pairs()
-    results = {weights: evaluate(weights, pairs) for weights in args.weights}
+    dense, kept = {}, {}
+    for weights in args.weights:
+        dense_rows, kept_rows = evaluate(weights, pairs)
+        dense |= dense_rows
+        kept |= kept_rows
     args.output.mkdir(parents=True, exist_ok=True)
-    (args.output / "results.json").write_text(json.dumps({"machine": platform.machine(), "results": results},
-                                                         indent=1))
+    (args.output / "results.json").write_text(json.dumps({"machine": platform.machine(), "results": dense,
+                                                          "kept": kept}, indent=1))
     command = "python -m pipelines.certainty_ranking " + " ".join(sys.argv[1:])
-    (args.output / "README.md").write_text(markdown(results, command))
-    plot(results, args.output / "ranking.png")
-    print(markdown(results, command))
+    (args.output / "README.md").write_text(markdown(dense, kept, command))
+    plot(dense, args.output / "ranking.png")
+    plot(kept, args.output / "kept_ranking.png")
+    print(markdown(dense, kept, command))
 
 
 if __name__ == "__main__":

@@ -6,9 +6,10 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 ``dense(image0, image1)`` returning a :class:`pmatch_sfm.model.result.MatchResult`.
 
 * ``pmatch`` / ``pmatch:<weights>``: this project, shipped weights by name or a checkpoint path;
-  suffixes ``-propagation:<spelling>`` and ``-subpixel:<spelling>`` set the propagation and the
-  sub-pixel refinement as ``--propagation`` and ``--subpixel`` do (``pmatch-propagation:off``,
-  ``pmatch:<weights>-subpixel:5:0.7:0.8``, ``pmatch-propagation:off-subpixel:off``);
+  suffixes ``-propagation:<spelling>``, ``-subpixel:<spelling>`` and ``-selection:<spelling>`` set
+  the propagation, the sub-pixel refinement and the selection as ``--propagation``,
+  ``--subpixel`` and ``--selection`` do (``pmatch-propagation:off``,
+  ``pmatch:<weights>-subpixel:5:0.7:0.8``, ``pmatch-propagation:off-subpixel:off-selection:off``);
 * ``sift``: COLMAP's SIFT extraction and matching through pycolmap, with COLMAP's defaults
   (ratio 0.8, distance 0.7, cross-check), on the CPU;
 * the learned sparse peers of :mod:`pipelines.peers` (``aliked-lightglue``, ``disk-lightglue``,
@@ -27,9 +28,17 @@ import numpy as np
 import pycolmap
 import torch
 
-from pmatch_sfm.cli import parse_propagation, parse_subpixel, propagation_spelling, subpixel_spelling
+from pmatch_sfm.cli import (
+    parse_propagation,
+    parse_selection,
+    parse_subpixel,
+    propagation_spelling,
+    selection_spelling,
+    subpixel_spelling,
+)
 from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.matching.propagation import PropagationConfig
+from pmatch_sfm.matching.selection import SelectionConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.matching.types import PairMatches
 from pmatch_sfm.model.pmatch import PMatch
@@ -52,13 +61,15 @@ class PMatchMethod:
     ``max_cycle_error``: forward-backward check of the sampling (``None``: off);
     ``propagation``: neighbours' warps compete with the sampled matches (``None``: off);
     ``subpixel``: photometric refinement of the sampled matches (``None``: off);
+    ``selection``: oversampling and selection by patch correlation (``None``: off);
     ``seed``: the sampling seed.
     """
 
     def __init__(self, weights: str | None = None, num: int = 5000, threshold: float = 0.05,
                  working_size: int | None = None, max_cycle_error: float | None = DEFAULT_MAX_CYCLE_ERROR,
                  upsample_size: int | None = None, subpixel: SubpixelConfig | None = SubpixelConfig(),
-                 propagation: PropagationConfig | None = PropagationConfig(), seed: int = 0):
+                 propagation: PropagationConfig | None = PropagationConfig(),
+                 selection: SelectionConfig | None = SelectionConfig(), seed: int = 0):
         self.weights = weights
         self.model = PMatch.from_pretrained(weights).eval()
         self.name = "pmatch" if weights is None else f"pmatch:{weights}"
@@ -72,15 +83,17 @@ class PMatchMethod:
             self.name += f"-propagation:{propagation_spelling(propagation)}"
         if subpixel != SubpixelConfig():
             self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
+        if selection != SelectionConfig():
+            self.name += f"-selection:{selection_spelling(selection)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
-        self.propagation, self.subpixel, self.seed = propagation, subpixel, seed
+        self.propagation, self.subpixel, self.selection, self.seed = propagation, subpixel, selection, seed
 
     def matching_config(self) -> DenseMatchingConfig:
         """These settings as ``pmatch-sfm reconstruct`` takes them."""
         return DenseMatchingConfig(num_matches=self.num, threshold=self.threshold, max_cycle_error=self.max_cycle_error,
                                    working_size=self.working_size, upsample_size=self.upsample_size,
-                                   propagation=self.propagation, subpixel=self.subpixel)
+                                   propagation=self.propagation, subpixel=self.subpixel, selection=self.selection)
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         with torch.inference_mode():
@@ -115,7 +128,7 @@ class SiftMethod:
         return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
 
 
-_PMATCH_SUFFIXES = {"propagation": parse_propagation, "subpixel": parse_subpixel}
+_PMATCH_SUFFIXES = {"propagation": parse_propagation, "subpixel": parse_subpixel, "selection": parse_selection}
 
 
 def _split_pmatch_name(name: str) -> tuple[str, dict[str, str]]:
@@ -133,7 +146,8 @@ def _is_pmatch(name: str) -> bool:
 
 
 def _pmatch_method(name: str) -> PMatchMethod:
-    """``pmatch[:<weights>][-propagation:<spelling>][-subpixel:<spelling>]`` (see the module docstring)."""
+    """``pmatch[:<weights>][-propagation:<spelling>][-subpixel:<spelling>][-selection:<spelling>]``
+    (see the module docstring)."""
     base, spellings = _split_pmatch_name(name)
     try:
         steps = {step: _PMATCH_SUFFIXES[step](spelling) for step, spelling in spellings.items()}

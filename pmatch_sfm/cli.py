@@ -16,6 +16,7 @@ from .log import configure_logging
 from .matching.dense import DenseMatchingConfig
 from .matching.propagation import PropagationConfig
 from .matching.screening import ScreeningConfig
+from .matching.selection import SelectionConfig
 from .matching.subpixel import SubpixelConfig
 from .model.checkpoint import CheckpointMismatchError
 from .model.config import DEFAULT_OFFICIAL_SETTINGS, OFFICIAL_SETTINGS, PRESETS, get_preset
@@ -172,6 +173,36 @@ def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
                    f"(default {propagation_spelling(default)})")
 
 
+def parse_selection(text: str) -> SelectionConfig | None:
+    """Parses ``--selection``: ``OVERSAMPLE[:BINS]`` or ``off`` (``None``).
+
+    ``OVERSAMPLE`` is the number of matches sampled per match kept, ``BINS`` the cells per side of
+    image 0 within which they are ranked (e.g. ``2:16``).
+    """
+    def build(fields: list[str]) -> SelectionConfig:
+        options: dict = {"oversample": float(fields[0])}
+        if len(fields) > 1:
+            options["bins"] = int(fields[1])
+        return SelectionConfig(**options)
+    return _parse_colon_fields(text, 2, build, "OVERSAMPLE or OVERSAMPLE:BINS (e.g. 2:16)")
+
+
+def selection_spelling(config: SelectionConfig | None) -> str:
+    """The ``--selection`` spelling of ``config``.
+
+    It is the inverse of :func:`parse_selection` for the parameters that one sets.
+    """
+    return "off" if config is None else f"{config.oversample:g}:{config.bins}"
+
+
+def _add_selection_argument(p: argparse.ArgumentParser) -> None:
+    default = SelectionConfig()
+    p.add_argument("--selection", type=parse_selection, default=default, metavar="OVERSAMPLE[:BINS]|off",
+                   help="sample OVERSAMPLE times the matches wanted and keep, in each of BINS x BINS cells of "
+                   "image 0, those whose patches correlate best; or 'off' "
+                   f"(default {selection_spelling(default)})")
+
+
 def _add_num_matches_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-matches", type=int,
                    help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
@@ -199,6 +230,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     _add_upsample_argument(p)
     _add_propagation_argument(p)
     _add_subpixel_argument(p)
+    _add_selection_argument(p)
     _add_model_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--homography", type=Path,
@@ -213,7 +245,7 @@ def _run_match(args: argparse.Namespace) -> int:
     check_output_folder(args.output)
     model = load_model(args.weights, args.device, args.official_settings)
     config = with_given(DenseMatchingConfig(max_cycle_error=args.max_cycle_error, propagation=args.propagation,
-                                            subpixel=args.subpixel),
+                                            subpixel=args.subpixel, selection=args.selection),
                         num_matches=args.num, threshold=args.threshold, working_size=args.working_size,
                         upsample_size=args.upsample_size)
     summary = match_pair(args.image0, args.image1, args.output, model, config, seed=args.seed,
@@ -263,6 +295,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     _add_upsample_argument(p)
     _add_propagation_argument(p)
     _add_subpixel_argument(p)
+    _add_selection_argument(p)
     p.add_argument("--batch-size", type=int,
                    help=f"pairs per forward pass (default {default_of(DenseMatchingConfig, 'batch_size')})")
     p.add_argument("--cell-size", type=float,
@@ -338,9 +371,10 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
         device=args.device, ransac_max_error=args.ransac_max_error,
         camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
         pairing=pairing, merge=merge, mapping=mapping,
-        # --max-cycle-error, --propagation and --subpixel always have a value: their 'off' is None.
+        # --max-cycle-error, --propagation, --subpixel and --selection always have a value: 'off' is None.
         matching=with_given(dataclasses.replace(defaults.matching, max_cycle_error=args.max_cycle_error,
-                                                propagation=args.propagation, subpixel=args.subpixel),
+                                                propagation=args.propagation, subpixel=args.subpixel,
+                                                selection=args.selection),
                             num_matches=args.num_matches, threshold=args.threshold, working_size=args.working_size,
                             upsample_size=args.upsample_size, batch_size=args.batch_size))
 

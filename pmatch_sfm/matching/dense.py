@@ -44,6 +44,7 @@ from .h5 import (
     write_group,
 )
 from .propagation import PropagationConfig, propagate_matches
+from .selection import SelectionConfig, select_matches
 from .subpixel import SubpixelConfig, matches_affine, refine_matches
 from .types import Pair, PairMatches
 
@@ -73,6 +74,9 @@ class DenseMatchingConfig:
             better, which mends depth edges (:mod:`pmatch_sfm.matching.propagation`; ``None``: off).
         subpixel: photometric refinement of the sampled matches in the loaded images, after the
             propagation (:mod:`pmatch_sfm.matching.subpixel`; ``None``: off).
+        selection: sample more matches than ``num_matches`` and keep, within each region of
+            image 0, those whose patches correlate best, after the refinement
+            (:mod:`pmatch_sfm.matching.selection`; ``None``: sample ``num_matches``).
     """
 
     num_matches: int = DEFAULT_NUM_MATCHES
@@ -84,6 +88,7 @@ class DenseMatchingConfig:
     batch_size: int = 1
     propagation: PropagationConfig | None = field(default_factory=PropagationConfig)
     subpixel: SubpixelConfig | None = field(default_factory=SubpixelConfig)
+    selection: SelectionConfig | None = field(default_factory=SelectionConfig)
 
     def __post_init__(self) -> None:
         if self.num_matches < 1:
@@ -99,25 +104,29 @@ class DenseMatchingConfig:
 
 def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndarray,
                         config: DenseMatchingConfig, seed: int) -> SparseMatches:
-    """The matches kept of one pair's dense result: sampled, propagated, refined.
+    """The matches kept of one pair's dense result: sampled, propagated, refined, selected.
 
     Args:
         result: a single-pair symmetric :class:`MatchResult`.
         image0: the ``(H, W, 3)`` RGB image 0 as matched (of size ``result.size0``).
         image1: image 1 likewise.
         config: the sampling (``num_matches``, ``threshold``, ``max_cycle_error``) and the
-            photometric steps (``propagation``, ``subpixel``).
+            photometric steps (``propagation``, ``subpixel``, ``selection``).
         seed: the sampling seed.
 
     Returns:
-        :class:`SparseMatches` in COLMAP pixels of ``image0`` and ``image1``.
+        At most ``config.num_matches`` :class:`SparseMatches` in COLMAP pixels of ``image0`` and
+        ``image1``.
     """
-    matches = sample_matches(result, config.num_matches, threshold=config.threshold,
-                             max_cycle_error=config.max_cycle_error, seed=seed)
+    sampled = config.num_matches if config.selection is None else config.selection.candidates(config.num_matches)
+    matches = sample_matches(result, sampled, threshold=config.threshold, max_cycle_error=config.max_cycle_error,
+                             seed=seed)
     if config.propagation is not None:
         matches = propagate_matches(image0, image1, matches, result, config.propagation)
     if config.subpixel is not None:
         matches = refine_matches(image0, image1, matches, result, config.subpixel)
+    if config.selection is not None:
+        matches = select_matches(image0, image1, matches, result, config.num_matches, config.selection)
     return matches
 
 

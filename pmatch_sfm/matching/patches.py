@@ -66,3 +66,29 @@ def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """
     deviation = values.std(dim=1, keepdim=True)
     return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation
+
+
+def match_correlation(image0: np.ndarray, image1: np.ndarray, keypoints0: torch.Tensor, keypoints1: torch.Tensor,
+                      affine: torch.Tensor, radius: int = 5, sigma: float = 0.7) -> torch.Tensor:
+    """``(N,)`` zero-mean normalised correlation in ``[-1, 1]`` of each match's two patches.
+
+    Args:
+        image0: the ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8/uint16 image 0.
+        image1: image 1 likewise.
+        keypoints0: ``(N, 2)`` COLMAP pixels of image 0, the centres of square patches of
+            ``2 * radius + 1`` pixels a side.
+        keypoints1: ``(N, 2)`` their matches in image 1.
+        affine: ``(N, 2, 2)`` local affine maps 0 -> 1 that shape the image-1 patches.
+        radius: half side of the patches.
+        sigma: Gaussian smoothing of both images first, in pixels; 0 for none.
+
+    Returns:
+        The correlations; texture-less patches correlate about 0.
+    """
+    patch = square_offsets(radius)
+    grey0 = torch.from_numpy(smoothed_grey(image0, sigma))[None]
+    grey1 = torch.from_numpy(smoothed_grey(image1, sigma))[None]
+    values0, _ = standardize(sample_at_pixels(grey0, keypoints0.float()[:, None] + patch)[0])
+    points1 = keypoints1.float()[:, None] + torch.einsum("nij,pj->npi", affine.float(), patch)
+    values1, _ = standardize(sample_at_pixels(grey1, points1)[0])
+    return (values0 * values1).sum(dim=1) / (len(patch) - 1)

@@ -388,7 +388,7 @@ def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
 def screening_matching(matching: DenseMatchingConfig, screening: ScreeningConfig) -> DenseMatchingConfig:
     """The dense matching settings of the screening pass: low resolution, no photometric steps."""
     return replace(matching, working_size=screening.working_size, upsample_size=0, propagation=None, subpixel=None,
-                   num_matches=screening.num_matches)
+                   selection=None, num_matches=screening.num_matches)
 
 
 def read_screening(output: Path) -> list[tuple[Pair, ScreeningResult]]:
