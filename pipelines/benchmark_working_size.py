@@ -21,7 +21,7 @@ show how much of a difference in pose AUC the choice of the sampled matches alon
     python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 \
         --propagation off 4,8,12,16,24:0.05:-1 4,8,12,16,24:0.05:0.8 --seeds 0 1 2 --pose-pairs 40 \
         --all-homography-pairs
-    python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 --selection off 2:16 3:16 \
+    python -m pipelines.benchmark_working_size --sizes 512 --upsample-sizes 768 --selection off 2:16 3:16 2:8 \
         --seeds 0 1 2 --pose-pairs 40 --all-homography-pairs
 """
 

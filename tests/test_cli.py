@@ -157,6 +157,7 @@ def test_official_settings_reach_the_loader_and_are_refused_for_our_weights(smal
 def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_given():
     from pmatch_sfm.cli import build_parser, reconstruct_config
     from pmatch_sfm.matching.propagation import PropagationConfig
+    from pmatch_sfm.matching.selection import SelectionConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig
 
     def parse(*options):
@@ -168,6 +169,8 @@ def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_give
     assert (matching.num_matches, matching.subpixel, matching.max_cycle_error) == (3000, None, None)
     assert matching.propagation is None
     assert parse("--propagation", "6,12:0.1").matching.propagation == PropagationConfig(distances=(6, 12), margin=0.1)
+    assert parse("--selection", "off").matching.selection is None
+    assert parse("--selection", "3:8").matching.selection == SelectionConfig(oversample=3.0, bins=8)
     assert config.matching.threshold == ReconstructConfig().matching.threshold
     assert (config.pairing.pairs_file, config.pairing.method) == ("my pairs.txt", "auto")
     assert config.merge.adjustment is None and config.camera.mode == "single"

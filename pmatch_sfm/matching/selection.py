@@ -43,7 +43,7 @@ class SelectionConfig:
     """
 
     oversample: float = 2.0
-    bins: int = 16
+    bins: int = 8
     radius: int = 5
     sigma: float = 0.7
 

@@ -59,3 +59,16 @@ def test_pmatch_method_names_set_the_propagation():
     assert methods[1].matching_config().propagation == PropagationConfig(distances=(4, 8), margin=0.1)
     with pytest.raises(ValueError, match="pmatch-propagation:near"):
         build_methods(["pmatch-propagation:near"])
+
+
+def test_pmatch_method_names_set_the_selection():
+    from pipelines.methods import build_methods
+    from pmatch_sfm.matching.selection import SelectionConfig
+
+    names = ["pmatch-selection:off", "pmatch-subpixel:off-selection:3:8", "pmatch"]
+    methods = list(build_methods(names).values())
+    assert [m.name for m in methods] == names
+    assert [m.matching_config().selection for m in methods] == [None, SelectionConfig(oversample=3.0, bins=8),
+                                                                SelectionConfig()]
+    with pytest.raises(ValueError, match="sets a step twice"):
+        build_methods(["pmatch-selection:off-selection:2"])
