@@ -16,16 +16,19 @@ from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.metrics import disparity_errors, precision_at
 
 # small-v0.10 (step 13,950; working size 512, upsample pass 768) measures 78.3 % and 32.5 % as
-# sampled, 79.3 % and 61.4 % after the sub-pixel refinement alone, 82.4 % and 64.6 % after the
-# default propagation and sub-pixel refinement (this module's own protocol).
+# sampled, 79.3 % and 61.4 % after the sub-pixel refinement alone, 82.5 % and 66.5 % after the
+# propagation and sub-pixel refinement, 91.0 % and 77.1 % with the selection too, the default
+# (this module's own protocol).
 MIN_PRECISION_3PX = 77.0
 MIN_PRECISION_1PX = 31.0
 MIN_REFINED_PRECISION_3PX = 78.0
 MIN_REFINED_PRECISION_1PX = 60.0
-MIN_DEFAULT_PRECISION_3PX = 81.5
-MIN_DEFAULT_PRECISION_1PX = 63.0
+MIN_PROPAGATED_PRECISION_3PX = 81.5
+MIN_PROPAGATED_PRECISION_1PX = 65.0
+MIN_DEFAULT_PRECISION_3PX = 90.0
+MIN_DEFAULT_PRECISION_1PX = 75.0
 MIN_MATCHES = 4000       # of 5,000 sampled (the rest have no ground-truth disparity or low certainty)
-AS_SAMPLED = DenseMatchingConfig(propagation=None, subpixel=None)
+AS_SAMPLED = DenseMatchingConfig(propagation=None, subpixel=None, selection=None)
 
 
 def _motorcycle_precision(model: PMatch, config: DenseMatchingConfig = AS_SAMPLED) -> tuple[dict[str, float], int]:
@@ -50,10 +53,18 @@ def test_motorcycle_precision_of_the_shipped_weights():
 
 def test_the_subpixel_refinement_alone_keeps_its_measured_precision():
     precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(),
-                                             replace(DenseMatchingConfig(), propagation=None))
+                                             replace(DenseMatchingConfig(), propagation=None, selection=None))
     assert valid >= MIN_MATCHES
     assert precision["@3px"] >= MIN_REFINED_PRECISION_3PX
     assert precision["@1px"] >= MIN_REFINED_PRECISION_1PX
+
+
+def test_propagation_and_refinement_without_selection_keep_their_measured_precision():
+    precision, valid = _motorcycle_precision(PMatch.from_pretrained().eval(),
+                                             replace(DenseMatchingConfig(), selection=None))
+    assert valid >= MIN_MATCHES
+    assert precision["@3px"] >= MIN_PROPAGATED_PRECISION_3PX
+    assert precision["@1px"] >= MIN_PROPAGATED_PRECISION_1PX
 
 
 def test_the_default_photometric_steps_keep_their_measured_precision():
