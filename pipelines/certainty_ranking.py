@@ -13,11 +13,12 @@ distance to the nearest depth edge (``DEPTH_EDGE_BAND_PX`` of the benchmark). Fo
 * ``auroc``: the chance that a random correct match is more certain than a random wrong one;
 * a calibration table: share correct per certainty bin.
 
-The same metrics rank the matches the pipeline keeps (the default sampling, propagation and
-sub-pixel refinement of ``pmatch-sfm reconstruct``) twice: by their certainty, and by the
+The same metrics rank the matches the pipeline samples, propagates and refines (the defaults of
+``pmatch-sfm reconstruct``, before the selection) twice: by their certainty, and by the
 normalised correlation of their two patches (11x11, the image-1 patch through the match's affine
-map), the score that photometric verification (``--subpixel 5:0.7:DISCARD``) thresholds. The
-correlation is mapped from ``[-1, 1]`` to ``[0, 1]`` for the calibration table.
+map), the score that the selection ranks by (:mod:`pmatch_sfm.matching.selection`) and that
+photometric verification (``--subpixel 5:0.7:DISCARD``) thresholds. The correlation is mapped from
+``[-1, 1]`` to ``[0, 1]`` for the calibration table.
 
 Writes ``results.json``, ``README.md``, ``ranking.png`` (dense pixels: calibration and precision
 against the share kept, near edges and away from them) and ``kept_ranking.png`` (the kept matches).
@@ -29,6 +30,7 @@ import argparse
 import json
 import platform
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -146,10 +148,12 @@ def rendered_pixels(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, np.n
 
 def kept_matches(model: PMatch, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, ...]:
     """``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``certainty (N,)`` and ``correlation (N,)`` in
-    ``[0, 1]`` of the matches ``pmatch-sfm reconstruct`` keeps with its default settings."""
+    ``[0, 1]`` of the matches ``pmatch-sfm reconstruct`` samples, propagates and refines with its
+    default settings, before the selection."""
     with torch.inference_mode():
         result = model.match(image0, image1, symmetric=True)
-        matches = sample_pair_matches(result, image0, image1, DenseMatchingConfig(), seed=0)
+        config = replace(DenseMatchingConfig(), selection=None)
+        matches = sample_pair_matches(result, image0, image1, config, seed=0)
         correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
                                         matches_affine(result, matches))
     return (matches.keypoints0.numpy().astype(np.float64), matches.keypoints1.numpy().astype(np.float64),
@@ -193,11 +197,11 @@ def evaluate(weights: str, pairs: list[tuple]) -> tuple[dict, dict]:
     model = PMatch.from_pretrained(weights).eval()
     dense = {"motorcycle": by_region(*motorcycle_pixels(model)),
              "rendered clutter": by_region(*rendered_pixels(model, pairs))}
-    kept: dict[str, dict] = {f"{weights}, kept, by certainty": {}, f"{weights}, kept, by patch correlation": {}}
+    kept: dict[str, dict] = {f"{weights}, by certainty": {}, f"{weights}, by patch correlation": {}}
     for data, (correct, certainty, correlation, edges) in {"motorcycle": motorcycle_kept(model),
                                                           "rendered clutter": rendered_kept(model, pairs)}.items():
-        kept[f"{weights}, kept, by certainty"][data] = by_region(correct, certainty, edges)
-        kept[f"{weights}, kept, by patch correlation"][data] = by_region(correct, correlation, edges)
+        kept[f"{weights}, by certainty"][data] = by_region(correct, certainty, edges)
+        kept[f"{weights}, by patch correlation"][data] = by_region(correct, correlation, edges)
     return {weights: dense}, kept
 
 
@@ -221,7 +225,8 @@ def markdown(dense: dict, kept: dict, command: str) -> str:
              "depth edge. Precision of all matches, of the 10/25/50% ranked first, and AUROC (x100).", "",
              "## Every pixel of the dense warp, by certainty", "", *table(dense), "",
              "![calibration and ranking](ranking.png)", "",
-             "## The matches kept (default sampling, propagation, sub-pixel), by certainty and by patch correlation",
+             "## The matches sampled, propagated and refined (before the selection), by certainty and by patch "
+             "correlation",
              "", *table(kept), "", "![kept matches](kept_ranking.png)"]
     return "\n".join(lines) + "\n"
 

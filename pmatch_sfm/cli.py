@@ -177,14 +177,14 @@ def parse_selection(text: str) -> SelectionConfig | None:
     """Parses ``--selection``: ``OVERSAMPLE[:BINS]`` or ``off`` (``None``).
 
     ``OVERSAMPLE`` is the number of matches sampled per match kept, ``BINS`` the cells per side of
-    image 0 within which they are ranked (e.g. ``2:16``).
+    image 0 within which they are ranked (e.g. ``2:8``).
     """
     def build(fields: list[str]) -> SelectionConfig:
         options: dict = {"oversample": float(fields[0])}
         if len(fields) > 1:
             options["bins"] = int(fields[1])
         return SelectionConfig(**options)
-    return _parse_colon_fields(text, 2, build, "OVERSAMPLE or OVERSAMPLE:BINS (e.g. 2:16)")
+    return _parse_colon_fields(text, 2, build, "OVERSAMPLE or OVERSAMPLE:BINS (e.g. 2:8)")
 
 
 def selection_spelling(config: SelectionConfig | None) -> str:
