@@ -379,12 +379,12 @@ def read_matches(path: Path, pairs: Sequence[Pair]) -> list[PairMatches]:
     out = []
     with h5py.File(path, "r") as f:
         for name0, name1 in pairs:
-            found = find_pair(name0, name1, f)
-            arrays = valid_arrays(f[found[0]]) if found is not None else None
+            key, flipped = find_pair(name0, name1, f) or (None, False)
+            arrays = valid_arrays(f[key]) if key is not None else None
             if arrays is None:
                 raise KeyError(f"{path} has no valid matches for {name0} - {name1}; run the matching stage")
-            stored = PairMatches(name1, name0, **arrays) if found[1] else PairMatches(name0, name1, **arrays)
-            out.append(stored.reversed() if found[1] else stored)
+            out.append(PairMatches(name1, name0, **arrays).reversed() if flipped
+                       else PairMatches(name0, name1, **arrays))
     return out
 
 
