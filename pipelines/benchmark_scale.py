@@ -114,7 +114,11 @@ def pair_seconds(matches: Path, pairs: list[tuple[str, str]]) -> float:
     from pmatch_sfm.matching.h5 import find_pair
 
     with h5py.File(matches, "r") as f:
-        return float(sum(f[find_pair(a, b, f)[0]].attrs["seconds"] for a, b in pairs))
+        found = [find_pair(a, b, f) for a, b in pairs]
+        missing = [pair for pair, where in zip(pairs, found, strict=True) if where is None]
+        if missing:
+            raise KeyError(f"{matches} holds no matches for {len(missing)} pairs, e.g. {missing[0]}")
+        return float(sum(f[key].attrs["seconds"] for key, _ in found))
 
 
 def run_pairs(run: Path) -> list[tuple[str, str]]:

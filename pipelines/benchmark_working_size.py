@@ -57,8 +57,8 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
           upsample_sizes: Sequence[int] = (0,),
           subpixels: Sequence[SubpixelConfig | None] = (SubpixelConfig(),),
           propagations: Sequence[PropagationConfig | None] = (PropagationConfig(),),
-          seeds: Sequence[int] = (0,), homography_pairs: bool = False,
-          selections: Sequence[SelectionConfig | None] = (SelectionConfig(),)) -> list[dict]:
+          selections: Sequence[SelectionConfig | None] = (SelectionConfig(),),
+          seeds: Sequence[int] = (0,), homography_pairs: bool = False) -> list[dict]:
     """One row per (size, upsample size, forward-backward threshold, propagation, sub-pixel
     refinement, selection, sampling seed): motorcycle and graf numbers, the homography suite's corner-error
     AUC (its 6 quick pairs, or all 30 with ``homography_pairs``), rendered-scene pose AUC.
@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> None:
     if bad:
         parser.error(f"sizes must be positive multiples of 8, got {bad}")
     rows = sweep(args.weights, args.sizes, args.max_cycle_errors, args.pose_pairs, args.upsample_sizes,
-                 args.subpixel, args.propagation, args.seeds, args.all_homography_pairs, args.selection)
+                 subpixels=args.subpixel, propagations=args.propagation, selections=args.selection,
+                 seeds=args.seeds, homography_pairs=args.all_homography_pairs)
     table = markdown(rows, "python -m pipelines.benchmark_working_size " + " ".join(argv or sys.argv[1:]))
     print(table)
     if args.output:

@@ -13,15 +13,17 @@ distance to the nearest depth edge (``DEPTH_EDGE_BAND_PX`` of the benchmark). Fo
 * ``auroc``: the chance that a random correct match is more certain than a random wrong one;
 * a calibration table: share correct per certainty bin.
 
-The same metrics rank the matches the pipeline samples, propagates and refines (the defaults of
-``pmatch-sfm reconstruct``, before the selection) twice: by their certainty, and by the
-normalised correlation of their two patches (11x11, the image-1 patch through the match's affine
-map), the score that the selection ranks by (:mod:`pmatch_sfm.matching.selection`) and that
-photometric verification (``--subpixel 5:0.7:DISCARD``) thresholds. The correlation is mapped from
+The same metrics rank the candidates of the selection (:mod:`pmatch_sfm.matching.selection`):
+the matches the pipeline samples, propagates and refines with the defaults of
+``pmatch-sfm reconstruct``, twice as many as it keeps. They are ranked twice: by their
+certainty, and by the normalised correlation of their two patches (11x11, the image-1 patch
+through the match's affine map), the score that the selection ranks by and that photometric
+verification (``--subpixel 5:0.7:DISCARD``) thresholds. The correlation is mapped from
 ``[-1, 1]`` to ``[0, 1]`` for the calibration table.
 
 Writes ``results.json``, ``README.md``, ``ranking.png`` (dense pixels: calibration and precision
-against the share kept, near edges and away from them) and ``kept_ranking.png`` (the kept matches).
+against the share kept, near edges and away from them) and ``candidates_ranking.png`` (the
+selection's candidates).
 """
 
 from __future__ import annotations
@@ -146,13 +148,14 @@ def rendered_pixels(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, np.n
     return np.concatenate(correct), np.concatenate(certainty), np.concatenate(edges)
 
 
-def kept_matches(model: PMatch, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, ...]:
+def selection_candidates(model: PMatch, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, ...]:
     """``keypoints0 (N, 2)``, ``keypoints1 (N, 2)``, ``certainty (N,)`` and ``correlation (N,)`` in
-    ``[0, 1]`` of the matches ``pmatch-sfm reconstruct`` samples, propagates and refines with its
-    default settings, before the selection."""
+    ``[0, 1]`` of the candidates the default selection ranks: the matches ``pmatch-sfm
+    reconstruct`` samples, propagates and refines, before the selection keeps half of them."""
+    defaults = DenseMatchingConfig()
+    config = replace(defaults, selection=None, num_matches=defaults.selection.candidates(defaults.num_matches))
     with torch.inference_mode():
         result = model.match(image0, image1, symmetric=True)
-        config = replace(DenseMatchingConfig(), selection=None)
         matches = sample_pair_matches(result, image0, image1, config, seed=0)
         correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
                                         matches_affine(result, matches))
@@ -160,22 +163,24 @@ def kept_matches(model: PMatch, image0: np.ndarray, image1: np.ndarray) -> tuple
             matches.scores.numpy(), ((correlation.numpy() + 1) / 2).clip(0, 1))
 
 
-def motorcycle_kept(model: PMatch) -> tuple[np.ndarray, ...]:
-    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the motorcycle's kept matches."""
+def motorcycle_candidates(model: PMatch) -> tuple[np.ndarray, ...]:
+    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the motorcycle's
+    selection candidates."""
     from skimage import data
 
     left, right, disparity = data.stereo_motorcycle()
-    keypoints0, keypoints1, certainty, correlation = kept_matches(model, left, right)
+    keypoints0, keypoints1, certainty, correlation = selection_candidates(model, left, right)
     errors, valid = disparity_errors(disparity, keypoints0, keypoints1)
     edges = values_at_pixels(distance_to_depth_edges(disparity), keypoints0)
     return errors[valid] <= CORRECT_PX, certainty[valid], correlation[valid], edges[valid]
 
 
-def rendered_kept(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, ...]:
-    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the rendered pairs' kept matches."""
+def rendered_candidates(model: PMatch, pairs: list[tuple]) -> tuple[np.ndarray, ...]:
+    """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the rendered pairs'
+    selection candidates."""
     out = []
     for image0, image1, warp, covisible, edge_distance, known in pairs:
-        keypoints0, keypoints1, certainty, correlation = kept_matches(model, image0, image1)
+        keypoints0, keypoints1, certainty, correlation = selection_candidates(model, image0, image1)
         rows = np.clip(np.floor(keypoints0[:, 1]).astype(int), 0, warp.shape[0] - 1)
         cols = np.clip(np.floor(keypoints0[:, 0]).astype(int), 0, warp.shape[1] - 1)
         inside = known[rows, cols]
@@ -193,16 +198,16 @@ def by_region(correct: np.ndarray, score: np.ndarray, edges: np.ndarray) -> dict
 
 def evaluate(weights: str, pairs: list[tuple]) -> tuple[dict, dict]:
     """The rows of one weights file, per data set and region: of the dense pixels by certainty, and
-    of the kept matches by each score (``{label: {data set: {region: ranking}}}``)."""
+    of the selection's candidates by each score (``{label: {data set: {region: ranking}}}``)."""
     model = PMatch.from_pretrained(weights).eval()
     dense = {"motorcycle": by_region(*motorcycle_pixels(model)),
              "rendered clutter": by_region(*rendered_pixels(model, pairs))}
-    kept: dict[str, dict] = {f"{weights}, by certainty": {}, f"{weights}, by patch correlation": {}}
-    for data, (correct, certainty, correlation, edges) in {"motorcycle": motorcycle_kept(model),
-                                                          "rendered clutter": rendered_kept(model, pairs)}.items():
-        kept[f"{weights}, by certainty"][data] = by_region(correct, certainty, edges)
-        kept[f"{weights}, by patch correlation"][data] = by_region(correct, correlation, edges)
-    return {weights: dense}, kept
+    candidates: dict[str, dict] = {f"{weights}, by certainty": {}, f"{weights}, by patch correlation": {}}
+    data_sets = {"motorcycle": motorcycle_candidates(model), "rendered clutter": rendered_candidates(model, pairs)}
+    for data, (correct, certainty, correlation, edges) in data_sets.items():
+        candidates[f"{weights}, by certainty"][data] = by_region(correct, certainty, edges)
+        candidates[f"{weights}, by patch correlation"][data] = by_region(correct, correlation, edges)
+    return {weights: dense}, candidates
 
 
 def table(results: dict) -> list[str]:
@@ -218,16 +223,15 @@ def table(results: dict) -> list[str]:
     return lines
 
 
-def markdown(dense: dict, kept: dict, command: str) -> str:
+def markdown(dense: dict, candidates: dict, command: str) -> str:
     """The summary tables of the README."""
     lines = ["# Certainty ranking of dense matches", "", f"Command: `{command}`", "",
              f"A match is correct within {CORRECT_PX:g} px; near edges: within {DEPTH_EDGE_BAND_PX:g} px of a "
              "depth edge. Precision of all matches, of the 10/25/50% ranked first, and AUROC (x100).", "",
              "## Every pixel of the dense warp, by certainty", "", *table(dense), "",
              "![calibration and ranking](ranking.png)", "",
-             "## The matches sampled, propagated and refined (before the selection), by certainty and by patch "
-             "correlation",
-             "", *table(kept), "", "![kept matches](kept_ranking.png)"]
+             "## The selection's candidates (sampled, propagated, refined), by certainty and by patch correlation",
+             "", *table(candidates), "", "![selection candidates](candidates_ranking.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -263,19 +267,19 @@ def main() -> None:
                         help="shipped weights by name or checkpoint paths")
     args = parser.parse_args()
     pairs = rendered_pairs()
-    dense, kept = {}, {}
+    dense, candidates = {}, {}
     for weights in args.weights:
-        dense_rows, kept_rows = evaluate(weights, pairs)
+        dense_rows, candidate_rows = evaluate(weights, pairs)
         dense |= dense_rows
-        kept |= kept_rows
+        candidates |= candidate_rows
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "results.json").write_text(json.dumps({"machine": platform.machine(), "results": dense,
-                                                          "kept": kept}, indent=1))
+                                                          "candidates": candidates}, indent=1))
     command = "python -m pipelines.certainty_ranking " + " ".join(sys.argv[1:])
-    (args.output / "README.md").write_text(markdown(dense, kept, command))
+    (args.output / "README.md").write_text(markdown(dense, candidates, command))
     plot(dense, args.output / "ranking.png")
-    plot(kept, args.output / "kept_ranking.png")
-    print(markdown(dense, kept, command))
+    plot(candidates, args.output / "candidates_ranking.png")
+    print(markdown(dense, candidates, command))
 
 
 if __name__ == "__main__":

@@ -205,7 +205,7 @@ def _add_selection_argument(p: argparse.ArgumentParser) -> None:
 
 def _add_num_matches_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-matches", type=int,
-                   help=f"matches sampled per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
+                   help=f"matches kept per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
 
 
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:
@@ -222,7 +222,7 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("image1", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     p.add_argument("--num", type=int,
-                   help=f"number of sampled matches (default {default_of(DenseMatchingConfig, 'num_matches')})")
+                   help=f"number of matches kept (default {default_of(DenseMatchingConfig, 'num_matches')})")
     p.add_argument("--threshold", type=float,
                    help=f"minimum certainty (default {default_of(DenseMatchingConfig, 'threshold')})")
     _add_cycle_argument(p)

@@ -59,7 +59,8 @@ class DenseMatchingConfig:
     """How PMatch is run on each pair.
 
     Attributes:
-        num_matches: matches sampled per pair (from both directions).
+        num_matches: matches kept per pair (sampled from both directions; with ``selection``,
+            more are sampled and this many kept).
         threshold: minimum certainty of a sampled match.
         max_cycle_error: forward-backward check of the sampled matches, in pixels of the matching
             grid (the working resolution, or the upsample pass's; ``None``: off); see

@@ -5,8 +5,9 @@ Group ``pair_key(name0, name1)`` holds
 * ``keypoints0`` ``(N, 2)`` float32 and ``keypoints1`` ``(N, 2)`` float32: pixel coordinates of
   the ORIGINAL images, COLMAP convention (centre of the top-left pixel at (0.5, 0.5));
 * ``scores`` ``(N,)`` float32 certainty in [0, 1];
-* optionally ``affine`` ``(N, 2, 2)`` float32: the local affine map of the dense warp 0 -> 1 at
-  each match, in the same pixels (see :class:`pmatch_sfm.sfm.tracks.PairMatches`);
+* optionally ``affine`` ``(N, 2, 2)`` float32: the local affine map 0 -> 1 at each match (the
+  dense warp's Jacobian, or for a propagated match its winning neighbour's), in the same pixels
+  (see :class:`pmatch_sfm.matching.types.PairMatches`);
 * attributes ``name0``, ``name1`` (the image names as given), ``size0``, ``size1`` ((H, W)),
   optionally ``digest0``, ``digest1`` (content hashes of the two image files, see
   :func:`pmatch_sfm.sfm.image_set.file_digest`), and ``checksum``, a hash of the arrays.

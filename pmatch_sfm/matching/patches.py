@@ -86,8 +86,9 @@ def match_correlation(image0: np.ndarray, image1: np.ndarray, keypoints0: torch.
         The correlations; texture-less patches correlate about 0.
     """
     patch = square_offsets(radius)
-    grey0 = torch.from_numpy(smoothed_grey(image0, sigma))[None]
-    grey1 = torch.from_numpy(smoothed_grey(image1, sigma))[None]
+    grey0 = torch.from_numpy(smoothed_grey(image0, sigma))[None].to(keypoints0.device)
+    grey1 = torch.from_numpy(smoothed_grey(image1, sigma))[None].to(keypoints0.device)
+    patch = patch.to(keypoints0.device)
     values0, _ = standardize(sample_at_pixels(grey0, keypoints0.float()[:, None] + patch)[0])
     points1 = keypoints1.float()[:, None] + torch.einsum("nij,pj->npi", affine.float(), patch)
     values1, _ = standardize(sample_at_pixels(grey1, points1)[0])

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from ..model.result import MatchResult, SparseMatches
+from ..model.sampling import grid_cells
 from .patches import match_correlation
 from .subpixel import matches_affine
 
@@ -76,16 +77,14 @@ def cell_ranks(keypoints0: torch.Tensor, scores: torch.Tensor, size_hw: tuple[in
         ``0`` for the best match of every cell, ``k / n`` for the ``k``-th best (from 0) of a
         cell of ``n`` matches.
     """
-    wh = keypoints0.new_tensor([size_hw[1], size_hw[0]])
-    column_row = (keypoints0 / wh * bins).long().clamp_(0, bins - 1)
-    cell = column_row[:, 1] * bins + column_row[:, 0]
+    cell = grid_cells(keypoints0, size_hw, bins)
     order = torch.argsort(scores, descending=True, stable=True)
     order = order[torch.argsort(cell[order], stable=True)]  # grouped by cell, best first in each
     counts = torch.bincount(cell, minlength=bins * bins)
     starts = torch.cumsum(counts, 0) - counts
     grouped = cell[order]
-    ranks = torch.empty(len(cell), dtype=torch.float32)
-    ranks[order] = (torch.arange(len(cell)) - starts[grouped]).float() / counts[grouped].float()
+    ranks = torch.empty(len(cell), dtype=torch.float32, device=cell.device)
+    ranks[order] = (torch.arange(len(cell), device=cell.device) - starts[grouped]).float() / counts[grouped].float()
     return ranks
 
 
@@ -104,8 +103,9 @@ def select_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         config: see :class:`SelectionConfig`.
 
     Returns:
-        The kept :class:`SparseMatches`, ordered by their rank in their cell (the best of every
-        cell first).
+        ``matches`` itself when there are not more than ``num``; otherwise the kept
+        :class:`SparseMatches`, ordered by their rank in their cell (the best of every cell
+        first; between cells, equal ranks go to the higher correlation).
     """
     if num < 1:
         raise ValueError(f"num must be at least 1, got {num}")

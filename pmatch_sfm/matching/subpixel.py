@@ -44,7 +44,8 @@ class SubpixelConfig:
         min_correlation: refined positions whose patch correlation (zero-mean normalised, in
             ``[-1, 1]``) is below this are rejected.
         jacobian_span: half width, in cells of the dense grid, of the central differences that
-            give the local affine map.
+            give the local affine map of matches that carry none (after the propagation every
+            match carries the one the propagation chose).
         discard_below: matches whose patches correlate below this at their final position are
             dropped (photometric verification); ``None`` keeps every match.
     """

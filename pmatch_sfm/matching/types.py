@@ -9,6 +9,9 @@ import numpy as np
 Pair = tuple[str, str]
 """Two image names (relative to the image root), in matching order."""
 
+MAX_AFFINE_CONDITION = 100.0
+"""Largest ratio of singular values of a local affine map inverted in full by :meth:`PairMatches.reversed`."""
+
 
 @dataclass(frozen=True)
 class PairMatches:
@@ -40,7 +43,12 @@ class PairMatches:
     def reversed(self) -> PairMatches:
         """The same matches as the pair ``name1 - name0``.
 
-        Keypoints swapped, affine maps inverted (the pseudo-inverse where a map is singular).
+        Keypoints swapped, affine maps inverted. A map whose singular values differ by more than
+        :data:`MAX_AFFINE_CONDITION` (a warp that folds or collapses there) is inverted along its
+        strong direction only (a pseudo-inverse), so that no inverted map gains more than that
+        factor over the original's inverse scale.
         """
-        affine = None if self.affine is None else np.linalg.pinv(self.affine.astype(np.float64)).astype(np.float32)
+        affine = None
+        if self.affine is not None:
+            affine = np.linalg.pinv(self.affine.astype(np.float64), rcond=1 / MAX_AFFINE_CONDITION).astype(np.float32)
         return PairMatches(self.name1, self.name0, self.keypoints1, self.keypoints0, self.scores, affine)

@@ -87,7 +87,8 @@ class SparseMatches:
         scores: ``(N,)`` certainty of each match in ``[0, 1]``.
         affine: ``(N, 2, 2)`` local affine map of each match (``affine[n] @ (dx, dy)`` is where a
             small step from keypoint ``n`` in image 0 lands in image 1, original pixels of both),
-            set by a step that moved the match onto another pixel's motion; ``None``: the dense
+            set by a step that decided it (the propagation: the winning neighbour's map where a
+            match moved, the dense warp's Jacobian at the match elsewhere); ``None``: the dense
             warp's Jacobian at ``keypoints0`` is the match's map.
     """
 

@@ -78,14 +78,21 @@ def _candidates(result: MatchResult, max_cycle_error: float | None) -> tuple[tor
     return torch.cat(kpts0), torch.cat(kpts1), torch.cat([c.reshape(-1) for c in certainties])
 
 
+def grid_cells(points: torch.Tensor, size_hw: tuple[int, int], bins: int) -> torch.Tensor:
+    """``(N,)`` cell index in ``[0, bins^2)`` of each of ``(N, 2)`` pixels.
+
+    The cells are a ``bins x bins`` grid over an image of ``size_hw``; points outside it take the
+    nearest cell.
+    """
+    wh = points.new_tensor([size_hw[1], size_hw[0]])
+    q = (points / wh * bins).long().clamp_(0, bins - 1)
+    return q[:, 0] * bins + q[:, 1]
+
+
 def _cell_density(kpts0: torch.Tensor, kpts1: torch.Tensor, size0: tuple[int, int],
                   size1: tuple[int, int], bins: int) -> torch.Tensor:
     """Number of candidates sharing each candidate's 4-D grid cell, ``(M,)``."""
-    def cell(points: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
-        wh = points.new_tensor([size_hw[1], size_hw[0]])
-        q = (points / wh * bins).long().clamp_(0, bins - 1)
-        return q[:, 0] * bins + q[:, 1]
-    key = cell(kpts0, size0) * (bins * bins) + cell(kpts1, size1)
+    key = grid_cells(kpts0, size0, bins) * (bins * bins) + grid_cells(kpts1, size1, bins)
     _, inverse, counts = torch.unique(key, return_inverse=True, return_counts=True)
     return counts[inverse]
 

@@ -25,10 +25,23 @@ def cell_of(points: torch.Tensor, size_hw: tuple[int, int], bins: int) -> torch.
 
 
 def test_ranks_count_from_the_best_of_each_cell_as_a_fraction_of_its_size():
-    # Cells of a 2x2 grid over a 100x100 image: three matches top-left, one bottom-right.
-    points = torch.tensor([[10.0, 10.0], [20.0, 30.0], [40.0, 5.0], [80.0, 90.0]])
-    scores = torch.tensor([0.2, 0.9, 0.5, 0.1])
-    torch.testing.assert_close(cell_ranks(points, scores, (100, 100), 2), torch.tensor([2 / 3, 0.0, 1 / 3, 0.0]))
+    # Cells of a 2x2 grid over a 100x100 image: three matches top-left, one bottom-right; points on
+    # or beyond the border belong to the nearest cell.
+    points = torch.tensor([[10.0, 10.0], [20.0, 30.0], [-1.0, 5.0], [80.0, 90.0], [100.0, 100.0]])
+    scores = torch.tensor([0.2, 0.9, 0.5, 0.1, 0.3])
+    torch.testing.assert_close(cell_ranks(points, scores, (100, 100), 2),
+                               torch.tensor([2 / 3, 0.0, 1 / 3, 0.5, 0.0]))
+
+
+def test_selecting_keeps_every_field_of_the_chosen_rows():
+    matches = SparseMatches(torch.arange(8.0).reshape(4, 2), torch.arange(8.0).reshape(4, 2) + 1,
+                            torch.tensor([0.1, 0.2, 0.3, 0.4]), torch.arange(16.0).reshape(4, 2, 2))
+    kept = matches.select(torch.tensor([2, 0]))
+    torch.testing.assert_close(kept.keypoints1, matches.keypoints1[[2, 0]])
+    torch.testing.assert_close(kept.scores, torch.tensor([0.3, 0.1]))
+    torch.testing.assert_close(kept.affine, matches.affine[[2, 0]])
+    assert SparseMatches(matches.keypoints0, matches.keypoints1, matches.scores).select(
+        torch.tensor([True, False, True, False])).affine is None
 
 
 def test_wrong_matches_give_way_to_right_ones_in_every_cell():

@@ -8,6 +8,7 @@ import pytest
 
 from pmatch_sfm.matching.dense import read_matches
 from pmatch_sfm.matching.h5 import pair_key, stored_pairs
+from pmatch_sfm.matching.types import MAX_AFFINE_CONDITION
 from pmatch_sfm.sfm.pairs import exhaustive_pairs, write_pairs
 from pmatch_sfm.sfm.reconstruct import PairingConfig, ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import write_scene
@@ -120,6 +121,7 @@ def test_pairs_listed_the_other_way_round_reuse_the_stored_matches(run_copy, tmp
         assert (got.name0, got.name1) == (want.name1, want.name0)
         np.testing.assert_array_equal(got.keypoints0, want.keypoints1)
         np.testing.assert_array_equal(got.keypoints1, want.keypoints0)
-        if want.affine is not None:
-            np.testing.assert_allclose(got.affine @ want.affine, np.broadcast_to(np.eye(2), want.affine.shape),
-                                       atol=1e-4)
+        singular_values = np.linalg.svd(want.affine, compute_uv=False)
+        invertible = singular_values[:, 0] <= MAX_AFFINE_CONDITION * singular_values[:, 1]
+        np.testing.assert_allclose(got.affine[invertible] @ want.affine[invertible],
+                                   np.broadcast_to(np.eye(2), want.affine[invertible].shape), atol=1e-4)
