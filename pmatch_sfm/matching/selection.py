@@ -15,8 +15,9 @@ matches instead:
   patch correlation;
 * the matches kept are those ranked highest relative to their cell's count: first the best match
   of every cell, then the best half, and so on, until the number asked for is reached. Every
-  cell keeps its share of the matches, so the spatial balance of the sampling stays, and the
-  correlation is only compared between matches of the same region, never with a fixed threshold.
+  cell keeps its share of the matches, so the spatial balance of the sampling stays. The
+  correlation ranks matches of the same region; across regions it only decides which cells keep
+  one more match where the count runs out between two ranks. No fixed threshold is involved.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import torch
 
 from ..model.result import MatchResult, SparseMatches
 from ..model.sampling import grid_cells
-from .patches import match_correlation
+from .patches import check_matched_images, match_correlation
 from .subpixel import matches_affine
 
 
@@ -109,6 +110,7 @@ def select_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     """
     if num < 1:
         raise ValueError(f"num must be at least 1, got {num}")
+    check_matched_images(image0, image1, result)
     if len(matches) <= num:
         return matches
     correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,

@@ -92,12 +92,14 @@ def test_oversampled_matches_at_a_bleeding_depth_edge_keep_the_right_ones():
     assert wrong(without) > 0.05 and wrong(with_selection) < 0.7 * wrong(without)
 
 
-def test_fewer_matches_than_asked_for_are_all_kept_and_bad_counts_refused():
+def test_fewer_matches_than_asked_for_are_all_kept_and_bad_inputs_refused():
     image0 = smooth_texture(SIZE0)
     matches = SparseMatches(torch.tensor([[50.0, 50.0]]), torch.tensor([[60.0, 40.0]]), torch.ones(1))
     assert select_matches(image0, warp_image(image0), matches, affine_result(), 5) is matches
     with pytest.raises(ValueError, match="num"):
         select_matches(image0, warp_image(image0), matches, affine_result(), 0)
+    with pytest.raises(ValueError, match="image1 is"):
+        select_matches(image0, warp_image(image0)[:-1], matches, affine_result(), 5)
 
 
 @pytest.mark.parametrize("options", [{"oversample": 0.5}, {"bins": 0}, {"radius": 0}, {"sigma": -1.0}])
