@@ -28,7 +28,6 @@ on a pair records the failure (infinite error) and the suite continues.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import platform
 import resource
@@ -58,6 +57,7 @@ from pmatch_sfm.metrics import (
     relative_pose_error,
     values_at_pixels,
 )
+from pmatch_sfm.strict_json import write_json
 
 from .methods import Method, MethodPairMatcher, PMatchMethod, build_methods
 
@@ -419,7 +419,7 @@ def main() -> None:
     args.output.mkdir(parents=True, exist_ok=True)
     report = {"environment": environment(), "arguments": {k: str(v) for k, v in vars(args).items()},
               "results": results}
-    (args.output / "benchmark.json").write_text(json.dumps(report, indent=2, default=str))
+    write_json(args.output / "benchmark.json", report, default=str)
     (args.output / "benchmark.md").write_text(
         f"Run {report['environment']['date']} on {report['environment']['processor']}, "
         f"{args.threads} threads; versions: " + ", ".join(f"{k} {v}" for k, v in report["environment"].items()

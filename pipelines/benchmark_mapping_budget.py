@@ -27,6 +27,7 @@ from pipelines.benchmark_scale import run_command
 from pmatch_sfm.sfm.evaluate import pose_errors
 from pmatch_sfm.sfm.mapping import MappingConfig, read_budget_report, read_model, read_models, run_mapping
 from pmatch_sfm.sfm.mapping_budget import MappingBudget
+from pmatch_sfm.strict_json import json_text, write_json
 
 
 def measure(database: Path, images: Path, truth: Path, output: Path, budget_text: str,
@@ -123,9 +124,9 @@ def main() -> None:
             ("" if scale is None else f"-cauchy{scale:g}")
         row = measure(args.database, args.images, args.ground_truth, args.output / "models" / name, text,
                       args.per_pair, max_error, scale)
-        print(json.dumps(row), flush=True)
+        print(json_text(row), flush=True)
         rows.append(row)
-        results.write_text(json.dumps(rows, indent=2))
+        write_json(results, rows)
     (args.output / "README.md").write_text(markdown(rows, "python -m pipelines.benchmark_mapping_budget "
                                                           + " ".join(sys.argv[1:])))
 

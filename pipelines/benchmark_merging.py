@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import json
 import tempfile
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
 from pmatch_sfm.sfm.tracks import MergeConfig
+from pmatch_sfm.strict_json import write_json
 
 
 def main() -> None:
@@ -82,7 +82,7 @@ def main() -> None:
     for row in rows:
         print("| " + " | ".join(str(row[h]) for h in header) + " |")
     if args.output:
-        args.output.write_text(json.dumps({"args": vars(args) | {"output": str(args.output)}, "rows": rows}, indent=2))
+        write_json(args.output, {"args": vars(args) | {"output": str(args.output)}, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ import h5py
 import numpy as np
 
 from pipelines.plot_training import offscreen_pyplot, save_figure
+from pmatch_sfm.strict_json import json_text, write_json
 
 VIEWS = (8, 20, 40)
 SCENE_SEED = 400
@@ -264,8 +265,8 @@ def main() -> None:
         status, wall, peak = run_command(command_for(name, images, truth, run, args.top_k),
                                          args.output / "logs" / f"{name}-{views}.log", timeout)
         rows.append(row_of(run, name, views, status, wall, peak))
-        print(json.dumps(rows[-1]), flush=True)
-        results_path.write_text(json.dumps(rows, indent=2))
+        print(json_text(rows[-1]), flush=True)
+        write_json(results_path, rows)
         (args.output / "README.md").write_text(markdown(rows, " ".join(["python -m pipelines.benchmark_scale"]
                                                                          + sys.argv[1:])))
     plot(rows, args.output / "seconds_per_stage.png")

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import torch
 
+from pmatch_sfm.strict_json import json_text, write_json
+
 EXAMPLE_PAIR = Path(__file__).resolve().parents[1] / "examples" / "pair"
 STAGES = ("encoder", "pmim_transformer", "matching_transformer", "global_matcher",
           "refiners.8", "refiners.4", "refiners.2", "refiners.1")
@@ -192,10 +194,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     height, width = args.size
     if args.worker:
-        print(json.dumps(run_worker(args.worker, height, width, args.repeats)))
+        print(json_text(run_worker(args.worker, height, width, args.repeats)))
         return []
     if args.match_worker:
-        print(json.dumps(run_match_worker(args.match_worker, *args.pair, args.repeats)))
+        print(json_text(run_match_worker(args.match_worker, *args.pair, args.repeats)))
         return []
     common = ["--size", str(height), str(width), "--repeats", str(args.repeats), "--pair", *map(str, args.pair)]
     jobs = ([("--match-worker", name) for name in args.official_settings] if args.official_settings
@@ -212,7 +214,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.output:
         record = {"torch": torch.__version__, "machine": platform.platform(),
                   "threads": torch.get_num_threads(), "size": [height, width], "results": results}
-        args.output.write_text(json.dumps(record, indent=2))
+        write_json(args.output, record)
         args.output.with_suffix(".md").write_text(table + "\n")
     return results
 

@@ -16,7 +16,6 @@ just 4% of a finetuning step and 16% of a pMIM step
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from pmatch_sfm.rendering import render, sample_cameras, sample_scene
+from pmatch_sfm.strict_json import json_text, write_json
 from pmatch_sfm.training.datasets import View, pair_sample
 from pmatch_sfm.training.finetune import FinetuneConfig, FinetuneTask, SyntheticPairs
 from pmatch_sfm.training.homography_pairs import sample_pair
@@ -109,9 +109,9 @@ def main(argv: list[str] | None = None) -> dict:
             results[name]["bfloat16_seconds_per_step"] = time_steps(task, config, args.steps, bfloat16=True)
     results["data"] = time_data(SyntheticPairs.for_training(finetune), args.data_pairs)
     torch.set_num_threads(threads)
-    print(json.dumps(results, indent=2))
+    print(json_text(results, indent=2))
     if args.output:
-        args.output.write_text(json.dumps(results, indent=2))
+        write_json(args.output, results)
     return results
 
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -48,6 +47,7 @@ from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.matching.selection import SelectionConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from pmatch_sfm.strict_json import json_text, write_json
 
 from .benchmark import pose_rows, rendered_pose_pairs, suite_homography, suite_real
 from .methods import PMatchMethod
@@ -89,7 +89,7 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
         row |= {f"pose_{k}": pose[k] for k in ("sampson_@1px", "sampson_median_px")}
         row["pose_seconds_per_pair"] = pose["seconds_per_pair"]
         rows.append(row)
-        print(json.dumps(row))
+        print(json_text(row))
     return rows
 
 
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(table)
-        args.output.with_suffix(".json").write_text(json.dumps(rows, indent=1))
+        write_json(args.output.with_suffix(".json"), rows, indent=1)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ selection's candidates).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 from dataclasses import replace
@@ -46,6 +45,7 @@ from pmatch_sfm.matching.subpixel import matches_affine
 from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, distance_to_edges, values_at_pixels
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
+from pmatch_sfm.strict_json import write_json
 
 CORRECT_PX = 3.0
 TOP_SHARES = (0.10, 0.25, 0.50)
@@ -273,8 +273,8 @@ def main() -> None:
         dense |= dense_rows
         candidates |= candidate_rows
     args.output.mkdir(parents=True, exist_ok=True)
-    (args.output / "results.json").write_text(json.dumps({"machine": platform.machine(), "results": dense,
-                                                          "candidates": candidates}, indent=1))
+    write_json(args.output / "results.json", {"machine": platform.machine(), "results": dense,
+                                               "candidates": candidates}, indent=1)
     command = "python -m pipelines.certainty_ranking " + " ".join(sys.argv[1:])
     (args.output / "README.md").write_text(markdown(dense, candidates, command))
     plot(dense, args.output / "ranking.png")

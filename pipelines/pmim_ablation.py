@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import torch
 
 from pmatch_sfm.model.checkpoint import read_checkpoint
 from pmatch_sfm.model.pmatch import PMatch
+from pmatch_sfm.strict_json import json_text, write_json
 from pmatch_sfm.training.finetune import FinetuneConfig, finetune
 from pmatch_sfm.training.loop import load_stage_config
 from pmatch_sfm.training.pmim import PretrainConfig, load_pmim, pretrain, transfer_to_matcher
@@ -128,11 +128,11 @@ def main(argv: list[str] | None = None) -> None:
         method = PMatchMethod(str(final_model(run_dir).save_checkpoint(run_dir / "final.pth")), working_size=max(size))
         pose = pose_rows({arm: method}, pose_pairs)[0]
         rows.append({"arm": arm, **curves[arm][-1], **{k: pose[k] for k in ("auc@5", "auc@10", "auc@20")}})
-        print(json.dumps(rows[-1]))
+        print(json_text(rows[-1]))
     settings = {"command": "python -m pipelines.pmim_ablation " + " ".join(argv or sys.argv[1:]),
                 "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
                 "batch_size": args.batch_size, "image_size": size, "pose_pairs": args.pose_pairs}
-    (args.out / "table6.json").write_text(json.dumps({"settings": settings, "rows": rows, "curves": curves}, indent=1))
+    write_json(args.out / "table6.json", {"settings": settings, "rows": rows, "curves": curves}, indent=1)
     (args.out / "table6.md").write_text(markdown(rows, settings))
     plot(curves, args.out / "table6.png")
     print(markdown(rows, settings))

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,6 +37,7 @@ import torch
 from pipelines.plot_training import add_parent_argument, parent_argument, plot, read_lineage
 from pmatch_sfm import PMatch
 from pmatch_sfm import weights as shipped
+from pmatch_sfm.strict_json import json_text
 
 
 def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: int | None = None,
@@ -87,7 +87,7 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
     path = model.eval().save_checkpoint(output or shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
     plot(segments, path.with_name(path.stem + "_curves.png"),
          title=f"pmatch {name}: " + " -> ".join(s.run for s in segments))
-    print(json.dumps({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))
+    print(json_text({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))
     return path
 
 

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pmatch_sfm.strict_json import write_json
+
 PROBES = ("encoder_s8", "encoder_s4", "encoder_s2", "transformer_T_in", "transformer_T_out",
           "transformer_L_out_query", "transformer_L_out_support", "gp_embedding")
 PROBE_GRIDS = {"encoder_s8": "60x80", "encoder_s4": "120x160", "encoder_s2": "240x320"}
@@ -59,7 +61,7 @@ def trim(source: Path, target: Path) -> None:
     kept = ("shape", "sha256", "sum", "sumsq")
     weights = {"gains": checksums["gains"], "total": checksums["total"],
                "tensors": {name: {k: info[k] for k in kept} for name, info in checksums["tensors"].items()}}
-    (target / "weights.json").write_text(json.dumps(weights, indent=0))
+    write_json(target / "weights.json", weights, indent=0)
 
 
 def main(argv: list[str] | None = None) -> int:

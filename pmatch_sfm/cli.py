@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import __version__
+from .errors import CommandFailure
 from .log import configure_logging
 from .matching.dense import DenseMatchingConfig
 from .matching.propagation import PropagationConfig
@@ -24,7 +25,7 @@ from .model.sampling import DEFAULT_MAX_CYCLE_ERROR, check_max_cycle_error
 from .sfm.export import PAIRS_PER_IMAGE
 from .sfm.image_set import CameraConfig
 from .sfm.localize import RECALL_THRESHOLDS, LocalizeConfig, QueryResult, recall_thresholds_spelling
-from .sfm.mapping import MappingConfig
+from .sfm.mapping import COLMAP_REFINED_INTRINSICS, INTRINSICS, MappingConfig
 from .sfm.mapping_budget import MappingBudget
 from .sfm.reconstruct import EXHAUSTIVE_LIMIT, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .sfm.tracks import MergeConfig
@@ -267,6 +268,9 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
                               "-> mapping. Rerunning with the same output folder resumes.")
     p.add_argument("images", type=Path, help="folder of images (searched recursively)")
     p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
+    p.add_argument("--max-image-pixels", type=positive_int, metavar="PIXELS",
+                   help="images with more pixels, read from the file's header before decoding, are skipped "
+                   f"(default {default_of(ReconstructConfig, 'max_image_pixels'):,})")
     p.add_argument("--matcher", choices=("pmatch", "sift"),
                    help=f"pmatch or COLMAP's SIFT as a baseline through the same stages "
                    f"(default {default_of(ReconstructConfig, 'matcher')})")
@@ -326,9 +330,32 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--final-adjustment", action=argparse.BooleanOptionalAction, default=None,
                    help="after the triangulation pass, refine poses, intrinsics and points together in one robust "
                    f"global bundle adjustment (default: {'on' if MappingConfig().final_adjustment else 'off'})")
+    p.add_argument("--refine-intrinsics", type=parse_refine_intrinsics, metavar="GROUPS|all|none",
+                   help=f"comma-separated intrinsics the adjustments refine, of {', '.join(INTRINSICS)} "
+                   "(default: none when --camera-params are given, else "
+                   f"{','.join(COLMAP_REFINED_INTRINSICS)} as COLMAP does)")
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", help="recompute every stage, matches included")
     p.set_defaults(run=_run_reconstruct)
+
+
+def parse_refine_intrinsics(text: str) -> tuple[str, ...]:
+    """Parses ``--refine-intrinsics``: groups of :data:`~pmatch_sfm.sfm.mapping.INTRINSICS`, ``all`` or ``none``.
+
+    Args:
+        text: comma-separated group names (e.g. ``focal,extra``), ``all`` or ``none``.
+
+    Returns:
+        The groups, ``()`` for ``none``.
+    """
+    if text in ("all", "none"):
+        return INTRINSICS if text == "all" else ()
+    groups = tuple(g.strip() for g in text.split(","))
+    unknown = [g for g in groups if g not in INTRINSICS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of {', '.join(INTRINSICS)}, "
+                                         f"or 'all' or 'none', got {text!r}")
+    return groups
 
 
 def _budget(text: str) -> MappingBudget | str:
@@ -363,12 +390,12 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
         merge = dataclasses.replace(merge, adjustment=None)
     defaults = ReconstructConfig()
     mapping = with_given(defaults.mapping, mapper=args.mapper, final_adjustment=args.final_adjustment,
-                         max_reprojection_error=args.max_reprojection_error)
+                         max_reprojection_error=args.max_reprojection_error, refine_intrinsics=args.refine_intrinsics)
     if args.mapping_budget is not None:
         mapping = dataclasses.replace(mapping, budget=None if args.mapping_budget == "off" else args.mapping_budget)
     return with_given(
         defaults, matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
-        device=args.device, ransac_max_error=args.ransac_max_error,
+        device=args.device, ransac_max_error=args.ransac_max_error, max_image_pixels=args.max_image_pixels,
         camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
         pairing=pairing, merge=merge, mapping=mapping,
         # --max-cycle-error, --propagation, --subpixel and --selection always have a value: 'off' is None.
@@ -399,9 +426,48 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         truth = summary["ground_truth"]
         print(f"  against the ground truth: median rotation error {truth['median_rotation_error_deg']:.3f} deg, "
               f"pose AUC@5/10/20 {truth['auc@5']:.1f}/{truth['auc@10']:.1f}/{truth['auc@20']:.1f}")
+    print("  " + intrinsics_line(summary["intrinsics"]))
     print("  seconds per stage: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()))
     print(f"  summary: {args.output / 'summary.json'}")
     return 0
+
+
+def intrinsics_line(intrinsics: dict[str, Any]) -> str:
+    """The summary line that says which intrinsics were given, refined and held fixed.
+
+    Args:
+        intrinsics: the ``intrinsics`` entry of ``summary.json``.
+
+    Returns:
+        One line, e.g. ``intrinsics: given, held fixed``.
+    """
+    origin = "given" if intrinsics["given"] else "initialised from EXIF or the image size"
+    if not intrinsics["refined"]:
+        return f"intrinsics: {origin}, held fixed"
+    fixed = f", {', '.join(intrinsics['fixed'])} fixed" if intrinsics["fixed"] else ""
+    return f"intrinsics: {origin}; refined: {', '.join(intrinsics['refined'])}{fixed}"
+
+
+def positive_int(text: str) -> int:
+    """Parses a whole number of at least 1 (an ``argparse`` type)."""
+    try:
+        value = int(text)
+        if value < 1:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}") from None
+    return value
+
+
+def positive_float(text: str) -> float:
+    """Parses a finite positive number (an ``argparse`` type); NaN and infinity are refused."""
+    try:
+        value = float(text)
+        if not 0 < value < float("inf"):  # also refuses NaN
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text!r}") from None
+    return value
 
 
 def _add_localize(subparsers: argparse._SubParsersAction) -> None:
@@ -413,10 +479,11 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--queries", type=Path, required=True, help="folder of query images (searched recursively)")
     p.add_argument("-o", "--output", type=Path, required=True, help="poses file (name qw qx qy qz tx ty tz)")
     p.add_argument("--intrinsics", type=Path, help="query cameras: lines 'name MODEL W H params...' (hloc format)")
-    p.add_argument("--camera", help="one camera for every query: 'MODEL W H params...' (default: from EXIF)")
-    p.add_argument("--top-k", type=int,
+    p.add_argument("--camera", help="one camera for every query: 'MODEL W H params...' (default: from EXIF; "
+                   "without an EXIF focal length, the focal length and distortion are estimated with the pose)")
+    p.add_argument("--top-k", type=positive_int,
                    help=f"model images retrieved per query (default {default_of(LocalizeConfig, 'top_k')})")
-    p.add_argument("--radius", type=float, help="px between a match and a model keypoint "
+    p.add_argument("--radius", type=positive_float, help="px between a match and a model keypoint "
                    f"(default {default_of(LocalizeConfig, 'match_radius')})")
     _add_num_matches_argument(p)
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
@@ -437,9 +504,7 @@ def _run_localize(args: argparse.Namespace) -> int:
                         top_k=args.top_k, match_radius=args.radius)
 
     def report(results: list[QueryResult]) -> None:
-        localized = sum(r.qvec is not None for r in results)
-        print(f"{localized}/{len(results)} queries localized -> {args.output} "
-              f"(log: {args.output.with_suffix('.json')})")
+        print(localization_line(results, args.output))
     run = localize_queries(args.model, args.images, args.queries, args.output, config, matching,
                            weights=args.weights, device=args.device, official_settings=args.official_settings,
                            intrinsics=args.intrinsics, camera=args.camera, register=args.register,
@@ -449,6 +514,23 @@ def _run_localize(args: argparse.Namespace) -> int:
     if run.metrics is not None:
         print("  " + ", ".join(f"{k} {v:.3g}" for k, v in run.metrics.items()))
     return 0 if run.localized else 1
+
+
+def localization_line(results: list[QueryResult], output: Path) -> str:
+    """The summary line of ``localize``: how many queries have a pose, and how many had no known focal length.
+
+    Args:
+        results: one per query.
+        output: the poses file written.
+
+    Returns:
+        One line, e.g. ``2/3 queries localized (1 with estimated intrinsics: no focal length given or in EXIF)
+        -> out/poses.txt (log: out/poses.json)``.
+    """
+    localized = sum(r.qvec is not None for r in results)
+    estimated = sum(r.intrinsics == "estimated" for r in results)
+    note = f" ({estimated} with estimated intrinsics: no focal length given or in EXIF)" if estimated else ""
+    return f"{localized}/{len(results)} queries localized{note} -> {output} (log: {output.with_suffix('.json')})"
 
 
 def _add_export(subparsers: argparse._SubParsersAction) -> None:
@@ -583,6 +665,7 @@ def _report_best(best: Path) -> None:
 def _run_finetune(args: argparse.Namespace) -> int:
     from .training.finetune import FinetuneConfig, finetune
 
+    check_output_folder(args.run_dir, "--run-dir")  # before the training data is made
     config = _stage_config(FinetuneConfig, "finetune", args)
     if args.train_only:
         config = dataclasses.replace(config, trainable=tuple(args.train_only))
@@ -595,6 +678,7 @@ def _run_finetune(args: argparse.Namespace) -> int:
 def _run_pretrain(args: argparse.Namespace) -> int:
     from .training.pmim import PretrainConfig, pretrain
 
+    check_output_folder(args.run_dir, "--run-dir")  # before the training data is made
     config = _stage_config(PretrainConfig, "pretrain", args)
     _report_best(pretrain(args.run_dir, config, device=args.device, max_minutes=args.max_minutes))
     return 0
@@ -625,9 +709,8 @@ def _run_widen(args: argparse.Namespace) -> int:
 
 
 def _run_validate(args: argparse.Namespace) -> int:
-    import json
-
     from .devices import resolve_device
+    from .strict_json import json_text
     from .training.finetune import FinetuneConfig, load_matcher, stored_finetune_config, validate, validation_pairs
     from .training.loop import load_stage_config
     from .weights import resolve_weights
@@ -646,9 +729,9 @@ def _run_validate(args: argparse.Namespace) -> int:
         if config not in pairs:
             pairs[config] = validation_pairs(config)
         metrics = validate(load_matcher(path).to(device), pairs[config])
-        print(json.dumps({"weights": weights, "config": args.config or "stored",
-                          "image_size": list(config.homography.image_size),
-                          **{k: round(v, 2) for k, v in metrics.items()}}))
+        print(json_text({"weights": weights, "config": args.config or "stored",
+                         "image_size": list(config.homography.image_size),
+                         **{k: round(v, 2) for k, v in metrics.items()}}))
     return 0
 
 
@@ -701,7 +784,7 @@ def describe_error(error: Exception) -> tuple[int, str]:
         return 1, f"{detail}; free some space, then rerun the same command to resume"
     if isinstance(error, USAGE_ERRORS):
         return 2, detail
-    if isinstance(error, OSError):
+    if isinstance(error, (OSError, CommandFailure)):
         return 1, detail
     return 1, f"{type(error).__name__}: {detail} (rerun with -v for the traceback)"
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -11,6 +12,19 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+
+def check_positive(name: str, value: float, unit: str = "") -> None:
+    """Raise ``ValueError`` unless ``value`` is a finite number above zero (NaN and infinity are refused).
+
+    Args:
+        name: the setting, for the message.
+        value: its value.
+        unit: what it counts (e.g. ``"pixels"``), for the message.
+    """
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        what = f"a positive number of {unit}" if unit else "a positive finite number"
+        raise ValueError(f"{name} must be {what}, got {value}")
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T:

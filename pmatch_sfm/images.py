@@ -8,8 +8,12 @@ sequence of those, a numpy array ``(B, H, W, 3)`` or a tensor ``(B, 1|3, H, W)``
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+import re
+import struct
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
@@ -23,20 +27,203 @@ MIN_SIDE = 16
 """Smallest accepted image side in pixels (the network works on stride-8 grids)."""
 
 
-def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file as ``(H, W, 3)`` uint8 RGB (or uint16 for 16-bit files).
+MAX_IMAGE_PIXELS = 50_000_000
+"""Default limit on the pixels of an image file: larger ones are refused from their header, before
+decoding (decoded, 50 MP take 150 MB as 8-bit RGB, 400 MB as 16-bit RGBA)."""
+
+_BYTES_PER_BLIND_PIXEL = 1 / 1000
+"""A file whose header gives no size is decoded only if it has at most this many bytes per pixel of
+the limit (50 KB at 50 MP): no common codec packs much more than a thousand pixels into a byte."""
+
+
+class ImageReadError(ValueError):
+    """An image file that cannot be used; ``reason`` says why without naming the file."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.reason = reason
+
+
+class ImageTooLargeError(ImageReadError):
+    """An image file with more pixels than the limit it was read with."""
+
+
+def _png_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    if head[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack_from(">II", head, 16)
+    return height, width
+
+
+_JPEG_FRAME_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+"""SOF0 to SOF15: the markers of the segment that holds the size (not DHT, JPG or DAC)."""
+
+
+def _jpeg_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    """The size in the frame header, found by skipping the segments before it (EXIF and others)."""
+    file.seek(2)
+    while file.read(1) == b"\xff":
+        marker = file.read(1)
+        while marker == b"\xff":  # fill bytes
+            marker = file.read(1)
+        if not marker or marker[0] in (0xD9, 0xDA):  # end of file or image, or the scan: no frame header
+            return None
+        if marker[0] == 0x01 or 0xD0 <= marker[0] <= 0xD8:  # markers without a segment
+            continue
+        (length,) = struct.unpack(">H", file.read(2))
+        if marker[0] in _JPEG_FRAME_MARKERS:
+            _, height, width = struct.unpack(">BHH", file.read(5))
+            return height, width
+        if length < 2:
+            return None
+        file.seek(length - 2, os.SEEK_CUR)
+    return None
+
+
+def _bmp_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    (header_size,) = struct.unpack_from("<I", head, 14)
+    width, height = struct.unpack_from("<HH" if header_size == 12 else "<ii", head, 18)  # 12: OS/2 header
+    return abs(height), abs(width)  # a negative height stores the rows top-down
+
+
+_TIFF_INTEGERS = {3: "H", 4: "I", 16: "Q"}
+"""TIFF field types that an image size may have (SHORT, LONG, LONG8), as struct formats."""
+
+
+def _tiff_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    """ImageWidth (256) and ImageLength (257) of the first directory, of a TIFF or a BigTIFF."""
+    order = "<" if head[:2] == b"II" else ">"
+    big = head[2:4] in (b"+\0", b"\0+")
+    count_format, entry_format = ("Q", "HHQ8s") if big else ("H", "HHI4s")
+    (offset,) = struct.unpack_from(order + ("Q" if big else "I"), head, 8 if big else 4)
+    file.seek(offset)
+    (count,) = struct.unpack(order + count_format, file.read(struct.calcsize(order + count_format)))
+    entries = file.read(struct.calcsize(order + entry_format) * min(count, 4096))
+    size = {tag: struct.unpack_from(order + _TIFF_INTEGERS[kind], value)[0]
+            for tag, kind, _, value in struct.iter_unpack(order + entry_format, entries)
+            if tag in (256, 257) and kind in _TIFF_INTEGERS}
+    return (size[257], size[256]) if len(size) == 2 else None
+
+
+def _webp_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    if head[8:12] != b"WEBP":
+        return None
+    if head[12:16] == b"VP8 " and head[23:26] == b"\x9d\x01\x2a":  # lossy: 14-bit sizes after the start code
+        width, height = struct.unpack_from("<HH", head, 26)
+        return height & 0x3FFF, width & 0x3FFF
+    if head[12:16] == b"VP8L":  # lossless: 14-bit sizes less one after the signature byte
+        (bits,) = struct.unpack_from("<I", head, 21)
+        return ((bits >> 14) & 0x3FFF) + 1, (bits & 0x3FFF) + 1
+    if head[12:16] == b"VP8X":  # extended: 24-bit canvas sizes less one
+        return int.from_bytes(head[27:30], "little") + 1, int.from_bytes(head[24:27], "little") + 1
+    return None
+
+
+def _pnm_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
+    fields = re.sub(rb"#[^\n]*", b" ", head + file.read(1024)).split()  # magic, width, height, ...
+    return int(fields[2]), int(fields[1])
+
+
+_HEADER_READERS: tuple[tuple[tuple[bytes, ...], Callable[[BinaryIO, bytes], tuple[int, int] | None]], ...] = (
+    ((b"\x89PNG\r\n\x1a\n",), _png_size),
+    ((b"\xff\xd8",), _jpeg_size),
+    ((b"BM",), _bmp_size),
+    ((b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"), _tiff_size),
+    ((b"RIFF",), _webp_size),
+    (tuple(b"P%d" % kind for kind in range(1, 7)), _pnm_size),
+)
+"""The file signatures whose headers :func:`read_image_size` reads, and the reader of each."""
+
+
+def read_image_size(path: str | Path) -> tuple[int, int] | None:
+    """``(H, W)`` of a PNG, JPEG, BMP, TIFF, WebP or PNM file from its header, without decoding it.
+
+    Only the header is read (for JPEG the segments before the frame header are skipped, for
+    TIFF the first directory is read). EXIF orientation is ignored, as OpenCV's unchanged
+    decoding and COLMAP ignore it.
+
+    Args:
+        path: the file.
+
+    Returns:
+        The size, or ``None`` for another format or a header that does not parse.
+
+    Raises:
+        OSError: the file cannot be read.
+    """
+    with open(path, "rb") as file:
+        head = file.read(32)
+        reader = next((read for signatures, read in _HEADER_READERS if head.startswith(signatures)), None)
+        try:
+            return reader(file, head) if reader is not None else None
+        except (struct.error, ValueError, IndexError):  # truncated or malformed header
+            return None
+
+
+def _check_pixels(path: Path, size_hw: tuple[int, int], max_pixels: int | None) -> None:
+    """Raise :class:`ImageTooLargeError` if an image of ``size_hw`` has more than ``max_pixels``."""
+    h, w = size_hw
+    if max_pixels is not None and h * w > max_pixels:
+        raise ImageTooLargeError(path, f"{w}x{h} pixels is over the limit of {max_pixels / 1e6:g} MP")
+
+
+def read_image_file(path: str | Path, max_pixels: int | None = MAX_IMAGE_PIXELS) -> tuple[np.ndarray, bytes]:
+    """Decode an image file as stored (OpenCV's unchanged decoding), its size checked first.
+
+    The size is read from the header (:func:`read_image_size`), so a file over ``max_pixels`` is
+    refused without decoding it; a file whose header gives no size is decoded only if it is small
+    enough that it cannot hold much more than ``max_pixels``, and checked after decoding.
+
+    Args:
+        path: the file.
+        max_pixels: the most pixels an image may have (``None``: no limit).
+
+    Returns:
+        The image, ``(H, W)`` or ``(H, W, C)`` with BGR(A) channels, 8 or 16 bits, and the
+        file's bytes.
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: the file exists but cannot be decoded as an image.
+        ImageTooLargeError: the image has more than ``max_pixels`` pixels.
+        ImageReadError: the file cannot be read or decoded (the reason says which).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"image file not found: {path}")
-    data = np.fromfile(str(path), dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    try:
+        size = read_image_size(path)
+        if size is not None:
+            _check_pixels(path, size, max_pixels)
+        elif max_pixels is not None and path.stat().st_size > max_pixels * _BYTES_PER_BLIND_PIXEL:
+            raise ImageReadError(path, "its header gives no image size (not a PNG, JPEG, BMP, TIFF, WebP or PNM "
+                                 "header) and it is too large to decode blindly")
+        data = path.read_bytes()
+    except OSError as error:
+        raise ImageReadError(path, f"cannot be read ({error.strerror or error})") from error
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    except cv2.error as error:
+        raise ImageReadError(path, f"could not decode it as an image (OpenCV: {error.err})") from error
     if image is None:
-        raise ValueError(f"could not decode {path} as an image (corrupt or unsupported format)")
+        raise ImageReadError(path, "could not decode it as an image (corrupt, truncated or unsupported format)")
+    _check_pixels(path, image.shape[:2], max_pixels)
+    return image, data
+
+
+def load_image(path: str | Path, max_pixels: int | None = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Read an image file as ``(H, W, 3)`` uint8 RGB (or uint16 for 16-bit files).
+
+    Args:
+        path: the file.
+        max_pixels: the most pixels an image may have, checked from the header before decoding
+            (``None``: no limit).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ImageReadError: the file cannot be decoded as an image, or has more than ``max_pixels``
+            pixels (:func:`read_image_file`); a ``ValueError``.
+    """
+    image, _ = read_image_file(path, max_pixels)
     if image.ndim == 2 or image.shape[2] <= 2:  # grey, or grey + alpha
         grey = image if image.ndim == 2 else image[..., 0]
         return np.repeat(grey[..., None], 3, axis=2)

@@ -6,10 +6,17 @@ errors of the libraries that write (HDF5, SQLite) are recognised when the disk f
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import fcntl
+import fnmatch
+import os
 import shutil
 import tempfile
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from pathlib import Path
+
+from .errors import CommandFailure
 
 WRITE_MARGIN = 16 * 2**20
 """Bytes kept free beyond an estimate of what a write needs (file metadata, logs, other writers)."""
@@ -61,6 +68,21 @@ def is_disk_full(error: BaseException) -> bool:
     return any(message in text for message in _FULL_DISK_MESSAGES)
 
 
+def _refuse_dangling_link(path: Path, option: str, kind: str) -> None:
+    """Raise ``ValueError`` if ``path`` or one of its parents is a symbolic link to nothing.
+
+    Args:
+        path: the output path.
+        option: the command-line option that named it, for the message.
+        kind: ``"folder"`` or ``"file"``, what to choose instead.
+    """
+    link = next((p for p in (path, *path.parents) if p.is_symlink() and not p.exists()), None)
+    if link is not None:
+        where = f"{option} {path}" if link == path else f"{option} {path}: {link}"
+        raise ValueError(f"{where} is a dangling symbolic link (to {os.readlink(link)}, which does not exist); "
+                         f"remove it or choose another {kind}")
+
+
 def check_output_folder(path: Path, option: str = "-o") -> Path:
     """Create the output folder ``path`` if needed and check that files can be written in it.
 
@@ -72,12 +94,15 @@ def check_output_folder(path: Path, option: str = "-o") -> Path:
         ``path``.
 
     Raises:
-        ValueError: ``path`` is not a folder, cannot be created, or is not writable; the message
-            says which and asks for another path.
+        ValueError: ``path`` is not a folder (a file, or a symbolic link to nothing, itself or a
+            parent), cannot be created, or is not writable; the message says which and asks for
+            another path.
     """
     path = Path(path)
+    _refuse_dangling_link(path, option, "folder")
     if path.exists() and not path.is_dir():
-        raise ValueError(f"{option} {path} is not a folder; name a new or an existing folder")
+        what = "a file, not a folder" if path.is_file() else "not a folder"
+        raise ValueError(f"{option} {path} is {what}; name a new or an existing folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
@@ -99,13 +124,87 @@ def check_output_file(path: Path, option: str = "-o") -> Path:
         ``path``.
 
     Raises:
-        ValueError: ``path`` is a folder or another non-regular file, or its folder cannot be
-            created or written.
+        ValueError: ``path`` is a folder, another non-regular file or a symbolic link to nothing
+            (itself or a parent), or its folder cannot be created or written.
     """
     path = Path(path)
+    _refuse_dangling_link(path, option, "file")
     if path.is_dir():
         raise ValueError(f"{option} {path} is a folder; name a file in it, e.g. {path / 'poses.txt'}")
     if path.exists() and not path.is_file():
         raise ValueError(f"{option} {path} is not a regular file; name a file in a folder")
     check_output_folder(path.parent, option)
     return path
+
+
+def check_output_avoids_inputs(output: Path, entries: Sequence[str], inputs: Mapping[str, Path | str | None], *,
+                               option: str = "-o", given: Path | None = None,
+                               may_nest_in: Collection[str] = ()) -> None:
+    """Refuse an output folder whose writes or replacements would reach an input.
+
+    A command writes (and may replace or delete) only ``entries`` directly inside ``output``.
+    It would touch an input when ``output`` is that input or lies inside it (except for the
+    inputs named in ``may_nest_in``, which only ever gain the new output folder), or when the
+    input is one of those entries or lies inside one. Symbolic links are resolved first.
+
+    Args:
+        output: the output folder (it need not exist yet).
+        entries: names or ``fnmatch`` patterns of what the command writes in ``output``.
+        inputs: what each input is (for the message) -> its path (``None``: not given).
+        option: the command-line option that named ``output``, for the message.
+        given: the path as the option gave it, when that is a file in ``output`` (for the message).
+        may_nest_in: names of ``inputs`` that ``output`` may lie inside.
+
+    Raises:
+        ValueError: the output would reach an input; the message names both.
+    """
+    out, shown, given_path = Path(output).resolve(), given or output, given is not None
+    for what, path in inputs.items():
+        if path is None:
+            continue
+        input_path = Path(path).resolve()
+        if out == input_path or (input_path in out.parents and what not in may_nest_in):
+            where = "would write into" if given_path else ("is" if out == input_path else "lies inside")
+            raise ValueError(f"{option} {shown} {where} {what} {path}; outputs never go into an input folder: "
+                             "choose a place outside it")
+        if out in input_path.parents:
+            entry = input_path.relative_to(out).parts[0]
+            if any(fnmatch.fnmatchcase(entry, pattern) for pattern in entries):
+                raise ValueError(f"{option} {shown} would replace {out / entry}, which holds {what} {path}; "
+                                 "choose another output folder")
+
+
+LOCK_FILE = ".pmatch-sfm.lock"
+"""The advisory lock file that a run keeps in its output folder while it works."""
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold an advisory lock on ``folder`` so that two runs never write into it at once.
+
+    The lock (``flock`` on :data:`LOCK_FILE`, which records the holder's process id) is released
+    when the block ends or the process dies; the file stays.
+
+    Args:
+        folder: an existing folder.
+
+    Raises:
+        CommandFailure: another process holds the lock; the message gives its process id.
+    """
+    path = Path(folder) / LOCK_FILE
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            raise CommandFailure(f"another pmatch-sfm run is using {folder} (pid {holder}); wait for it to "
+                                 "finish or choose another output folder") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

@@ -2,6 +2,7 @@ import json
 
 import cv2
 import h5py
+import numpy as np
 import pytest
 
 from pmatch_sfm.cli import main
@@ -62,6 +63,40 @@ def test_match_command_scores_against_a_homography(small_model, pair_files, tmp_
     code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
                  "--weights", str(weights), "--homography", str(homography)])
     assert code == 2 and "3 x 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("matrix, said", [("0 0 0\n0 0 0\n0 0 0\n", "singular"),
+                                          ("1 0 0\n1 0 0\n0 0 1\n", "singular"),
+                                          ("1 0 nan\n0 1 0\n0 0 1\n", "NaN or infinite"),
+                                          ("1 0 0\n0 inf 0\n0 0 1\n", "NaN or infinite")])
+def test_match_command_refuses_a_degenerate_homography_before_matching(small_model, pair_files, tmp_path, capsys,
+                                                                      matrix, said):
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    homography = tmp_path / "H.txt"
+    homography.write_text(matrix)
+    code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
+                 "--weights", str(weights), "--homography", str(homography)])
+    err = capsys.readouterr().err
+    assert code == 2 and str(homography) in err and said in err
+    assert not (tmp_path / "o" / "matches.h5").exists() and not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_match_summary_is_strict_json_when_an_error_is_not_a_number(small_model, pair_files, tmp_path, monkeypatch):
+    from pmatch_sfm.matching import pair
+
+    monkeypatch.setattr(pair, "homography_errors", lambda homography, k0, k1: np.full(len(k0), np.nan))
+    weights = small_model.save_checkpoint(tmp_path / "w.pth")
+    homography = tmp_path / "H.txt"
+    homography.write_text("1 0 0\n0 1 0\n0 0 1\n")
+    code = main(["match", str(pair_files[0]), str(pair_files[1]), "-o", str(tmp_path / "o"),
+                 "--weights", str(weights), "--num", "50", "--threshold", "0", "--working-size", "64",
+                 "--max-cycle-error", "off", "--homography", str(homography)])
+    assert code == 0
+
+    def refuse(constant):
+        raise ValueError(f"{constant} is not JSON")
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text(), parse_constant=refuse)
+    assert summary["homography_median_error"] is None and summary["num_matches"] == 50
 
 
 def test_train_transfer_writes_a_loadable_matcher(tmp_path, capsys):
@@ -208,3 +243,23 @@ def test_train_finetune_only_the_named_submodules(tmp_path, monkeypatch):
                  "--train-only", "refiners.2", "refiners.1", "--keep-batchnorm-statistics"]) == 0
     assert seen["config"].trainable == ("refiners.2", "refiners.1") and seen["config"].lr == 2e-4
     assert not seen["config"].batchnorm_statistics
+
+
+@pytest.mark.parametrize("stage", ["finetune", "pretrain"])
+def test_a_run_dir_that_is_a_file_is_refused_before_the_training_data_is_made(tmp_path, capsys, monkeypatch, stage):
+    from pmatch_sfm.training import finetune, pmim
+
+    monkeypatch.setattr(finetune, "FinetuneTask", lambda *a: pytest.fail("made training data"))
+    monkeypatch.setattr(pmim, "PretrainTask", lambda *a: pytest.fail("made training data"))
+    (tmp_path / "run").write_text("")
+    assert main(["train", stage, "--run-dir", str(tmp_path / "run"), "--config", "cpu-small"]) == 2
+    assert (f"--run-dir {tmp_path / 'run'} is a file, not a folder; name a new or an existing folder"
+            in capsys.readouterr().err)
+
+
+def test_the_training_loop_refuses_a_run_dir_that_is_a_file(tmp_path):
+    from pmatch_sfm.training.loop import train
+
+    (tmp_path / "run").write_text("")
+    with pytest.raises(ValueError, match="--run-dir .* is a file, not a folder"):
+        train(tmp_path / "run", config=None, task=None, device="cpu")

@@ -8,6 +8,7 @@ interrupted run continues where it stopped. Pairs can be split over processes wi
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import time
@@ -117,9 +118,11 @@ def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndar
 
     Returns:
         At most ``config.num_matches`` :class:`SparseMatches` in COLMAP pixels of ``image0`` and
-        ``image1``.
+        ``image1``, and never more than the matching grids of both directions hold (a larger
+        ``num_matches`` is capped there, with a warning).
     """
-    sampled = config.num_matches if config.selection is None else config.selection.candidates(config.num_matches)
+    num = capped_num_matches(config.num_matches, grid_points(result))
+    sampled = num if config.selection is None else config.selection.candidates(num)
     matches = sample_matches(result, sampled, threshold=config.threshold, max_cycle_error=config.max_cycle_error,
                              seed=seed)
     if config.propagation is not None:
@@ -127,8 +130,30 @@ def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndar
     if config.subpixel is not None:
         matches = refine_matches(image0, image1, matches, result, config.subpixel)
     if config.selection is not None:
-        matches = select_matches(image0, image1, matches, result, config.num_matches, config.selection)
+        matches = select_matches(image0, image1, matches, result, num, config.selection)
     return matches
+
+
+def grid_points(result: MatchResult) -> int:
+    """The points of the matching grids of both directions of a single-pair ``result``."""
+    return sum(c.shape[-2] * c.shape[-1] for c in (result.certainty0to1, result.certainty1to0))
+
+
+@functools.cache
+def capped_num_matches(requested: int, available: int) -> int:
+    """``requested`` matches, capped at the ``available`` grid points (warned once per pair of values).
+
+    Args:
+        requested: the matches asked for.
+        available: the grid points that can give one (see :func:`grid_points`).
+
+    Returns:
+        ``min(requested, available)``.
+    """
+    if requested > available:
+        logger.warning("num_matches %d is more than the %d points of the matching grids give; %d are sampled",
+                       requested, available, available)
+    return min(requested, available)
 
 
 def pair_seed(name0: str, name1: str) -> int:
@@ -144,7 +169,8 @@ class PMatchPairMatcher:
 
     def _load(self, name: str) -> tuple[np.ndarray, tuple[int, int]]:
         """The image, downscaled to ``max_load_side`` if larger, and its original ``(H, W)``."""
-        image = load_image(self.image_root / name)
+        # Images of an image set or a model, whose size was checked when the set was read.
+        image = load_image(self.image_root / name, max_pixels=None)
         size = image.shape[:2]
         scale = self.config.max_load_side / max(size)
         if scale < 1:

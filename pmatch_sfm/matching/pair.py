@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -14,6 +13,7 @@ from .. import visualize
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
+from ..strict_json import write_json
 from .dense import DenseMatchingConfig, sample_pair_matches
 from .h5 import write_pair_matches
 
@@ -58,7 +58,7 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: 
         What was written, with the timing and, given a homography, the accuracy.
     """
     config = config or DenseMatchingConfig()
-    gt_homography = _read_homography(homography) if homography else None
+    gt_homography = read_homography(homography) if homography else None
     rgb0, rgb1 = load_image(image0), load_image(image1)
     start = time.perf_counter()
     result = model.match(rgb0, rgb1, symmetric=True, working_size=config.working_size,
@@ -85,15 +85,40 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: 
         mean_certainty=float(matches.scores.mean()) if len(matches) else 0.0, seconds=seconds,
         matches=str(h5_path), pictures=[str(p) for p in pictures], **accuracy,
     )
-    (output / "summary.json").write_text(json.dumps(asdict(summary), indent=2))
+    write_json(output / "summary.json", asdict(summary))
     return summary
 
 
-def _read_homography(path: Path) -> np.ndarray:
+MIN_SINGULAR_VALUE_RATIO = 1e-10
+"""A homography whose smallest singular value is below this fraction of its largest is singular:
+it maps the image onto a line or a point (the bundled pair's is at 4e-4; one that shifts by 5000 px
+with strong perspective and a scale of 0.2 at 3e-8)."""
+
+
+def read_homography(path: Path) -> np.ndarray:
+    """A ground-truth homography ``(3, 3)`` from a text file (image-0 to image-1 pixels).
+
+    Args:
+        path: a text file of three rows of three numbers.
+
+    Returns:
+        The matrix, float64.
+
+    Raises:
+        ValueError: the file cannot be read, or its matrix is not 3 x 3, has NaN or infinite
+            entries, or is singular or nearly so (:data:`MIN_SINGULAR_VALUE_RATIO`); the message
+            names the file.
+    """
     try:
         homography = np.loadtxt(path, dtype=np.float64)
     except (OSError, ValueError) as error:
         raise ValueError(f"could not read a homography from {path}: {error}") from error
     if homography.shape != (3, 3):
         raise ValueError(f"{path} must hold a 3 x 3 matrix, got shape {homography.shape}")
+    if not np.isfinite(homography).all():
+        raise ValueError(f"{path} holds NaN or infinite entries; a homography must be 9 finite numbers")
+    singular = np.linalg.svd(homography, compute_uv=False)
+    if not singular[-1] > MIN_SINGULAR_VALUE_RATIO * singular[0]:
+        raise ValueError(f"{path} holds a singular matrix (singular values {np.array2string(singular, precision=3)}); "
+                         "a homography must be invertible")
     return homography

@@ -9,6 +9,7 @@ placeholders (pycolmap 4.2.1 silently skips geometries written without a configu
 from __future__ import annotations
 
 import logging
+import math
 import tempfile
 from pathlib import Path
 
@@ -47,6 +48,9 @@ def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
         if len(values) != len(template.params):
             raise ValueError(f"camera model {camera.model} takes {len(template.params)} parameters "
                              f"({template.params_info}), got {len(values)}")
+        if not all(math.isfinite(v) for v in values) or any(values[i] <= 0 for i in template.focal_length_idxs()):
+            raise ValueError(f"camera parameters must be finite numbers with positive focal lengths "
+                             f"({template.params_info}), got {camera.params!r}")
         options.camera_params = camera.params
     return options
 

@@ -32,11 +32,12 @@ import pycolmap
 import torch
 from tqdm import tqdm
 
+from ..errors import CommandFailure
 from ..images import load_image
 from ..matching.h5 import pair_key
 from ..model.pmatch import PMatch, load_model
-from ..storage import WRITE_MARGIN, check_output_folder, require_free_space
-from .image_set import RUN_FOLDER_MARKER
+from ..storage import WRITE_MARGIN, check_output_avoids_inputs, check_output_folder, require_free_space
+from .image_set import RUN_FOLDER_MARKER, file_digest
 from .mapping import read_model
 
 logger = logging.getLogger(__name__)
@@ -59,7 +60,8 @@ class PMatchDense:
 
     def __call__(self, path0: Path, path1: Path) -> DenseField:
         """The dense field of both directions of the pair, at the full resolution of each image."""
-        image0, image1 = load_image(path0), load_image(path1)
+        # A model's images, undistorted: their size was checked when the model was made.
+        image0, image1 = load_image(path0, max_pixels=None), load_image(path1, max_pixels=None)
         with torch.inference_mode():
             result = self.model.match(image0, image1, symmetric=True)
         out = []
@@ -96,6 +98,25 @@ def best_pairs(model: pycolmap.Reconstruction, per_image: int = PAIRS_PER_IMAGE,
     return [(model.image(a).name, model.image(b).name, count) for (a, b), count in ordered]
 
 
+WORKSPACE_ENTRIES = ("images", "sparse", "stereo", "run-colmap-*.sh", "sparse_points.ply", "dense_correspondences.h5")
+"""What an export writes in its output folder (names or patterns)."""
+
+
+def changed_images(image_root: Path, names: list[str], digests: dict[str, str]) -> list[str]:
+    """The images among ``names`` whose content differs from the ``digests`` recorded by their run.
+
+    Args:
+        image_root: the image folder.
+        names: image names relative to it.
+        digests: name -> :func:`~pmatch_sfm.sfm.image_set.file_digest` at reconstruction time;
+            images without one are not checked.
+
+    Returns:
+        The changed names, in the order of ``names``.
+    """
+    return [n for n in names if n in digests and file_digest((Path(image_root) / n).read_bytes()) != digests[n]]
+
+
 def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Path]:
     """The model folder and image folder to export from a run folder or a COLMAP model folder.
 
@@ -111,7 +132,7 @@ def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Pa
         FileNotFoundError: the run has no model or no summary yet, or ``source`` holds no model.
         ValueError: ``source`` is a model folder and ``images`` was not given.
     """
-    is_run = (source / RUN_FOLDER_MARKER).is_file()
+    is_run = is_run_folder(source)
     model_dir = source / "sparse" / "0" if is_run else source
     if is_run and not model_dir.is_dir():
         raise FileNotFoundError(f"the run folder {source} has no model yet ({model_dir} is missing): finish "
@@ -130,16 +151,36 @@ def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Pa
 
 
 def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatcher | None, *,
-               pairs_per_image: int = PAIRS_PER_IMAGE, min_shared: int = MIN_SHARED_POINTS) -> dict[str, object]:
+               pairs_per_image: int = PAIRS_PER_IMAGE, min_shared: int = MIN_SHARED_POINTS,
+               digests: dict[str, str] | None = None) -> dict[str, object]:
     """Write the workspace, the PLY and (with a ``dense`` matcher) the dense correspondences.
 
-    Returns a summary: image count, exported pairs and the written paths.
+    Args:
+        model_dir: the COLMAP model.
+        image_root: its images.
+        output: the workspace folder (see :data:`WORKSPACE_ENTRIES`).
+        dense: the dense matcher (``None``: no dense correspondences).
+        pairs_per_image: dense partners per image.
+        min_shared: 3-D points a pair must share to get dense correspondences.
+        digests: image name -> content hash recorded when the model was made (``None``: unchecked).
+
+    Returns:
+        A summary: image count, exported pairs and the written paths.
+
+    Raises:
+        FileNotFoundError: model images are missing.
+        pmatch_sfm.errors.CommandFailure: model images changed since the model was made.
     """
     model = read_model(model_dir)
     names = [model.image(i).name for i in model.reg_image_ids()]
     missing = [n for n in names if not (Path(image_root) / n).is_file()]
     if missing:
         raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
+    changed = changed_images(image_root, names, digests or {})
+    if changed:
+        shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5 else "")
+        raise CommandFailure(f"{len(changed)} model images under {image_root} changed since they were "
+                             f"reconstructed: {shown}; restore them, or reconstruct again")
     output.mkdir(parents=True, exist_ok=True)
     images_bytes = sum((Path(image_root) / n).stat().st_size for n in names)
     require_free_space(output, 2 * images_bytes + WRITE_MARGIN, "the undistorted images")
@@ -195,9 +236,27 @@ def export_workspace(source: Path, output: Path, images: Path | None = None, *,
         FileNotFoundError: ``source`` holds no model, or the run no summary (see
             :func:`model_and_images`), or model images are missing.
         ValueError: ``source`` is a model folder and ``images`` was not given, or ``output``
-            cannot be a folder.
+            cannot be a folder, or it would write into the model's folder or image folder (see
+            :data:`WORKSPACE_ENTRIES`).
+        pmatch_sfm.errors.CommandFailure: model images changed since the run reconstructed them.
     """
     model_dir, image_root = model_and_images(source, images)
+    check_output_avoids_inputs(output, WORKSPACE_ENTRIES, {"the model's image folder": image_root,
+                                                           "the model folder": model_dir})
     check_output_folder(output)
     dense = PMatchDense(load_model(weights, device, official_settings)) if pairs_per_image > 0 else None
-    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1))
+    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1),
+                      digests=recorded_digests(source))
+
+
+def is_run_folder(path: Path) -> bool:
+    """Whether ``path`` is a ``pmatch-sfm reconstruct`` run folder."""
+    return (Path(path) / RUN_FOLDER_MARKER).is_file()
+
+
+def recorded_digests(source: Path) -> dict[str, str] | None:
+    """The image content hashes a run recorded in its ``summary.json`` (``None``: not a run, or none recorded)."""
+    summary = Path(source) / "summary.json"
+    if not is_run_folder(source) or not summary.is_file():
+        return None
+    return json.loads(summary.read_text()).get("image_digests")

@@ -2,7 +2,8 @@
 
 Images are found recursively under a root; their names are paths relative to it with ``/``
 separators (nested folders are kept, so ``a/001.jpg`` and ``b/001.jpg`` are different images).
-Every candidate file is decoded once: unreadable files are reported and skipped, never fatal.
+Every candidate file is decoded once: unreadable files, and files whose header gives more
+pixels than the limit (checked before decoding), are reported and skipped, never fatal.
 Folders holding a ``stages.json`` are run folders of ``pmatch-sfm reconstruct`` (their pictures
 are outputs, not photos) and are never searched.
 """
@@ -15,11 +16,10 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..images import MIN_SIDE
+from ..images import MAX_IMAGE_PIXELS, MIN_SIDE, ImageReadError, ImageTooLargeError, read_image_file
 
 logger = logging.getLogger(__name__)
 
@@ -83,15 +83,14 @@ def file_digest(data: bytes | np.ndarray) -> str:
     return hashlib.blake2b(data, digest_size=16).hexdigest()
 
 
-def _probe(path: Path) -> tuple[tuple[int, int], str] | str:
-    """``(H, W)`` and content hash of a decodable image, or why it cannot be used."""
+def _probe(path: Path, max_pixels: int | None) -> tuple[tuple[int, int], str] | str:
+    """``(H, W)`` and content hash of a decodable image of at most ``max_pixels``, or why it cannot be used."""
     try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError as error:
-        return f"cannot be read: {error}"
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if image is None:
-        return "not a decodable image (corrupt, truncated or unsupported)"
+        image, data = read_image_file(path, max_pixels)
+    except ImageTooLargeError as error:
+        return f"{error.reason} (--max-image-pixels)"
+    except ImageReadError as error:
+        return error.reason
     h, w = image.shape[:2]
     if min(h, w) < MIN_SIDE:
         return f"too small ({w}x{h}; at least {MIN_SIDE} px per side)"
@@ -111,7 +110,7 @@ def _image_files(root: Path, exclude: Path | None) -> list[str]:
 
 
 def discover_images(root: Path, names: list[str] | None = None, progress: bool = True,
-                    exclude: Path | None = None) -> ImageSet:
+                    exclude: Path | None = None, max_pixels: int | None = MAX_IMAGE_PIXELS) -> ImageSet:
     """The images under ``root`` (recursive), or exactly ``names`` (relative to it) when given.
 
     Args:
@@ -121,6 +120,8 @@ def discover_images(root: Path, names: list[str] | None = None, progress: bool =
         progress: show a progress bar.
         exclude: a folder to leave out too (the output folder of the run being started inside
             the image folder, before it holds a ``stages.json``).
+        max_pixels: files whose header gives more pixels are skipped without being decoded
+            (``None``: no limit).
 
     Returns:
         The usable images and the skipped files with the reason.
@@ -137,7 +138,7 @@ def discover_images(root: Path, names: list[str] | None = None, progress: bool =
         if any(c in name for c in "\t\n\r"):
             skipped[name] = "has a tab or line break in its name, which pairs files cannot hold"
             continue
-        probe = _probe(root / name) if (root / name).is_file() else "file not found"
+        probe = _probe(root / name, max_pixels) if (root / name).is_file() else "file not found"
         if isinstance(probe, str):
             skipped[name] = probe
         else:

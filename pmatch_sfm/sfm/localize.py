@@ -12,16 +12,21 @@ spread over the image, all in front of the camera with a small reprojection erro
 photos and noise images get correspondences and even a RANSAC pose, but fail these checks. A
 query without a pose is reported with the reason; it never inherits a neighbour's pose.
 
+A query's camera is given (an intrinsics file or one camera for all), read from EXIF, or, when
+neither holds a focal length, guessed by pycolmap (1.2 times the long side) and then estimated
+with the pose: P4Pf RANSAC, then a refinement of the focal length and the distortion parameters
+(:func:`query_camera`, :data:`INTRINSICS_SOURCES`).
+
 Poses are world-to-camera (``x_cam = R X + t``) as COLMAP writes them; a poses file has one line
 ``name qw qx qy qz tx ty tz`` per query (the format of hloc and of visual localization benchmarks).
 """
 
 from __future__ import annotations
 
-import json
+import copy
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,11 +35,13 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
+from ..colmap_files import check_model_files
 from ..matching.dense import DenseMatchingConfig, PairMatcher, PMatchPairMatcher
 from ..metrics import camera_centre, rotation_angle_deg
 from ..model.pmatch import load_model
-from ..storage import check_output_file, check_output_folder
-from .image_set import discover_images
+from ..storage import check_output_avoids_inputs, check_output_file, check_output_folder
+from ..strict_json import write_json
+from .image_set import ImageSet, discover_images
 from .mapping import read_model
 from .retrieval import global_descriptors
 
@@ -77,10 +84,16 @@ class LocalizeConfig:
     def __post_init__(self) -> None:
         if self.top_k < 1:
             raise ValueError(f"top_k must be at least 1, got {self.top_k}")
-        if not self.match_radius > 0:
-            raise ValueError(f"match_radius must be positive, got {self.match_radius}")
-        if not (0 <= self.min_inlier_ratio <= 1 and 0 <= self.min_coverage <= 1):
-            raise ValueError("min_inlier_ratio and min_coverage are shares in [0, 1]")
+        if self.min_inliers < 0:
+            raise ValueError(f"min_inliers must be at least 0, got {self.min_inliers}")
+        for name in ("match_radius", "ransac_max_error", "max_reprojection_error"):
+            value = getattr(self, name)
+            if not 0 < value < np.inf:  # also refuses NaN
+                raise ValueError(f"{name} must be a finite positive number of pixels, got {value}")
+        for name in ("min_inlier_ratio", "min_coverage"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise ValueError(f"{name} must be a share in [0, 1], got {value}")
 
 
 @dataclass
@@ -89,6 +102,7 @@ class QueryResult:
 
     name: str
     camera: str = ""  # "MODEL WIDTH HEIGHT params..." (the intrinsics file format, without the name)
+    intrinsics: str = "given"  # one of INTRINSICS_SOURCES
     qvec: list[float] | None = None  # (w, x, y, z) of R
     tvec: list[float] | None = None
     inliers: int = 0
@@ -123,17 +137,45 @@ def read_intrinsics(path: Path) -> dict[str, pycolmap.Camera]:
     return cameras
 
 
+CAMERA_MODELS = tuple(name for name in pycolmap.CameraModelId.__members__ if name != "INVALID")
+"""COLMAP's camera model names."""
+
+
 def parse_camera(fields: Sequence[str], where: str = "camera") -> pycolmap.Camera:
-    """A camera from ``MODEL WIDTH HEIGHT params...`` fields."""
-    model, width, height, *params = fields
+    """A camera from ``MODEL WIDTH HEIGHT params...`` fields (COLMAP's models and parameter order).
+
+    Args:
+        fields: e.g. ``["PINHOLE", "640", "480", "500", "500", "320", "240"]``.
+        where: where the fields come from, for the messages (an option or ``file:line``).
+
+    Returns:
+        The camera, with id 0.
+
+    Raises:
+        ValueError: naming ``where``: too few fields, an unknown model, a size that is not two
+            positive integers, a wrong number of parameters, a parameter that is not a finite
+            number, or a focal length that is not positive.
+    """
+    text = " ".join(fields)
+    if len(fields) < 3:
+        raise ValueError(f"{where}: expected 'MODEL WIDTH HEIGHT params...', got {text!r}")
+    model = fields[0]
+    if model not in CAMERA_MODELS:
+        raise ValueError(f"{where}: unknown camera model {model!r}; use one of COLMAP's: {', '.join(CAMERA_MODELS)}")
     try:
-        camera = pycolmap.Camera.create_from_model_name(0, model, 1.0, int(width), int(height))
-        values = [float(p) for p in params]
-    except (ValueError, TypeError) as error:
-        raise ValueError(f"{where}: {error} (model names as COLMAP's: PINHOLE, SIMPLE_RADIAL, ...)") from error
+        width, height = int(fields[1]), int(fields[2])
+        values = np.array([float(p) for p in fields[3:]], np.float64)
+    except ValueError:
+        raise ValueError(f"{where}: expected 'MODEL WIDTH HEIGHT params...' with an integer size and numeric "
+                         f"parameters, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise ValueError(f"{where}: the image size must be positive, got {width}x{height}")
+    camera = pycolmap.Camera.create_from_model_name(0, model, 1.0, width, height)
     if len(values) != len(camera.params):
         raise ValueError(f"{where}: {model} takes {len(camera.params)} parameters ({camera.params_info}), "
                          f"got {len(values)}")
+    if not (np.isfinite(values).all() and (values[camera.focal_length_idxs()] > 0).all()):
+        raise ValueError(f"{where}: camera parameters must be finite and focal lengths positive, got {text!r}")
     camera.params = values
     return camera
 
@@ -143,16 +185,61 @@ def camera_fields(camera: pycolmap.Camera) -> str:
     return " ".join([camera.model.name, str(camera.width), str(camera.height)] + [f"{p:.9g}" for p in camera.params])
 
 
-def query_camera(path: Path, name: str, intrinsics: dict[str, pycolmap.Camera] | None,
-                 shared: pycolmap.Camera | None) -> pycolmap.Camera:
-    """The camera of a query: from the intrinsics list, else the shared camera, else EXIF."""
+INTRINSICS_SOURCES = ("given", "exif", "estimated")
+"""Where a query's intrinsics come from: an intrinsics list or the shared camera; EXIF; or nowhere,
+so that the focal length and the distortion parameters are estimated with the pose."""
+
+
+def query_camera(path: Path, name: str, intrinsics: Mapping[str, pycolmap.Camera] | None,
+                 shared: pycolmap.Camera | None) -> tuple[pycolmap.Camera, str]:
+    """The camera of a query and where its intrinsics come from (one of :data:`INTRINSICS_SOURCES`).
+
+    Args:
+        path: the query image file.
+        name: its name, the key of ``intrinsics``.
+        intrinsics: query name -> camera (``None``: ``shared``, else the image).
+        shared: one camera for every query (``None``: the image).
+
+    Returns:
+        ``(camera, source)``: ``"given"`` from ``intrinsics`` or ``shared``; from the image,
+        ``"exif"`` when its EXIF holds the focal length, else ``"estimated"``, with pycolmap's
+        guess (a focal length of 1.2 times the long side) to start the estimation from.
+
+    Raises:
+        ValueError: ``intrinsics`` has no camera for ``name``.
+    """
     if intrinsics is not None:
         if name not in intrinsics:
             raise ValueError(f"no intrinsics for query {name}; add a line '{name} MODEL W H params...'")
-        return intrinsics[name]
+        return intrinsics[name], "given"
     if shared is not None:
-        return shared
-    return pycolmap.infer_camera_from_image(str(path))
+        return shared, "given"
+    camera = pycolmap.infer_camera_from_image(str(path))
+    return camera, "exif" if camera.has_prior_focal_length else "estimated"
+
+
+def check_query_cameras(queries: ImageSet, intrinsics: Mapping[str, pycolmap.Camera] | None,
+                        shared: pycolmap.Camera | None) -> None:
+    """Check that every query has its given camera and that the camera has the image's size.
+
+    Args:
+        queries: the query images, with their ``(H, W)`` sizes.
+        intrinsics: query name -> camera from ``--intrinsics`` (``None``: not given).
+        shared: the ``--camera`` of every query (``None``: not given).
+
+    Raises:
+        ValueError: a query without a camera in ``intrinsics``, or a camera of another size than
+            its image; the message names the query and both sizes.
+    """
+    if intrinsics is None and shared is None:
+        return  # the cameras come from the images themselves
+    option = "--intrinsics" if intrinsics is not None else "--camera"
+    for name in queries.names:
+        camera, _ = query_camera(queries.root / name, name, intrinsics, shared)
+        height, width = queries.sizes[name]
+        if (camera.width, camera.height) != (width, height):
+            raise ValueError(f"{option}: the camera of query {name} is {camera.width}x{camera.height} but the "
+                             f"image is {width}x{height}; give the camera of the image at its stored size")
 
 
 def triangulated_keypoints(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -286,19 +373,45 @@ def rejection(result: QueryResult, in_front: float, config: LocalizeConfig) -> s
     return None
 
 
-def _estimate(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.Camera,
-              config: LocalizeConfig) -> dict | None:
-    options = pycolmap.AbsolutePoseEstimationOptions()
-    options.ransac.max_error = config.ransac_max_error
-    return pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, options)
+def estimate_pose(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.Camera, config: LocalizeConfig,
+                  estimate_intrinsics: bool = False) -> tuple[dict, pycolmap.Camera] | None:
+    """The query pose by pycolmap's RANSAC and refinement, with the intrinsics too if asked.
+
+    Args:
+        points2d: ``(N, 2)`` query pixel coordinates (COLMAP's convention).
+        points3d: ``(N, 3)`` their world points.
+        camera: the query camera (left unchanged).
+        config: the RANSAC threshold.
+        estimate_intrinsics: estimate the focal length with the pose (P4Pf RANSAC) and refine it
+            and the camera's extra (distortion) parameters with it; the principal point stays.
+
+    Returns:
+        ``(estimate, camera)``: pycolmap's result (``cam_from_world`` world-to-camera,
+        ``num_inliers``, ``inlier_mask``) and the camera it holds for, a copy of ``camera``
+        (estimated where asked), or ``None`` when no pose was found.
+    """
+    camera = copy.copy(camera)
+    estimation = pycolmap.AbsolutePoseEstimationOptions()
+    estimation.ransac.max_error = config.ransac_max_error
+    estimation.estimate_focal_length = estimate_intrinsics
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.refine_focal_length = refinement.refine_extra_params = estimate_intrinsics
+    estimate = pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, estimation, refinement)
+    return None if estimate is None else (estimate, camera)
 
 
 def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retrieved: list[str],
                    database_paths: dict[str, Path], matcher: PairMatcher, model: pycolmap.Reconstruction,
-                   keypoints: dict[str, tuple[np.ndarray, np.ndarray]], config: LocalizeConfig) -> QueryResult:
-    """Localize one query against its retrieved model images (see the module docstring)."""
+                   keypoints: dict[str, tuple[np.ndarray, np.ndarray]], config: LocalizeConfig,
+                   intrinsics: str = "given") -> QueryResult:
+    """Localize one query against its retrieved model images (see the module docstring).
+
+    ``intrinsics`` says where ``camera`` comes from (:func:`query_camera`); for ``"estimated"``
+    its focal length and distortion are estimated with the pose, and the result holds the
+    estimated camera.
+    """
     start = time.perf_counter()
-    result = QueryResult(name=name, camera=camera_fields(camera), retrieved=list(retrieved))
+    result = QueryResult(name=name, camera=camera_fields(camera), intrinsics=intrinsics, retrieved=list(retrieved))
     matches = matcher([(str(query_path), str(database_paths[r])) for r in retrieved])
     per_image: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for db_name, pair in zip(retrieved, matches, strict=True):
@@ -325,9 +438,10 @@ def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retriev
         keep = order[first]
         q, ids = q[keep], ids[keep]
         xyz = np.array([model.point3D(int(i)).xyz for i in ids], np.float64)
-        estimate = _estimate(q, xyz, camera, config) if len(ids) >= 4 else None
-        if estimate is not None and (best is None or estimate["num_inliers"] > best[0]["num_inliers"]):
-            best = (estimate, q, ids)
+        estimate = (estimate_pose(q, xyz, camera, config, intrinsics == "estimated") if len(ids) >= 4
+                    else None)
+        if estimate is not None and (best is None or estimate[0]["num_inliers"] > best[0]["num_inliers"]):
+            best = (*estimate, q, ids)
             result.correspondences = len(ids)
         elif best is None:
             result.correspondences = max(result.correspondences, len(ids))
@@ -336,7 +450,8 @@ def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retriev
         result.failure = ("no match reached a triangulated model point" if result.correspondences == 0
                           else "pose estimation failed")
         return result
-    estimate, q, ids = best
+    estimate, camera, q, ids = best
+    result.camera = camera_fields(camera)
     pose, mask = estimate["cam_from_world"], np.asarray(estimate["inlier_mask"], bool)
     result.inliers = int(estimate["num_inliers"])
     result.inlier_ratio = round(result.inliers / len(ids), 4)
@@ -390,7 +505,7 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
     repeated = sorted({n for n in query_names if query_names.count(n) > 1} | (set(query_names) & set(names)))
     if repeated:
         raise ValueError(f"query names must be unique and differ from the model's images: {repeated[:3]} "
-                         "(pass query_root, or rename the queries)")
+                         "(rename those queries, or put them in a subfolder of --queries)")
     queries = [Path(q).resolve() for q in queries]
     query_descriptors = descriptors(queries)
     similarity = query_descriptors @ database_descriptors.T
@@ -398,14 +513,15 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
     for index, (path, name) in enumerate(tqdm(list(zip(queries, query_names, strict=True)), desc="localizing",
                                               unit="query")):
         retrieved = [names[i] for i in np.argsort(-similarity[index], kind="stable")[:config.top_k]]
-        camera = query_camera(path, name, intrinsics, shared_camera)
-        result = localize_query(path, name, camera, retrieved, database_paths, matcher, model, keypoints, config)
+        camera, source = query_camera(path, name, intrinsics, shared_camera)
+        result = localize_query(path, name, camera, retrieved, database_paths, matcher, model, keypoints, config,
+                                source)
         if result.failure:
             logger.warning("%s: not localized: %s", name, result.failure)
         results.append(result)
     write_poses(output, results)
     log = [{k: v for k, v in asdict(r).items() if not k.startswith("inlier_points")} for r in results]
-    output.with_suffix(".json").write_text(json.dumps(log, indent=2))
+    write_json(output.with_suffix(".json"), log)
     return results
 
 
@@ -459,15 +575,20 @@ def parse_recall_thresholds(text: str) -> list[tuple[float, float]]:
         ``(metres, degrees)`` pairs, in order.
 
     Raises:
-        ValueError: an item is not two comma-separated numbers.
+        ValueError: an item is not two comma-separated finite, non-negative numbers.
     """
     thresholds = []
     for item in text.split():
         try:
             metres, degrees = (float(v) for v in item.split(","))
-        except ValueError as error:
-            raise ValueError(f"recall thresholds are 'metres,degrees' items, got {item!r}") from error
+            if not (0 <= metres < np.inf and 0 <= degrees < np.inf):  # also refuses NaN
+                raise ValueError
+        except ValueError:
+            raise ValueError(f"recall thresholds are 'metres,degrees' items of finite, non-negative numbers, "
+                             f"got {item!r}") from None
         thresholds.append((metres, degrees))
+    if not thresholds:
+        raise ValueError("no recall thresholds given; write them as 'metres,degrees ...', e.g. '0.25,2 5,10'")
     return thresholds
 
 
@@ -502,7 +623,7 @@ def evaluate_poses(estimated: dict[str, Pose], truth: dict[str, Pose],
 
 def register_queries(model_dir: Path, results: Sequence[QueryResult], output: Path) -> pycolmap.Reconstruction:
     """A copy of the model with the localized queries added, with their inlier observations."""
-    model = pycolmap.Reconstruction(str(model_dir))
+    model = read_model(model_dir)
     next_camera = max(model.cameras, default=0) + 1
     next_image = max(model.images, default=0) + 1
     for result in results:
@@ -550,6 +671,15 @@ class Localization:
         return sum(r.qvec is not None for r in self.results)
 
 
+MODEL_FILES = ("cameras.*", "images.*", "points3D.*", "rigs.*", "frames.*")
+"""The files of a COLMAP model (binary or text), what ``--register`` writes."""
+
+
+def localization_outputs(output: Path) -> tuple[str, ...]:
+    """The names a localization writing the poses file ``output`` writes beside it (poses, log, cache)."""
+    return output.name, output.with_suffix(".json").name, descriptor_cache(output).name
+
+
 def descriptor_cache(output: Path) -> Path:
     """The global descriptor cache of a localization writing the poses file ``output``.
 
@@ -573,9 +703,11 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
 
     Retrieval ranks the model images by PMatch's global descriptors (:mod:`.retrieval`, cached
     in :func:`descriptor_cache`), PMatch matches each query with its retrieved images and
-    :func:`localize` estimates the poses. The output file, the queries, the ``register`` folder,
-    the intrinsics, the camera and the ground truth are checked in this order before the weights
-    load; the model and its images after, by :func:`localize`.
+    :func:`localize` estimates the poses. First no output may be an input folder or lie inside
+    one, and the ``register`` folder may not contain the model; then the output file, the
+    queries, the ``register`` folder, the intrinsics, the camera (and each query's size), the
+    ground truth and the model's files are checked in this order before the weights load; the
+    model's images after, by :func:`localize`.
 
     Args:
         model_dir: a COLMAP model.
@@ -605,10 +737,16 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
         The results and the written paths, with the metrics when ``ground_truth`` was given.
 
     Raises:
-        ValueError: an output cannot be written, no query image was found, or a camera, the
-            ground truth or the query names are malformed.
+        ValueError: an output cannot be written or would write into an input folder, no query
+            image was found, a camera is malformed, missing or of another size than its query, or
+            the ground truth or the query names are malformed.
         FileNotFoundError: the model, its images, the intrinsics or the ground truth are missing.
+        DamagedModelError: a file of the model is truncated or damaged.
     """
+    inputs = {"--model": model_dir, "--images": image_root, "--queries": query_root}
+    check_output_avoids_inputs(Path(output).parent, localization_outputs(output), inputs, given=output)
+    if register:
+        check_output_avoids_inputs(register, MODEL_FILES, inputs, option="--register")
     check_output_file(output)
     queries = discover_images(query_root)
     if not queries.names:
@@ -617,7 +755,9 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
         check_output_folder(register, "--register")
     cameras = read_intrinsics(intrinsics) if intrinsics else None
     shared_camera = parse_camera(camera.split(), "--camera") if camera else None
+    check_query_cameras(queries, cameras, shared_camera)
     truth = read_poses(ground_truth) if ground_truth else None
+    check_model_files(model_dir)
     model = load_model(weights, device, official_settings)
     matcher = PMatchPairMatcher(model, Path("/"), matching or DenseMatchingConfig())
     cache = descriptor_cache(output)

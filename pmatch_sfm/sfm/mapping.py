@@ -8,6 +8,10 @@ reprojection threshold. The user gets the dense model; the mapper's cost follows
 final bundle adjustment with a robust loss then refines poses, intrinsics and points together
 over every match.
 
+Intrinsics that were given (known cameras) stay exactly as given in every adjustment, unless
+``MappingConfig.refine_intrinsics`` names groups to refine; intrinsics initialised from EXIF or the
+image size are refined as COLMAP does (focal length and extra parameters).
+
 Dense matches are less precise than SIFT's, with a long tail of errors of one to a few pixels
 that COLMAP's 4 px filter keeps: mapping keeps only observations within
 ``max_reprojection_error`` (2 px by default), and the final adjustment's Cauchy loss keeps the
@@ -24,18 +28,26 @@ import json
 import logging
 import shutil
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import pycolmap
 from tqdm import tqdm
 
+from ..colmap_files import check_model_files
+from ..configuration import check_positive
+from ..strict_json import write_json
 from .mapping_budget import BudgetReport, MappingBudget, copy_verified_matches, write_budget_database
 
 logger = logging.getLogger(__name__)
 
 MAPPERS = ("incremental", "global", "hierarchical")
+INTRINSICS = ("focal", "principal-point", "extra")
+"""Groups of camera parameters an adjustment can refine: the focal length(s), the principal
+point, and the extra (distortion) parameters."""
+COLMAP_REFINED_INTRINSICS = ("focal", "extra")
+"""What COLMAP's mapper refines by default (its principal point stays where it was initialised)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +72,11 @@ class MappingConfig:
         final_adjustment_loss_scale: pixels; the Cauchy loss grows quadratically up to about
             this residual and logarithmically beyond, so that the poses follow the most precise
             observations (chosen by the mapping sweep in docs/benchmarks.md).
+        refine_intrinsics: the groups of :data:`INTRINSICS` that every adjustment (the mapper's,
+            the pose refinement at registration, the triangulation pass and the final one) may
+            change; the others stay exactly as the database has them. ``None``: none where the
+            intrinsics are known, else COLMAP's choice (:data:`COLMAP_REFINED_INTRINSICS`); see
+            :meth:`refined_intrinsics`.
     """
 
     mapper: str = "incremental"
@@ -71,18 +88,35 @@ class MappingConfig:
     final_adjustment: bool = True
     final_adjustment_iterations: int = 10
     final_adjustment_loss_scale: float = 0.25
+    refine_intrinsics: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        unknown = [name for name in self.refine_intrinsics or () if name not in INTRINSICS]
+        if unknown:
+            raise ValueError(f"refine_intrinsics: {', '.join(map(repr, unknown))} is not one of "
+                             f"{', '.join(INTRINSICS)}")
         if self.mapper not in MAPPERS:
             raise ValueError(f"mapper {self.mapper!r} is not one of {', '.join(MAPPERS)}")
-        if not self.max_reprojection_error > 0:
-            raise ValueError(f"max_reprojection_error must be a positive number of pixels, "
-                             f"got {self.max_reprojection_error}")
+        check_positive("max_reprojection_error", self.max_reprojection_error, "pixels")
         if self.final_adjustment_iterations < 1:
             raise ValueError(f"final_adjustment_iterations must be at least 1, got {self.final_adjustment_iterations}")
-        if not self.final_adjustment_loss_scale > 0:
-            raise ValueError(f"final_adjustment_loss_scale must be a positive number of pixels, "
-                             f"got {self.final_adjustment_loss_scale}")
+        check_positive("final_adjustment_loss_scale", self.final_adjustment_loss_scale, "pixels")
+
+
+    def refined_intrinsics(self, known: bool = False) -> tuple[str, ...]:
+        """The groups of :data:`INTRINSICS` the adjustments refine, in :data:`INTRINSICS` order.
+
+        Args:
+            known: whether the cameras' intrinsics were given (and not estimated from EXIF or
+                the image size); decides what ``refine_intrinsics=None`` means.
+
+        Returns:
+            ``refine_intrinsics`` when set; else ``()`` for known intrinsics and
+            :data:`COLMAP_REFINED_INTRINSICS` otherwise.
+        """
+        if self.refine_intrinsics is None:
+            return () if known else COLMAP_REFINED_INTRINSICS
+        return tuple(name for name in INTRINSICS if name in self.refine_intrinsics)
 
 
 COLMAP_MAPPING = MappingConfig(budget=None, max_reprojection_error=4.0, final_adjustment=False)
@@ -90,10 +124,13 @@ COLMAP_MAPPING = MappingConfig(budget=None, max_reprojection_error=4.0, final_ad
 
 
 def read_model(path: Path) -> pycolmap.Reconstruction:
-    """A COLMAP model folder (binary or text); ``FileNotFoundError`` saying what is missing."""
-    if not (Path(path) / "images.bin").exists() and not (Path(path) / "images.txt").exists():
-        raise FileNotFoundError(f"{path} is not a COLMAP model (no images.bin / images.txt); "
-                                "pass a model folder such as a reconstruction's sparse/0")
+    """A COLMAP model folder (binary or text), its files checked first (:func:`.check_model_files`).
+
+    Raises:
+        FileNotFoundError: the folder holds no model; the message says what is missing.
+        DamagedModelError: one of its files is truncated or damaged; the message names it.
+    """
+    check_model_files(path)
     return pycolmap.Reconstruction(str(path))
 
 
@@ -105,7 +142,18 @@ def _incremental_options(config: MappingConfig) -> pycolmap.IncrementalPipelineO
     options.mapper.filter_max_reproj_error = config.max_reprojection_error
     options.triangulation.complete_max_reproj_error = config.max_reprojection_error
     options.triangulation.merge_max_reproj_error = config.max_reprojection_error
+    refine = config.refined_intrinsics()
+    options.ba_refine_focal_length = options.mapper.abs_pose_refine_focal_length = "focal" in refine
+    options.ba_refine_extra_params = options.mapper.abs_pose_refine_extra_params = "extra" in refine
+    options.ba_refine_principal_point = "principal-point" in refine
     return options
+
+
+def _set_refined_intrinsics(adjustment: pycolmap.BundleAdjustmentOptions, refine: tuple[str, ...]) -> None:
+    """Let the bundle ``adjustment`` change only the intrinsics groups ``refine`` (see :data:`INTRINSICS`)."""
+    adjustment.refine_focal_length = "focal" in refine
+    adjustment.refine_principal_point = "principal-point" in refine
+    adjustment.refine_extra_params = "extra" in refine
 
 
 SCRATCH_PREFIX = ".mapping-"
@@ -127,15 +175,25 @@ BUDGET_REPORT = "budget.json"
 """File in the mapping's output folder that records what the budget kept."""
 
 
-def run_mapping(database: Path, image_root: Path, output: Path,
-                config: MappingConfig = MappingConfig()) -> list[pycolmap.Reconstruction]:
+def run_mapping(database: Path, image_root: Path, output: Path, config: MappingConfig = MappingConfig(),
+                known_intrinsics: bool = False) -> list[pycolmap.Reconstruction]:
     """Map ``database`` into ``output/<i>`` (largest first); returns the models in that order.
 
     With ``config.budget`` the mapper runs on a budgeted copy of the database and every model is
     then completed from the full database (see the module docstring).
 
-    An empty list means no model could be initialised.
+    Args:
+        database: a COLMAP database with verified matches.
+        image_root: its images.
+        output: the folder of the models (replaced).
+        config: the mapping settings.
+        known_intrinsics: the database's cameras hold given intrinsics, which stay fixed unless
+            ``config.refine_intrinsics`` says otherwise (see :meth:`MappingConfig.refined_intrinsics`).
+
+    Returns:
+        The models, largest first; an empty list means no model could be initialised.
     """
+    config = replace(config, refine_intrinsics=config.refined_intrinsics(known_intrinsics))
     if output.exists():
         shutil.rmtree(output)
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -159,7 +217,7 @@ def run_mapping(database: Path, image_root: Path, output: Path,
             (output / str(index)).mkdir()
             model.write(str(output / str(index)))
         if report is not None:
-            (output / BUDGET_REPORT).write_text(json.dumps(asdict(report), indent=2))
+            write_json(output / BUDGET_REPORT, asdict(report))
     return ordered
 
 
@@ -189,6 +247,7 @@ def _map(database: Path, image_root: Path, scratch: Path, config: MappingConfig)
         options.min_num_matches = config.min_num_matches
         options.num_threads = config.num_threads
         options.random_seed = config.seed
+        _set_refined_intrinsics(options.mapper.bundle_adjustment, config.refined_intrinsics())
         models = pycolmap.global_mapping(str(database), str(image_root), str(scratch), options=options)
     else:
         options = pycolmap.HierarchicalPipelineOptions()

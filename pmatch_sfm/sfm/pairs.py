@@ -9,12 +9,15 @@ order, and never pairs an image with itself.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..matching.types import Pair
+
+logger = logging.getLogger(__name__)
 
 
 def unique_pairs(pairs: Iterable[Pair]) -> list[Pair]:
@@ -107,17 +110,23 @@ def read_pairs(path: Path, known: Iterable[str] | None = None) -> list[Pair]:
         known: the image names a pair may use (``None``: any).
 
     Returns:
-        The pairs, each unordered pair once.
+        The pairs, each unordered pair once; self-pairs and repeats are dropped with a warning.
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: a line without exactly two names, or an unknown name (with its line number).
+        ValueError: the file is not UTF-8 text, a line without exactly two names, an unknown
+            name (with its line number), or only self-pairs.
     """
     if not Path(path).is_file():
         raise FileNotFoundError(f"pairs file not found: {path}")
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ValueError(f"the pairs file {path} is not UTF-8 text (invalid byte at offset {error.start}); "
+                         "save it as UTF-8") from error
     names = set(known) if known is not None else None
     pairs = []
-    for number, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
+    for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.strip("\r\n").split("\t") if "\t" in line else line.split()
@@ -128,4 +137,23 @@ def read_pairs(path: Path, known: Iterable[str] | None = None) -> list[Pair]:
                 raise ValueError(f"{path}:{number}: {name!r} is not one of the images (names are "
                                  "relative to the image folder)")
         pairs.append((fields[0], fields[1]))
-    return unique_pairs(pairs)
+    return _without_repeats(path, pairs)
+
+
+def _without_repeats(path: Path, pairs: list[Pair]) -> list[Pair]:
+    """``unique_pairs(pairs)``, saying how many self-pairs and repeats of the pairs file ``path`` were dropped.
+
+    Raises:
+        ValueError: the file lists only self-pairs.
+    """
+    kept = unique_pairs(pairs)
+    self_pairs = sum(a == b for a, b in pairs)
+    if self_pairs and not kept:
+        raise ValueError(f"the pairs file {path} lists only self-pairs (an image with itself), which are dropped; "
+                         "list pairs of two different images")
+    repeats = len(pairs) - self_pairs - len(kept)
+    dropped = [f"{self_pairs} self-pair(s) (an image with itself)"] * bool(self_pairs)
+    dropped += [f"{repeats} repeated pair(s)"] * bool(repeats)
+    if dropped:
+        logger.warning("the pairs file %s: dropped %s; %d pair(s) left", path, " and ".join(dropped), len(kept))
+    return kept

@@ -21,7 +21,7 @@ def track_length_picture(model: pycolmap.Reconstruction, image_root: Path, image
     Colours run from blue (2 views) to red (``MAX_TRACK_COLOUR`` views or more).
     """
     image = model.image(image_id)
-    canvas = load_image(image_root / image.name).copy()
+    canvas = load_image(image_root / image.name, max_pixels=None).copy()  # its size was checked when it was read
     if canvas.dtype != np.uint8:
         canvas = (canvas / 257).astype(np.uint8)
     for point in image.points2D:

@@ -23,6 +23,7 @@ extraction and matching on the same pairs.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -40,6 +41,9 @@ import numpy as np
 import pycolmap
 
 from .. import visualize
+from ..configuration import check_positive
+from ..devices import resolve_device
+from ..images import MAX_IMAGE_PIXELS
 from ..matching.dense import (
     DenseMatchingConfig,
     PairMatcher,
@@ -54,14 +58,23 @@ from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
 from ..matching.screening import ScreeningConfig, ScreeningResult, dropped_reasons, screen_pairs
 from ..matching.types import Pair
-from ..storage import WRITE_MARGIN, require_free_space
+from ..storage import LOCK_FILE, WRITE_MARGIN, check_output_avoids_inputs, folder_lock, require_free_space
+from ..strict_json import write_json
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from ..weights import resolve_weights
 from . import pairs as pairing
 from .database import camera_batches, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
 from .image_set import CameraConfig, ImageSet, discover_images
-from .mapping import MappingConfig, read_budget_report, read_model, read_models, remove_scratch_folders, run_mapping
+from .mapping import (
+    INTRINSICS,
+    MappingConfig,
+    read_budget_report,
+    read_model,
+    read_models,
+    remove_scratch_folders,
+    run_mapping,
+)
 from .pictures import top_view_picture, track_length_picture
 from .tracks import MergeConfig, MergedMatches, merge_matches
 
@@ -101,6 +114,11 @@ class PairingConfig:
     def __post_init__(self) -> None:
         if self.method not in PAIRING_METHODS:
             raise ValueError(f"pairing method {self.method!r} is not one of {', '.join(PAIRING_METHODS)}")
+        for name in ("window", "top_k"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.loop_closure < 0:
+            raise ValueError(f"loop_closure must be at least 0, got {self.loop_closure}")
 
 
 @dataclass(frozen=True)
@@ -111,6 +129,7 @@ class ReconstructConfig:
     weights: str | None = None
     official_settings: str | None = None
     device: str | None = None
+    max_image_pixels: int | None = MAX_IMAGE_PIXELS  # larger images are skipped, from their header
     camera: CameraConfig = field(default_factory=CameraConfig)
     pairing: PairingConfig = field(default_factory=PairingConfig)
     matching: DenseMatchingConfig = field(default_factory=DenseMatchingConfig)
@@ -122,6 +141,11 @@ class ReconstructConfig:
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
             raise ValueError(f"matcher {self.matcher!r} is not one of {', '.join(MATCHERS)}")
+        check_positive("ransac_max_error", self.ransac_max_error, "pixels")
+        if self.min_inliers < 8:
+            raise ValueError(f"min_inliers must be at least 8 (a fundamental matrix needs 8), got {self.min_inliers}")
+        if self.max_image_pixels is not None and self.max_image_pixels < 1:
+            raise ValueError(f"max_image_pixels must be at least 1, got {self.max_image_pixels}")
 
 
 def _fingerprint(*parts: Any) -> str:
@@ -171,7 +195,7 @@ class _Stages:
 
     def _save(self) -> None:
         tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.done, indent=2))
+        write_json(tmp, self.done)
         os.replace(tmp, self.path)
 
 
@@ -243,19 +267,36 @@ def _distributed() -> tuple[int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
-def check_inputs(config: ReconstructConfig, ground_truth: Path | None, custom_matcher: bool) -> None:
+RUN_ENTRIES = ("stages.json", "stages.tmp", "pairs.txt", "screening.json", "screened_pairs.txt", "matches*.h5*",
+               "tracks.h5", "tracks.tmp", "database.db", "sparse", ".mapping-*", "summary.json", "pictures",
+               "global_descriptors.h5", LOCK_FILE)
+"""What a run writes in its folder (names or patterns); nothing else there is touched."""
+
+
+def check_inputs(config: ReconstructConfig, image_root: Path, output: Path, ground_truth: Path | None,
+                 custom_matcher: bool) -> None:
     """Check every setting and input file that a later stage would read, before any stage runs.
 
     Args:
         config: the run's settings.
+        image_root: the image folder.
+        output: the run folder; it may lie inside the image folder (it is then not searched for
+            images), but it may not be the image folder, and none of what it writes
+            (:data:`RUN_ENTRIES`) may be or hold an input.
         ground_truth: the ground-truth model, if given.
         custom_matcher: the caller brings its own pair matcher (PMatch weights are not needed).
 
     Raises:
-        ValueError: a bad camera model or parameter list.
+        ValueError: a bad camera model or parameter list, an unknown or unavailable ``--device``,
+            or a run folder that would write into an input.
         FileNotFoundError: a missing pairs file, ground-truth model or weights file.
     """
+    inputs = {"the image folder": image_root, "the ground-truth model": ground_truth,
+              "the pairs file": config.pairing.pairs_file}
+    check_output_avoids_inputs(output, RUN_ENTRIES, inputs, may_nest_in=("the image folder",))
     reader_options(config.camera)
+    if config.device is not None:
+        resolve_device(config.device)
     if config.pairing.pairs_file and not Path(config.pairing.pairs_file).is_file():
         raise FileNotFoundError(f"pairs file not found: {config.pairing.pairs_file}")
     if ground_truth is not None:
@@ -304,7 +345,7 @@ def image_stage(image_root: Path, output: Path, config: ReconstructConfig, stage
         ValueError: names with spaces for COLMAP's SIFT matching, whose pairs files cannot hold them.
     """
     start = time.perf_counter()
-    images = discover_images(image_root, exclude=output)
+    images = discover_images(image_root, exclude=output, max_pixels=config.max_image_pixels)
     stages.seconds["images"] = round(time.perf_counter() - start, 3)
     if len(images.names) < 2:
         raise ReconstructionError(f"{image_root} has {len(images.names)} usable image(s) "
@@ -328,7 +369,8 @@ def pair_stage(run: _Run) -> tuple[list[Pair], str]:
     """
     config, pairs_path = run.config, run.output / "pairs.txt"
     fingerprint = _fingerprint(_images_fingerprint(run.images), asdict(config.pairing), run.weights_id,
-                               Path(config.pairing.pairs_file).read_text() if config.pairing.pairs_file
+                               Path(config.pairing.pairs_file).read_text(encoding="utf-8", errors="replace")
+                               if config.pairing.pairs_file
                                and Path(config.pairing.pairs_file).is_file() else None)
 
     def work() -> None:
@@ -371,8 +413,8 @@ def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
     def work() -> None:
         screener = matcher or _LazyPMatch(run.model, run.images.root, screening_matching(run.config.matching, config))
         results = screen_pairs(screener, pairs, config)
-        record.write_text(json.dumps({"pairs": [[a, b, r.matches, r.inliers, r.kept]
-                                                for (a, b), r in zip(pairs, results, strict=True)]}))
+        write_json(record, {"pairs": [[a, b, r.matches, r.inliers, r.kept]
+                                      for (a, b), r in zip(pairs, results, strict=True)]}, indent=None)
         pairing.write_pairs(kept_path, [pair for pair, r in zip(pairs, results, strict=True) if r.kept])
     if run.rank == 0:
         run.stages.run("screening", fingerprint, [record, kept_path], work)
@@ -490,7 +532,8 @@ def mapping_stage(run: _Run, db_fp: str, verified: int) -> list[pycolmap.Reconst
 
     def work() -> None:
         _room_for(run.output, database.stat().st_size, "the sparse models")
-        models.extend(run_mapping(database, run.images.root, sparse, run.config.mapping))
+        models.extend(run_mapping(database, run.images.root, sparse, run.config.mapping,
+                                  known_intrinsics=bool(run.config.camera.params)))
     remove_scratch_folders(run.output)  # left by a mapping that was killed
     if not run.stages.run("mapping", _fingerprint(db_fp, asdict(run.config.mapping)), [sparse / "0"], work):
         models.extend(read_models(sparse))
@@ -523,9 +566,11 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
 
     Raises:
         ReconstructionError: fewer than 2 usable images, no verified pair, or no model.
-        ValueError: a bad setting (see :func:`check_inputs`).
+        ValueError: a bad setting or a run folder that would write into an input (see
+            :func:`check_inputs`).
         FileNotFoundError: a missing input (see :func:`check_inputs`).
         pmatch_sfm.storage.DiskFullError: the disk has no room for a stage's output.
+        pmatch_sfm.errors.CommandFailure: another run holds the run folder's lock.
 
     Example:
         A tiny rendered scene (four views with their true cameras) through every stage, with
@@ -548,10 +593,18 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
         (4, True, True)
     """
     output = Path(output)
-    check_inputs(config, ground_truth, matcher is not None)
+    check_inputs(config, Path(image_root), output, ground_truth, matcher is not None)
     output.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(output, overwrite)
     rank, world_size = _distributed()
+    # Every rank of a torchrun job writes into the same folder: rank 0 holds the lock for them.
+    with folder_lock(output) if rank == 0 else contextlib.nullcontext():
+        return _run_stages(Path(image_root), output, config, rank, world_size, ground_truth, overwrite, matcher)
+
+
+def _run_stages(image_root: Path, output: Path, config: ReconstructConfig, rank: int, world_size: int,
+                ground_truth: Path | None, overwrite: bool, matcher: PairMatcher | None) -> dict[str, Any]:
+    """The stages of :func:`reconstruct`, once its inputs are checked and its folder is locked."""
+    stages = _Stages(output, overwrite)
     images = image_stage(image_root, output, config, stages)
     # The shipped default by its versioned name, so a new default invalidates cached matches.
     weights_id = (config.weights or DEFAULT_WEIGHTS) + (f"@{config.official_settings}" if config.official_settings
@@ -611,6 +664,22 @@ def _sharded_matching(pairs, output: Path, matcher: PairMatcher, images: ImageSe
                           fingerprint)
 
 
+def intrinsics_summary(config: ReconstructConfig) -> dict[str, Any]:
+    """What the adjustments did to the intrinsics, for ``summary.json``.
+
+    Args:
+        config: the run's settings.
+
+    Returns:
+        ``given``: whether the intrinsics were given (``--camera-params``), else they were
+        initialised from EXIF or the image size; ``refined`` and ``fixed``: the groups of
+        :data:`~pmatch_sfm.sfm.mapping.INTRINSICS` the adjustments changed and kept.
+    """
+    given = bool(config.camera.params)
+    refined = config.mapping.refined_intrinsics(known=given)
+    return {"given": given, "refined": list(refined), "fixed": [g for g in INTRINSICS if g not in refined]}
+
+
 def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[pycolmap.Reconstruction],
             seconds: dict[str, float], config: ReconstructConfig, ground_truth: Path | None) -> dict[str, Any]:
     start = time.perf_counter()
@@ -621,7 +690,9 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
         "pairs": len(pairs), "verified_pairs": verified,
         **_model_stats(best), "models": [_model_stats(m) for m in models],
         "unregistered": sorted(set(images.names) - {best.image(i).name for i in best.reg_image_ids()}),
+        "intrinsics": intrinsics_summary(config),
         "config": asdict(config),
+        "image_digests": images.digests,
     }
     screening = read_screening(output)
     if screening:
@@ -631,7 +702,7 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
     if budget is not None:
         summary["mapping_budget"] = asdict(budget)
     if ground_truth is not None:
-        summary["ground_truth"] = pose_errors(best, pycolmap.Reconstruction(str(ground_truth))).summary()
+        summary["ground_truth"] = pose_errors(best, read_model(ground_truth)).summary()
     pictures = output / "pictures"
     if best.num_reg_images():
         busiest = max(best.reg_image_ids(), key=lambda i: best.image(i).num_points3D)
@@ -641,5 +712,5 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
         ]
     seconds["report"] = round(time.perf_counter() - start, 3)
     summary["seconds"] = seconds
-    (output / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    write_json(output / "summary.json", summary, default=str)
     return summary

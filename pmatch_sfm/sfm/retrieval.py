@@ -73,7 +73,8 @@ def global_descriptors(model: PMatch, image_root: Path, names: Sequence[str], ca
             f.attrs["model"] = signature
     todo = [name for name in names if image_key(name) not in stored]
     for name in tqdm(todo, desc="global descriptors", unit="image", disable=not progress or not todo):
-        stored[image_key(name)] = image_descriptor(model, load_image(image_root / name))
+        # Images of an image set or a model, whose size was checked when the set was read.
+        stored[image_key(name)] = image_descriptor(model, load_image(image_root / name, max_pixels=None))
         if cache is not None:
             with h5py.File(cache, "a") as f:
                 f.create_dataset(image_key(name), data=stored[image_key(name)])

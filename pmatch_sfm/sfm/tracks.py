@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..configuration import check_positive
 from ..matching.types import Pair, PairMatches
 from .keypoint_adjustment import AdjustmentConfig, WarpLinks, adjust_keypoints
 
@@ -54,10 +55,8 @@ class MergeConfig:
     adjustment: AdjustmentConfig | None = AdjustmentConfig()
 
     def __post_init__(self) -> None:
-        if not self.cell_size > 0:
-            raise ValueError(f"cell_size must be positive, got {self.cell_size}")
-        if not self.radius > 0:
-            raise ValueError(f"radius must be positive, got {self.radius}")
+        check_positive("cell_size", self.cell_size, "pixels")
+        check_positive("radius", self.radius, "pixels")
         if self.max_keypoints < 1:
             raise ValueError(f"max_keypoints must be at least 1, got {self.max_keypoints}")
 

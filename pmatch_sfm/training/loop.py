@@ -39,6 +39,8 @@ from tqdm import tqdm
 
 from ..configuration import from_dict, load_json_config, to_dict
 from ..model.checkpoint import read_checkpoint
+from ..storage import check_output_folder
+from ..strict_json import json_text
 from .averaging import WeightAverage
 
 logger = logging.getLogger(__name__)
@@ -342,11 +344,15 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
 
     ``config`` is the stage's full config (a :class:`Schedule` subclass), stored with the run so
     that resuming with different settings is refused.
+
+    Raises:
+        ValueError: ``run_dir`` is a file or cannot be a writable folder (the message names
+            ``--run-dir``).
     """
     schedule: Schedule = config
     rank, world, device = _distributed(device)
     lead = rank == 0
-    run_dir.mkdir(parents=True, exist_ok=True)
+    check_output_folder(run_dir, "--run-dir")
     last, best = run_dir / "last.pth", run_dir / "best.pth"
     run = _start(task, schedule, _saved_state(last, config, world), device, world, lead)
     generator = torch.Generator(device=device)
@@ -357,7 +363,7 @@ def train(run_dir: Path, config: Any, task: Task, device: str, max_minutes: floa
         _truncate_log(run_dir / "log.jsonl", run.step)
     with (run_dir / "log.jsonl").open("a") if lead else open(os.devnull, "w") as log:
         def record(entry: dict[str, Any]) -> None:
-            log.write(json.dumps(entry) + "\n")
+            log.write(json_text(entry) + "\n")
             log.flush()
 
         for batch in _loader(task, schedule, run.step, rank, world):

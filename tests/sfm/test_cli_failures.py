@@ -6,6 +6,7 @@ import os
 import shutil
 import signal
 
+import cv2
 import pytest
 
 from pmatch_sfm.cli import main
@@ -168,3 +169,75 @@ def test_localize_takes_relative_paths_and_creates_its_output_folder(finished_ru
     assert "queries localized" in capsys.readouterr().out
     log = json.loads((root / "new" / "folder" / "poses.json").read_text())
     assert [entry["name"] for entry in log] == ["q.jpg"] and log[0]["retrieved"] == ["view_01.jpg"]
+
+
+@pytest.mark.parametrize("name", ["points3D.bin", "images.bin"])
+def test_localize_names_a_truncated_model_file_before_loading_weights(tmp_path, capsys, monkeypatch, name):
+    from pmatch_sfm.sfm import localize as localize_module
+    from tests.conftest import textured_image, write_rig_model
+
+    model = write_rig_model(tmp_path / "model")
+    data = (model / name).read_bytes()
+    (model / name).write_bytes(data[:len(data) // 2])
+    for folder in ("images", "queries"):
+        (tmp_path / folder).mkdir()
+    cv2.imwrite(str(tmp_path / "queries" / "q.jpg"), textured_image(48, 64))
+    loaded = []
+    monkeypatch.setattr(localize_module, "load_model", lambda *args: loaded.append(args))
+    code = main(["localize", "--model", str(model), "--images", str(tmp_path / "images"),
+                 "--queries", str(tmp_path / "queries"), "-o", str(tmp_path / "out" / "poses.txt")])
+    assert code == 1
+    assert f"{model / name} is truncated or damaged" in one_line_error(capsys)
+    assert loaded == []
+
+
+def test_images_over_the_pixel_limit_are_skipped_with_the_reason_and_the_run_goes_on(oracle_cli, tmp_path, caplog):
+    import cv2
+
+    from tests.conftest import textured_image
+    from tests.crafted_images import png_claiming
+    image_dir, _ = oracle_cli
+    (image_dir / "big.png").write_bytes(png_claiming(50000, 50000))
+    cv2.imwrite(str(image_dir / "over.png"), textured_image(300, 400))  # 0.12 MP; the views are 0.077 MP
+    assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out"), "--max-image-pixels", "100000"]) == 0
+    assert "skipping big.png: 50000x50000 pixels is over the limit of 0.1 MP (--max-image-pixels)" in caplog.text
+    assert "skipping over.png: 400x300 pixels is over the limit of 0.1 MP (--max-image-pixels)" in caplog.text
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert sorted(summary["skipped_images"]) == ["big.png", "over.png"] and summary["registered_images"] == 6
+
+
+@pytest.mark.parametrize("below", ["", "sub"])
+def test_a_dangling_symbolic_link_as_output_folder_is_named(oracle_cli, tmp_path, capsys, below):
+    image_dir, oracle = oracle_cli
+    (tmp_path / "link").symlink_to(tmp_path / "gone")
+    target = tmp_path / "link" / below
+    assert main(["reconstruct", str(image_dir), "-o", str(target)]) == 2
+    line = one_line_error(capsys)
+    assert f"{tmp_path / 'link'} is a dangling symbolic link (to {tmp_path / 'gone'}, which does not exist); " \
+           "remove it or choose another folder" in line
+    assert oracle.calls == 0
+
+
+@pytest.mark.parametrize("content, said", [
+    (b"view_00.jpg view_00.jpg\n", "lists only self-pairs (an image with itself), which are dropped"),
+    ("view_00.jpg caf\xe9.jpg\n".encode("latin-1"), "is not UTF-8 text (invalid byte at offset 15); save it as UTF-8"),
+])
+def test_a_pairs_file_without_usable_pairs_is_named(oracle_cli, tmp_path, capsys, content, said):
+    image_dir, oracle = oracle_cli
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_bytes(content)
+    assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out"), "--pairs", str(pairs)]) == 2
+    assert f"the pairs file {pairs} {said}" in one_line_error(capsys)
+    assert oracle.calls == 0
+
+
+@pytest.mark.parametrize("device, said", [("foo", "unknown device 'foo'; use cpu, cuda, cuda:N or mps"),
+                                          ("cuda", "--device cuda: CUDA is not available on this machine")])
+def test_a_device_this_machine_lacks_is_refused_before_any_stage(oracle_cli, tmp_path, capsys, monkeypatch,
+                                                                 device, said):
+    import torch
+    image_dir, oracle = oracle_cli
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out"), "--device", device]) == 2
+    assert said in one_line_error(capsys)
+    assert oracle.calls == 0 and not (tmp_path / "out" / "stages.json").exists()

@@ -10,6 +10,7 @@ from pmatch_sfm.sfm.database import camera_batches, import_image_set
 from pmatch_sfm.sfm.image_set import CameraConfig, discover_images
 from pmatch_sfm.sfm.synthetic import with_exif
 from tests.conftest import textured_image
+from tests.crafted_images import claims_of_every_format, png_claiming
 
 
 @pytest.fixture
@@ -42,6 +43,39 @@ def test_discovery_keeps_nested_names_and_reports_bad_files(mixed_folder):
     assert images.sizes["huge.jpg"] == (3000, 4000)
     # EXIF orientation is ignored by OpenCV's unchanged decoding and by COLMAP alike: same size.
     assert images.sizes["rotated.jpg"] == (96, 128)
+
+
+def test_huge_header_claims_are_skipped_without_decoding_and_the_rest_is_read(tmp_path, monkeypatch):
+    root = tmp_path / "images"
+    root.mkdir()
+    cv2.imwrite(str(root / "ok.png"), textured_image(96, 128))
+    for name, data in claims_of_every_format(50000, 50000).items():
+        (root / name).write_bytes(data)
+    decoded = []
+    imdecode = cv2.imdecode
+    monkeypatch.setattr(cv2, "imdecode", lambda data, flags: decoded.append(data.size) or imdecode(data, flags))
+    images = discover_images(root)
+    assert images.names == ["ok.png"] and decoded == [(root / "ok.png").stat().st_size]
+    assert set(images.skipped.values()) == {"50000x50000 pixels is over the limit of 50 MP (--max-image-pixels)"}
+    assert len(images.skipped) == len(claims_of_every_format(1, 1))
+
+
+def test_a_lowered_pixel_limit_skips_real_images_over_it(tmp_path):
+    root = tmp_path / "images"
+    root.mkdir()
+    cv2.imwrite(str(root / "small.png"), textured_image(96, 128))
+    cv2.imwrite(str(root / "large.jpg"), textured_image(200, 300))
+    images = discover_images(root, max_pixels=50_000)
+    assert images.names == ["small.png"] and images.sizes["small.png"] == (96, 128)
+    assert images.skipped == {"large.jpg": "300x200 pixels is over the limit of 0.05 MP (--max-image-pixels)"}
+
+
+def test_decoding_errors_are_skip_reasons(tmp_path):
+    root = tmp_path / "images"
+    root.mkdir()
+    (root / "huge.png").write_bytes(png_claiming(50000, 50000))  # OpenCV raises (its own limit)
+    images = discover_images(root, max_pixels=None)
+    assert images.names == [] and images.skipped["huge.png"].startswith("could not decode it as an image (OpenCV: ")
 
 
 def test_colmap_reads_every_image_at_the_size_we_match_it(mixed_folder, tmp_path):

@@ -20,6 +20,7 @@ from pmatch_sfm.sfm.localize import (
 )
 from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
 from tests.sfm.conftest import Oracle
+from tests.sfm.test_cli_failures import one_line_error
 
 
 @pytest.fixture
@@ -178,3 +179,137 @@ def test_localize_queries_checks_first_then_retrieves_matches_registers_and_eval
     assert run.poses == output and run.log == output.with_suffix(".json") and run.log.is_file()
     assert run.registered == registered and pycolmap.Reconstruction(str(registered)).num_reg_images() == 6
     assert run.metrics["recall@0.05m,0.5deg"] == 100.0 and run.metrics["localized"] == 3
+
+
+def without_exif(paths, folder):
+    """Copies of ``paths`` in ``folder`` re-encoded by OpenCV, which writes no EXIF."""
+    import cv2
+    folder.mkdir()
+    for path in paths:
+        cv2.imwrite(str(folder / path.name), cv2.imread(str(path)))
+    return sorted(folder.iterdir())
+
+
+def test_without_a_known_focal_length_it_is_estimated_with_the_pose(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, _, truth = localization_setup
+    stripped = without_exif(queries, tmp_path / "stripped")
+    oracle.views |= {str(s): oracle.views[str(q)] for s, q in zip(stripped, queries, strict=True)}
+    assert pycolmap.infer_camera_from_image(str(stripped[0])).params[0] == 384  # the guess: 1.2 * 320, 20% off
+    results = localize(model_dir, image_dir, stripped, tmp_path / "poses.txt", oracle, constant_descriptors,
+                       LocalizeConfig(top_k=3))
+    metrics = evaluate_poses(read_poses(tmp_path / "poses.txt"), truth, thresholds=((0.05, 0.5),))
+    assert metrics["recall@0.05m,0.5deg"] == 100.0
+    log = json.loads((tmp_path / "poses.json").read_text())
+    assert [entry["intrinsics"] for entry in log] == ["estimated"] * 3 == [r.intrinsics for r in results]
+    for entry in log:  # the estimated camera is logged: SIMPLE_RADIAL 320 240 f cx cy k, the true f being 320
+        model, width, height, focal, *_ = entry["camera"].split()
+        assert (model, width, height) == ("SIMPLE_RADIAL", "320", "240") and abs(float(focal) - 320) < 3
+
+
+def test_exif_focal_lengths_are_recognised_and_given_intrinsics_held_fixed(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, intrinsics, _ = localization_setup
+    assert localize_module.query_camera(queries[0], queries[0].name, None, None)[1] == "exif"
+    shared = read_intrinsics(tmp_path / "intrinsics.txt")[queries[0].name]
+    assert localize_module.query_camera(queries[0], queries[0].name, None, shared)[1] == "given"
+    results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", oracle, constant_descriptors,
+                       LocalizeConfig(top_k=3), intrinsics=intrinsics)
+    assert results[0].intrinsics == "given" and results[0].qvec is not None
+    assert results[0].camera == localize_module.camera_fields(intrinsics[queries[0].name])
+
+
+def test_summary_line_says_how_many_queries_had_estimated_intrinsics(tmp_path):
+    from pmatch_sfm.cli import localization_line
+    from pmatch_sfm.sfm.localize import QueryResult
+    pose = {"qvec": [1.0, 0.0, 0.0, 0.0], "tvec": [0.0, 0.0, 0.0]}
+    results = [QueryResult("a.jpg", intrinsics="estimated", **pose), QueryResult("b.jpg", intrinsics="exif", **pose),
+               QueryResult("c.jpg", intrinsics="estimated")]
+    line = localization_line(results, tmp_path / "poses.txt")
+    assert line.startswith("2/3 queries localized (2 with estimated intrinsics: no focal length given or in EXIF)")
+    assert "estimated" not in localization_line(results[1:2], tmp_path / "poses.txt")
+
+
+@pytest.fixture
+def no_weights(monkeypatch):
+    """Fails a test that gets as far as loading the weights."""
+    def load_model(*args):
+        raise AssertionError("the weights were loaded before the arguments were checked")
+    monkeypatch.setattr(localize_module, "load_model", load_model)
+
+
+def localize_cli(model_dir, image_dir, query_dir, output, *options):
+    from pmatch_sfm.cli import main
+    try:
+        return main(["localize", "--model", str(model_dir), "--images", str(image_dir), "--queries", str(query_dir),
+                     "-o", str(output), *map(str, options)])
+    except SystemExit as stop:  # argparse's usage errors
+        return stop.code
+
+
+@pytest.mark.parametrize(("option", "where"), [
+    ("--register", "{model}"), ("--register", "{model}/grown"), ("--register", "{images}"),
+    ("--register", "{link}"), ("-o", "{model}/poses.txt"), ("-o", "{images}/poses.txt"),
+    ("-o", "{queries}/sub/poses.txt"), ("--register", "{queries}/grown")])
+def test_outputs_never_write_into_an_input_folder(localization_setup, tmp_path, no_weights, capsys, option, where):
+    model_dir, image_dir, queries, *_ = localization_setup
+    (tmp_path / "link").symlink_to(model_dir)
+    path = where.format(model=model_dir, images=image_dir, queries=queries[0].parent, link=tmp_path / "link")
+    before = sorted(p.name for p in model_dir.iterdir())
+    output, register = (path, []) if option == "-o" else (tmp_path / "out" / "poses.txt", [option, path])
+    code = localize_cli(model_dir, image_dir, queries[0].parent, output, *register)
+    assert code == 2 and f"{option} {path}" in one_line_error(capsys)
+    assert sorted(p.name for p in model_dir.iterdir()) == before
+    assert not (queries[0].parent / "sub").exists() and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("camera", "said"), [
+    ("PINHOLE 320 240 nan 320 160 120", "camera parameters must be finite and focal lengths positive"),
+    ("PINHOLE 320 240 -300 320 160 120", "camera parameters must be finite and focal lengths positive"),
+    ("PINHOLE 320 240 320 320 inf 120", "camera parameters must be finite and focal lengths positive"),
+    ("PINHOLE 640 480 640 640 320 240", "the camera of query query_00.jpg is 640x480 but the image is 320x240"),
+    ("PINHOLE 320", "expected 'MODEL WIDTH HEIGHT params...', got 'PINHOLE 320'"),
+    ("PINHOLE 320 2x0 320 320 160 120", "expected 'MODEL WIDTH HEIGHT params...' with an integer size"),
+    ("FANCY 320 240 320", "unknown camera model 'FANCY'; use one of COLMAP's: SIMPLE_PINHOLE, PINHOLE")])
+def test_a_bad_camera_is_refused_before_the_weights_load(localization_setup, tmp_path, no_weights, capsys, camera,
+                                                         said):
+    model_dir, image_dir, queries, *_ = localization_setup
+    assert localize_cli(model_dir, image_dir, queries[0].parent, tmp_path / "poses.txt", "--camera", camera) == 2
+    assert f"--camera: {said}" in one_line_error(capsys)
+
+
+def test_intrinsics_of_another_size_or_missing_are_refused_before_the_weights_load(localization_setup, tmp_path,
+                                                                                   no_weights, capsys):
+    model_dir, image_dir, queries, *_ = localization_setup
+    lines = (tmp_path / "intrinsics.txt").read_text().splitlines()
+    file = tmp_path / "bad.txt"
+    file.write_text("\n".join([lines[0], lines[1].replace("320 240", "640 480", 1)]))
+    assert localize_cli(model_dir, image_dir, queries[0].parent, tmp_path / "poses.txt", "--intrinsics", file) == 2
+    assert "--intrinsics: the camera of query query_01.jpg is 640x480 but the image is 320x240" in \
+        one_line_error(capsys)
+    file.write_text(lines[0])
+    assert localize_cli(model_dir, image_dir, queries[0].parent, tmp_path / "poses.txt", "--intrinsics", file) == 2
+    assert "no intrinsics for query query_01.jpg" in one_line_error(capsys)
+
+
+@pytest.mark.parametrize("options", [("--radius", "inf"), ("--radius", "nan"), ("--radius", "0"), ("--top-k", "0"),
+                                     ("--num-matches", "0"), ("--thresholds", "nan,2"), ("--thresholds", "0.25,-2"),
+                                     ("--thresholds", "")])
+def test_numeric_options_out_of_range_are_refused_before_any_work(localization_setup, tmp_path, no_weights, capsys,
+                                                                  options):
+    model_dir, image_dir, queries, *_ = localization_setup
+    assert localize_cli(model_dir, image_dir, queries[0].parent, tmp_path / "out" / "poses.txt", *options) == 2
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("field", ["match_radius", "ransac_max_error", "max_reprojection_error", "min_inlier_ratio",
+                                   "min_coverage"])
+def test_config_refuses_nan_thresholds(field):
+    with pytest.raises(ValueError, match=field):
+        LocalizeConfig(**{field: float("nan")})
+
+
+def test_query_named_as_a_model_image_is_told_to_rename_or_move_it(localization_setup, tmp_path):
+    model_dir, image_dir, queries, oracle, *_ = localization_setup
+    clash = image_dir / "db_00.jpg"
+    with pytest.raises(ValueError, match="put them in a subfolder of --queries"):
+        localize(model_dir, image_dir, [clash], tmp_path / "poses.txt", oracle, constant_descriptors,
+                 query_root=image_dir)

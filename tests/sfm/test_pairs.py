@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -56,3 +58,22 @@ def test_names_with_spaces_go_into_a_tab_separated_pairs_file(tmp_path):
     assert path.read_text() == "my photos/a b.jpg\tc.jpg\nc.jpg\t d .jpg\n"
     assert read_pairs(path, known=["my photos/a b.jpg", "c.jpg", " d .jpg"]) == pairs
     assert write_pairs(tmp_path / "plain.txt", [("a.jpg", "b.jpg")]).read_text() == "a.jpg b.jpg\n"  # COLMAP's
+
+
+def test_self_pairs_and_repeats_are_dropped_with_a_warning(tmp_path, caplog):
+    path = tmp_path / "pairs.txt"
+    path.write_text("a.jpg a.jpg\na.jpg b.jpg\nb.jpg a.jpg\nb.jpg c.jpg\n")
+    assert read_pairs(path) == [("a.jpg", "b.jpg"), ("b.jpg", "c.jpg")]
+    assert (f"the pairs file {path}: dropped 1 self-pair(s) (an image with itself) and 1 repeated pair(s); "
+            "2 pair(s) left") in caplog.text
+    path.write_text("a.jpg a.jpg\n# a comment\nb.jpg\tb.jpg\n")
+    with pytest.raises(ValueError, match="lists only self-pairs \\(an image with itself\\), which are dropped"):
+        read_pairs(path)
+
+
+def test_a_pairs_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "latin1.txt"
+    path.write_bytes("caf\xe9.jpg b.jpg\n".encode("latin-1"))
+    expected = f"the pairs file {re.escape(str(path))} is not UTF-8 text .*; save it as UTF-8"
+    with pytest.raises(ValueError, match=expected):
+        read_pairs(path)

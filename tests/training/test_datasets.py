@@ -92,6 +92,33 @@ def test_megadepth_reader_loftr_and_dkm_layouts(rendered, tmp_path):
         MegaDepthPairs(tmp_path, [tmp_path / "scene.npy"], SIZE, overlap=(0.5, 0.7))
 
 
+class WritesMarker:
+    """Unpickles into a call of ``exec`` that creates ``marker``: what a malicious scene file does."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return exec, (f"open({self.marker!r}, 'w').close()",)
+
+
+def test_megadepth_scene_info_that_names_code_is_refused_before_it_runs(tmp_path):
+    from pmatch_sfm.training.datasets import megadepth_pose_pairs
+
+    marker = tmp_path / "ran"
+    pair_infos = np.empty(1, dtype=object)
+    pair_infos[0] = ((0, 1), 0.4, WritesMarker(marker))
+    np.savez(tmp_path / "scene.npz", image_paths=np.array(["a.jpg", "b.jpg"]), depth_paths=np.array(["a.h5", "b.h5"]),
+             intrinsics=np.stack([np.eye(3)] * 2), poses=np.stack([np.eye(4)] * 2), pair_infos=pair_infos)
+    np.save(tmp_path / "scene.npy", {"image_paths": ["a.jpg"], "pairs": [(0, 1)], "overlaps": [WritesMarker(marker)]})
+    for info in ("scene.npz", "scene.npy"):
+        with pytest.raises(ValueError, match=f"{info}.* refers to builtins.exec, which would run code"):
+            MegaDepthPairs(tmp_path, [tmp_path / info], SIZE)
+        with pytest.raises(ValueError, match="refers to builtins.exec"):
+            megadepth_pose_pairs(tmp_path, [tmp_path / info])
+    assert not marker.exists()
+
+
 def test_megadepth_reader_scales_and_crops_consistently(rendered, tmp_path):
     views, depth, poses = rendered
     for i, view in enumerate(views):  # stored at twice the size: the reader must rescale K

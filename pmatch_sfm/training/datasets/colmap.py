@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ...colmap_files import check_model_files
 from ...coordinates import pixels_to_normalized
 from ...images import load_image
 from .depth_pairs import View, cover_and_crop, pair_sample
@@ -56,6 +57,7 @@ class ColmapPairs(Dataset):
 
         if not Path(model_dir).is_dir():
             raise FileNotFoundError(f"COLMAP model folder not found: {model_dir}")
+        check_model_files(model_dir)
         self.model = pycolmap.Reconstruction(str(model_dir))
         self.image_dir, self.size, self.depth_dir = Path(image_dir), size, depth_dir
         shared: dict[tuple[int, int], int] = {}

@@ -12,6 +12,7 @@ from torch.utils.data import Dataset
 
 from ...images import load_image
 from .depth_pairs import View, cover_and_crop, pair_sample
+from .numpy_files import load_npy, load_npz
 
 
 class MegaDepthPairs(Dataset):
@@ -65,15 +66,17 @@ def _read_scene_info(path: Path, need_depth: bool = True) -> dict:
     """Reads a LoFTR ``.npz`` / DKM ``.npy`` scene info.
 
     It holds image and depth paths, intrinsics, world-to-camera 4x4 poses and ``pairs``
-    ``((i, j), overlap)``; ``need_depth=False`` accepts files without depth.
+    ``((i, j), overlap)``; ``need_depth=False`` accepts files without depth. Its object arrays
+    are unpickled without running code (:mod:`.numpy_files`): a file naming code to run is a
+    ``ValueError``.
     """
     if not path.is_file():
         raise FileNotFoundError(f"scene info not found: {path}")
     if path.suffix == ".npz":
-        data = np.load(path, allow_pickle=True)
+        data = load_npz(path)
         pairs = [((int(p[0][0]), int(p[0][1])), float(p[1])) for p in data["pair_infos"]]
     elif path.suffix == ".npy":
-        data = np.load(path, allow_pickle=True).item()
+        data = load_npy(path).item()
         pairs = [((int(a), int(b)), float(o)) for (a, b), o in zip(data["pairs"], data["overlaps"], strict=True)]
     else:
         raise ValueError(f"{path}: expected a LoFTR .npz or DKM .npy scene info file")

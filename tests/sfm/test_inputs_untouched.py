@@ -1,0 +1,143 @@
+"""No command writes into, or deletes from, a folder it was given as input; runs never overlap."""
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pmatch_sfm.cli import main
+from pmatch_sfm.errors import CommandFailure
+from pmatch_sfm.sfm import reconstruct as reconstruct_module
+from pmatch_sfm.storage import LOCK_FILE, check_output_avoids_inputs, folder_lock
+from tests.sfm.test_cli_failures import one_line_error
+
+
+def checksums(*folders: Path) -> dict[Path, str]:
+    """The content hash of every file under ``folders``."""
+    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for folder in folders for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def unchanged(before: dict[Path, str]) -> bool:
+    """Whether every file of ``before`` still exists with the same content."""
+    return all(p.is_file() and hashlib.sha256(p.read_bytes()).hexdigest() == h for p, h in before.items())
+
+
+@pytest.fixture
+def project(scene_dir, tmp_path, monkeypatch):
+    """``P/images`` (the scene), ``P/truth`` (its ground truth), and the oracle that the CLI matches with."""
+    image_dir, truth, oracle = scene_dir
+    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: oracle)
+    shutil.copytree(image_dir, tmp_path / "P" / "images")
+    shutil.copytree(truth, tmp_path / "P" / "truth")
+    return tmp_path / "P", oracle
+
+
+def reconstruct_cli(images: Path, output: Path, *options: str) -> int:
+    return main(["reconstruct", str(images), "-o", str(output), "--mapping-budget", "off", *options])
+
+
+@pytest.mark.parametrize(("where", "refused"), [("images", True), ("images/run", False), (".", False),
+                                                ("truth", True), ("truth/run", True)])
+def test_reconstruct_outputs_at_inside_and_above_its_inputs(project, capsys, where, refused):
+    root, oracle = project
+    before = checksums(root / "images", root / "truth")
+    code = reconstruct_cli(root / "images", root / where, "--ground-truth", str(root / "truth"))
+    if refused:
+        assert code == 2 and "outputs never go into an input folder" in one_line_error(capsys)
+        assert oracle.calls == 0
+    else:
+        assert code == 0 and (root / where / "sparse" / "0").is_dir()
+        assert reconstruct_cli(root / "images", root / where) == 0  # a rerun reads no output as input
+        assert "6/6 images registered" in capsys.readouterr().out
+    assert unchanged(before)
+
+
+@pytest.mark.parametrize("named", ["sparse", "pictures", "pairs.txt"])
+def test_reconstruct_refuses_a_folder_whose_outputs_would_replace_an_input(project, capsys, named):
+    root, oracle = project
+    given = root / named
+    if named == "pairs.txt":
+        given.write_text("view_00.jpg view_01.jpg\n")
+        options, images = ["--pairs", str(given)], root / "images"
+    else:
+        shutil.move(root / "images", given)
+        options, images = [], given
+    before = checksums(root)
+    assert reconstruct_cli(images, root, *options) == 2
+    assert f"would replace {given.resolve()}" in one_line_error(capsys)
+    assert oracle.calls == 0 and unchanged(before)
+
+
+@pytest.fixture
+def run(project):
+    """A finished run ``P/run`` of ``P/images``."""
+    root, _ = project
+    assert reconstruct_cli(root / "images", root / "run") == 0
+    return root
+
+
+def export_cli(source: Path, output: Path) -> int:
+    return main(["export-mvs", str(source), "-o", str(output), "--pairs-per-image", "0"])
+
+
+@pytest.mark.parametrize(("where", "refused"), [("images", True), ("images/mvs", True), (".", True),
+                                                ("run/sparse/0", True), ("run", True), ("run/sparse", False),
+                                                ("mvs", False)])
+def test_export_outputs_at_inside_and_above_its_inputs(run, capsys, where, refused):
+    root = run
+    before = checksums(root / "images", root / "run" / "sparse")
+    code = export_cli(root / "run", root / where)
+    if refused:
+        assert code == 2
+        line = one_line_error(capsys)
+        assert "outputs never go into an input folder" in line or "would replace" in line
+    else:
+        assert code == 0 and (root / where / "stereo").is_dir()
+    assert unchanged(before)
+    assert not (root / "images" / "mvs").exists()
+
+
+def test_export_refuses_images_changed_since_the_reconstruction(run, capsys):
+    root = run
+    changed = root / "images" / "view_02.jpg"
+    changed.write_bytes(changed.read_bytes()[:-200] + bytes(200))
+    assert export_cli(root / "run", root / "mvs") == 1
+    line = one_line_error(capsys)
+    assert "1 model images" in line and "view_02.jpg" in line and "changed since" in line
+    assert not (root / "mvs" / "images").exists()
+
+
+def test_a_second_run_on_a_locked_folder_stops_and_damages_nothing(project, tmp_path, capsys):
+    root, oracle = project
+    assert reconstruct_cli(root / "images", root / "run") == 0
+    before, calls = checksums(root / "run"), oracle.calls
+    with folder_lock(root / "run"):
+        assert reconstruct_cli(root / "images", root / "run", "--overwrite") == 1
+        line = one_line_error(capsys)
+    assert f"another pmatch-sfm run is using {root / 'run'} (pid " in line
+    assert oracle.calls == calls
+    assert unchanged({p: h for p, h in before.items() if p.name != LOCK_FILE})
+    with folder_lock(root / "run"):  # released by the refused run and by the first holder
+        pass
+
+
+def test_a_lock_names_its_holder(tmp_path):
+    with folder_lock(tmp_path), pytest.raises(CommandFailure, match=rf"using {tmp_path} \(pid \d+\)"):
+        with folder_lock(tmp_path):
+            pass
+
+
+def test_overlap_rules(tmp_path):
+    inputs = {"the image folder": tmp_path / "images"}
+    (tmp_path / "images").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "images")
+    for output in (tmp_path / "images", tmp_path / "link", tmp_path / "images" / "a" / "b"):
+        with pytest.raises(ValueError, match="the image folder"):
+            check_output_avoids_inputs(output, ("sparse",), inputs)
+    check_output_avoids_inputs(tmp_path / "images" / "run", ("sparse",), inputs, may_nest_in=("the image folder",))
+    check_output_avoids_inputs(tmp_path, ("sparse",), inputs)  # above: writes tmp_path/sparse only
+    with pytest.raises(ValueError, match="would replace"):
+        check_output_avoids_inputs(tmp_path, ("imag*",), inputs)
+    check_output_avoids_inputs(tmp_path / "out", ("images",), {"the pairs file": None})
