@@ -67,11 +67,11 @@ def main() -> None:
             merge = MergeConfig(cell_size=cell, radius=cell, adjustment=adjustment)
             config = dataclasses.replace(ReconstructConfig(), merge=merge)
             summary = reconstruct(image_dir, matches, config, ground_truth=truth, matcher=oracle)
-            truth_errors = summary["ground_truth"]
+            truth_errors, largest = summary["ground_truth"], summary["largest_model"]
             rows.append({"cell_px": cell, "adjusted": adjusted,
-                         "registered": f"{summary['registered_images']}/{summary['images']}",
-                         "points": summary["points"], "track_length": summary["mean_track_length"],
-                         "reprojection_px": summary["mean_reprojection_error"],
+                         "registered": f"{largest['registered_images']}/{summary['images']}",
+                         "points": largest["points"], "track_length": largest["mean_track_length"],
+                         "reprojection_px": largest["mean_reprojection_error"],
                          "median_rotation_deg": round(truth_errors["median_rotation_error_deg"], 4),
                          "median_relative_deg": round(truth_errors["median_relative_error_deg"], 4),
                          "auc@5": round(truth_errors["auc@5"], 2)})

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import __version__
+from .configuration import check_positive
 from .errors import CommandFailure
 from .log import configure_logging
 from .matching.dense import DenseMatchingConfig
@@ -253,10 +254,12 @@ def _run_match(args: argparse.Namespace) -> int:
                          homography=args.homography)
     print(f"{summary.num_matches} matches (mean certainty {summary.mean_certainty:.2f}) "
           f"in {summary.seconds:.2f} s -> {summary.matches}")
-    if summary.homography_precision is not None:
+    if summary.homography_median_error is not None:
         within = ", ".join(f"{v:.1f}% {k}" for k, v in summary.homography_precision.items())
         print(f"  against the ground-truth homography: median error "
               f"{summary.homography_median_error:.2f} px; {within}")
+    elif summary.homography_precision is not None:
+        print("  against the ground-truth homography: no match to score")
     for picture in summary.pictures:
         print(f"  picture: {picture}")
     return 0
@@ -318,6 +321,11 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--camera-params", help="known intrinsics, comma-separated, in the model's order")
     p.add_argument("--ransac-max-error", type=float, help="verification inlier threshold, px "
                    f"(default {default_of(ReconstructConfig, 'ransac_max_error')})")
+    p.add_argument("--min-inlier-share", type=float, metavar="SHARE",
+                   help="with PMatch, a pair needs this share of --num-matches as verified inliers, so that "
+                   "unrelated images, which get a few dozen chance inliers, are not paired "
+                   f"(default {default_of(ReconstructConfig, 'min_inlier_share')}; 0: only the "
+                   f"{default_of(ReconstructConfig, 'min_inliers')} inliers every pair needs)")
     p.add_argument("--mapper", choices=("incremental", "global", "hierarchical"),
                    help=f"(default {default_of(MappingConfig, 'mapper')})")
     p.add_argument("--mapping-budget", type=_budget, metavar="PER_IMAGE|off",
@@ -395,7 +403,8 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
         mapping = dataclasses.replace(mapping, budget=None if args.mapping_budget == "off" else args.mapping_budget)
     return with_given(
         defaults, matcher=args.matcher, weights=args.weights, official_settings=args.official_settings,
-        device=args.device, ransac_max_error=args.ransac_max_error, max_image_pixels=args.max_image_pixels,
+        device=args.device, ransac_max_error=args.ransac_max_error, min_inlier_share=args.min_inlier_share,
+        max_image_pixels=args.max_image_pixels,
         camera=with_given(defaults.camera, mode=args.camera_mode, model=args.camera_model, params=args.camera_params),
         pairing=pairing, merge=merge, mapping=mapping,
         # --max-cycle-error, --propagation, --subpixel and --selection always have a value: 'off' is None.
@@ -410,7 +419,6 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     from .sfm.reconstruct import ReconstructionError, reconstruct
 
     config = reconstruct_config(args)
-    check_output_folder(args.output)
     try:
         summary = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,
                               overwrite=args.overwrite)
@@ -419,9 +427,10 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         return 1
     if "rank" in summary:
         return 0
-    print(f"{summary['registered_images']}/{summary['images']} images registered, {summary['points']} points, "
+    models = args.output / "sparse" / ("0" if len(summary["models"]) == 1 else "")
+    print(f"{registration_line(summary)}, {summary['points']} points, "
           f"mean track length {summary['mean_track_length']:.2f}, mean reprojection error "
-          f"{summary['mean_reprojection_error']:.2f} px -> {args.output / 'sparse' / '0'}")
+          f"{summary['mean_reprojection_error']:.2f} px -> {models}")
     if "ground_truth" in summary:
         truth = summary["ground_truth"]
         print(f"  against the ground truth: median rotation error {truth['median_rotation_error_deg']:.3f} deg, "
@@ -430,6 +439,22 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     print("  seconds per stage: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()))
     print(f"  summary: {args.output / 'summary.json'}")
     return 0
+
+
+def registration_line(summary: dict[str, Any]) -> str:
+    """How many images every model together registered, and in how many models (when more than one).
+
+    Args:
+        summary: a run's ``summary.json``.
+
+    Returns:
+        E.g. ``6/6 images registered in 2 models (3 + 3; the largest is sparse/0)``.
+    """
+    line = f"{summary['registered_images']}/{summary['images']} images registered"
+    if len(summary["models"]) == 1:
+        return line
+    sizes = " + ".join(str(m["registered_images"]) for m in summary["models"])
+    return f"{line} in {len(summary['models'])} models ({sizes}; the largest is sparse/0)"
 
 
 def intrinsics_line(intrinsics: dict[str, Any]) -> str:
@@ -463,8 +488,7 @@ def positive_float(text: str) -> float:
     """Parses a finite positive number (an ``argparse`` type); NaN and infinity are refused."""
     try:
         value = float(text)
-        if not 0 < value < float("inf"):  # also refuses NaN
-            raise ValueError
+        check_positive("the value", value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text!r}") from None
     return value

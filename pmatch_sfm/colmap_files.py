@@ -188,10 +188,11 @@ def check_binary_file(path: Path) -> None:
 def check_text_file(path: Path) -> None:
     """Check that a text model file ends with a line break and holds the records its header counts.
 
+    Records are counted as COLMAP reads them: lines that are empty or start with ``#`` are
+    skipped, except that the line after an image's is its 2-D points, whatever it holds.
+
     Args:
         path: ``rigs.txt``, ``cameras.txt``, ``frames.txt``, ``images.txt`` or ``points3D.txt``.
-            Records are read as COLMAP does: lines that are empty or start with ``#`` are
-            skipped, except that the line after an image's is its 2-D points, whatever it holds.
 
     Raises:
         DamagedModelError: the last line is cut off, or the records are fewer or more than the

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 class CommandFailure(RuntimeError):
-    """An input that cannot be used as it is (changed, damaged) or a folder in use by another run.
+    """An input that changed since it was used, or a folder in use by another run.
 
     Unlike a programming error, it needs no traceback: the message names the file or folder
     and what to do.

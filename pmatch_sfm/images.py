@@ -62,7 +62,7 @@ _JPEG_FRAME_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 def _jpeg_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
     """The size in the frame header, found by skipping the segments before it (EXIF and others)."""
     file.seek(2)
-    while file.read(1) == b"\xff":
+    while _next_jpeg_marker(file):
         marker = file.read(1)
         while marker == b"\xff":  # fill bytes
             marker = file.read(1)
@@ -78,6 +78,21 @@ def _jpeg_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:
             return None
         file.seek(length - 2, os.SEEK_CUR)
     return None
+
+
+JPEG_MAX_STRAY_BYTES = 4096
+"""Bytes between two JPEG segments that are skipped to reach the next marker, as libjpeg does."""
+
+
+def _next_jpeg_marker(file: BinaryIO) -> bool:
+    """Move past the ``0xFF`` that starts the next marker, skipping a few stray bytes; False if none."""
+    for _ in range(JPEG_MAX_STRAY_BYTES + 1):
+        byte = file.read(1)
+        if byte == b"\xff":
+            return True
+        if not byte:
+            return False
+    return False
 
 
 def _bmp_size(file: BinaryIO, head: bytes) -> tuple[int, int] | None:

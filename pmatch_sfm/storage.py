@@ -144,8 +144,9 @@ def check_output_avoids_inputs(output: Path, entries: Sequence[str], inputs: Map
 
     A command writes (and may replace or delete) only ``entries`` directly inside ``output``.
     It would touch an input when ``output`` is that input or lies inside it (except for the
-    inputs named in ``may_nest_in``, which only ever gain the new output folder), or when the
-    input is one of those entries or lies inside one. Symbolic links are resolved first.
+    inputs named in ``may_nest_in``, which only ever gain the new output folder), when the
+    input is one of those entries or lies inside one, or when an existing entry is a symbolic
+    link into an input (writes follow links). Paths are compared with their links resolved.
 
     Args:
         output: the output folder (it need not exist yet).
@@ -158,20 +159,29 @@ def check_output_avoids_inputs(output: Path, entries: Sequence[str], inputs: Map
     Raises:
         ValueError: the output would reach an input; the message names both.
     """
-    out, shown, given_path = Path(output).resolve(), given or output, given is not None
-    for what, path in inputs.items():
-        if path is None:
-            continue
-        input_path = Path(path).resolve()
+    out, shown = Path(output).resolve(), given or output
+    given_inputs = {what: Path(path).resolve() for what, path in inputs.items() if path is not None}
+    for what, input_path in given_inputs.items():
         if out == input_path or (input_path in out.parents and what not in may_nest_in):
-            where = "would write into" if given_path else ("is" if out == input_path else "lies inside")
-            raise ValueError(f"{option} {shown} {where} {what} {path}; outputs never go into an input folder: "
+            where = "would write into" if given is not None else ("is" if out == input_path else "lies inside")
+            raise ValueError(f"{option} {shown} {where} {what} {inputs[what]}; outputs never go into an input folder: "
                              "choose a place outside it")
-        if out in input_path.parents:
-            entry = input_path.relative_to(out).parts[0]
-            if any(fnmatch.fnmatchcase(entry, pattern) for pattern in entries):
-                raise ValueError(f"{option} {shown} would replace {out / entry}, which holds {what} {path}; "
-                                 "choose another output folder")
+        if out in input_path.parents and _is_entry(input_path.relative_to(out).parts[0], entries):
+            raise ValueError(f"{option} {shown} would replace {out / input_path.relative_to(out).parts[0]}, which "
+                             f"holds {what} {inputs[what]}; choose another output folder")
+    links = [child for child in (out.iterdir() if out.is_dir() else ()) if child.is_symlink()
+             and _is_entry(child.name, entries)]
+    for link in links:
+        target = link.resolve()
+        for what, input_path in given_inputs.items():
+            if target == input_path or input_path in target.parents:
+                raise ValueError(f"{option} {shown}: {link} is a symbolic link to {target}, in {what} "
+                                 f"{inputs[what]}, which writing would follow; remove the link")
+
+
+def _is_entry(name: str, entries: Sequence[str]) -> bool:
+    """Whether ``name`` is one of ``entries`` (names or ``fnmatch`` patterns)."""
+    return any(fnmatch.fnmatchcase(name, pattern) for pattern in entries)
 
 
 LOCK_FILE = ".pmatch-sfm.lock"

@@ -30,6 +30,9 @@ def test_header_sizes_of_exif_jpegs_and_every_tiff_layout(tmp_path):
     jpeg = cv2.imencode(".jpg", RGB)[1].tobytes()
     (tmp_path / "exif.jpg").write_bytes(with_exif(jpeg, orientation=6))  # an APP1 segment before the frame
     assert read_image_size(tmp_path / "exif.jpg") == (37, 53)
+    after_app0 = 4 + int.from_bytes(jpeg[4:6], "big")
+    (tmp_path / "padded.jpg").write_bytes(jpeg[:after_app0] + bytes(10) + jpeg[after_app0:])  # libjpeg skips them
+    assert read_image_size(tmp_path / "padded.jpg") == cv2.imread(str(tmp_path / "padded.jpg")).shape[:2]
     tifffile = pytest.importorskip("tifffile")
     for options in ({"byteorder": ">"}, {"bigtiff": True}, {"bigtiff": True, "byteorder": ">"}):
         tifffile.imwrite(tmp_path / "layout.tif", RGB, **options)

@@ -13,7 +13,7 @@ import pmatch_sfm
 
 PACKAGE = Path(pmatch_sfm.__file__).resolve().parent
 # Top-level module or subpackage -> layer; the rest (configuration, coordinates, images, devices,
-# rendering, storage, log, metrics, weights) is the base, layer 0.
+# rendering, storage, errors, strict_json, colmap_files, log, metrics, weights) is the base, layer 0.
 LAYERS = {"model": 1, "matching": 2, "training": 2, "visualize": 2, "sfm": 3, "cli": 4}
 SIBLINGS = {"matching", "training"}  # same layer, independent of each other
 

@@ -135,8 +135,8 @@ def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndar
 
 
 def grid_points(result: MatchResult) -> int:
-    """The points of the matching grids of both directions of a single-pair ``result``."""
-    return sum(c.shape[-2] * c.shape[-1] for c in (result.certainty0to1, result.certainty1to0))
+    """The points of the matching grids of a single-pair ``result`` (both directions, if it has both)."""
+    return sum(c.shape[-2] * c.shape[-1] for c in (result.certainty0to1, result.certainty1to0) if c is not None)
 
 
 @functools.cache

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from ..configuration import check_positive
 from .types import Pair, PairMatches
 
 SCREENING_WORKING_SIZE = 256
@@ -49,8 +50,7 @@ class ScreeningConfig:
             raise ValueError(f"min_inliers must be at least 8 (a fundamental matrix needs 8), got {self.min_inliers}")
         if self.num_matches < self.min_inliers:
             raise ValueError(f"num_matches ({self.num_matches}) must be at least min_inliers ({self.min_inliers})")
-        if not self.ransac_threshold > 0:
-            raise ValueError(f"ransac_threshold must be positive, got {self.ransac_threshold}")
+        check_positive("ransac_threshold", self.ransac_threshold, "pixels")
 
 
 @dataclass(frozen=True)

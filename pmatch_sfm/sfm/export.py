@@ -37,7 +37,7 @@ from ..images import load_image
 from ..matching.h5 import pair_key
 from ..model.pmatch import PMatch, load_model
 from ..storage import WRITE_MARGIN, check_output_avoids_inputs, check_output_folder, require_free_space
-from .image_set import RUN_FOLDER_MARKER, file_digest
+from .image_set import file_digest, is_run_folder
 from .mapping import read_model
 
 logger = logging.getLogger(__name__)
@@ -117,6 +117,33 @@ def changed_images(image_root: Path, names: list[str], digests: dict[str, str]) 
     return [n for n in names if n in digests and file_digest((Path(image_root) / n).read_bytes()) != digests[n]]
 
 
+def check_model_images(model: pycolmap.Reconstruction, image_root: Path, digests: dict[str, str] | None) -> list[str]:
+    """The names of the model's registered images, once each is found unchanged under ``image_root``.
+
+    Args:
+        model: the model.
+        image_root: its images.
+        digests: image name -> content hash recorded when the model was made (``None``: unchecked).
+
+    Returns:
+        The registered images' names.
+
+    Raises:
+        FileNotFoundError: model images are missing.
+        pmatch_sfm.errors.CommandFailure: model images changed since the model was made.
+    """
+    names = [model.image(i).name for i in model.reg_image_ids()]
+    missing = [n for n in names if not (Path(image_root) / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
+    changed = changed_images(image_root, names, digests or {})
+    if changed:
+        shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5 else "")
+        raise CommandFailure(f"{len(changed)} model images under {image_root} changed since they were "
+                             f"reconstructed: {shown}; restore them, or reconstruct again")
+    return names
+
+
 def model_and_images(source: Path, images: Path | None = None) -> tuple[Path, Path]:
     """The model folder and image folder to export from a run folder or a COLMAP model folder.
 
@@ -172,15 +199,7 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
         pmatch_sfm.errors.CommandFailure: model images changed since the model was made.
     """
     model = read_model(model_dir)
-    names = [model.image(i).name for i in model.reg_image_ids()]
-    missing = [n for n in names if not (Path(image_root) / n).is_file()]
-    if missing:
-        raise FileNotFoundError(f"{len(missing)} model images are not under {image_root}, e.g. {missing[0]}")
-    changed = changed_images(image_root, names, digests or {})
-    if changed:
-        shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5 else "")
-        raise CommandFailure(f"{len(changed)} model images under {image_root} changed since they were "
-                             f"reconstructed: {shown}; restore them, or reconstruct again")
+    names = check_model_images(model, image_root, digests)
     output.mkdir(parents=True, exist_ok=True)
     images_bytes = sum((Path(image_root) / n).stat().st_size for n in names)
     require_free_space(output, 2 * images_bytes + WRITE_MARGIN, "the undistorted images")
@@ -243,15 +262,10 @@ def export_workspace(source: Path, output: Path, images: Path | None = None, *,
     model_dir, image_root = model_and_images(source, images)
     check_output_avoids_inputs(output, WORKSPACE_ENTRIES, {"the model's image folder": image_root,
                                                            "the model folder": model_dir})
+    check_model_images(read_model(model_dir), image_root, recorded_digests(source))
     check_output_folder(output)
     dense = PMatchDense(load_model(weights, device, official_settings)) if pairs_per_image > 0 else None
-    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1),
-                      digests=recorded_digests(source))
-
-
-def is_run_folder(path: Path) -> bool:
-    """Whether ``path`` is a ``pmatch-sfm reconstruct`` run folder."""
-    return (Path(path) / RUN_FOLDER_MARKER).is_file()
+    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1))
 
 
 def recorded_digests(source: Path) -> dict[str, str] | None:

@@ -29,6 +29,11 @@ RUN_FOLDER_MARKER = "stages.json"
 """A folder holding this file is a reconstruct run folder and is not searched for images."""
 
 
+def is_run_folder(path: Path) -> bool:
+    """Whether ``path`` is a ``pmatch-sfm reconstruct`` run folder (it holds :data:`RUN_FOLDER_MARKER`)."""
+    return (Path(path) / RUN_FOLDER_MARKER).is_file()
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """How cameras are assigned and initialised (COLMAP's image reader options).
@@ -103,7 +108,7 @@ def _image_files(root: Path, exclude: Path | None) -> list[str]:
     names = []
     for folder, subfolders, files in os.walk(root):
         here = Path(folder)
-        subfolders[:] = [d for d in subfolders if not (here / d / RUN_FOLDER_MARKER).is_file()
+        subfolders[:] = [d for d in subfolders if not is_run_folder(here / d)
                          and (skip is None or (here / d).resolve() != skip)]
         names += [(here / f).relative_to(root).as_posix() for f in files if Path(f).suffix.lower() in IMAGE_EXTENSIONS]
     return sorted(names)

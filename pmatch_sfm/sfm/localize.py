@@ -36,6 +36,7 @@ import pycolmap
 from tqdm import tqdm
 
 from ..colmap_files import check_model_files
+from ..configuration import check_positive
 from ..matching.dense import DenseMatchingConfig, PairMatcher, PMatchPairMatcher
 from ..metrics import camera_centre, rotation_angle_deg
 from ..model.pmatch import load_model
@@ -87,9 +88,7 @@ class LocalizeConfig:
         if self.min_inliers < 0:
             raise ValueError(f"min_inliers must be at least 0, got {self.min_inliers}")
         for name in ("match_radius", "ransac_max_error", "max_reprojection_error"):
-            value = getattr(self, name)
-            if not 0 < value < np.inf:  # also refuses NaN
-                raise ValueError(f"{name} must be a finite positive number of pixels, got {value}")
+            check_positive(name, getattr(self, name), "pixels")
         for name in ("min_inlier_ratio", "min_coverage"):
             value = getattr(self, name)
             if not 0 <= value <= 1:
@@ -373,6 +372,11 @@ def rejection(result: QueryResult, in_front: float, config: LocalizeConfig) -> s
     return None
 
 
+PLAUSIBLE_INTRINSICS = (0.1, 10.0, 1.0)
+"""COLMAP's bounds of plausible intrinsics: focal length over image side, at least and at most;
+largest extra parameter."""
+
+
 def estimate_pose(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.Camera, config: LocalizeConfig,
                   estimate_intrinsics: bool = False) -> tuple[dict, pycolmap.Camera] | None:
     """The query pose by pycolmap's RANSAC and refinement, with the intrinsics too if asked.
@@ -388,7 +392,9 @@ def estimate_pose(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.C
     Returns:
         ``(estimate, camera)``: pycolmap's result (``cam_from_world`` world-to-camera,
         ``num_inliers``, ``inlier_mask``) and the camera it holds for, a copy of ``camera``
-        (estimated where asked), or ``None`` when no pose was found.
+        (estimated where asked), or ``None`` when no pose was found or the estimated intrinsics
+        are implausible (COLMAP's check: a focal length 0.1 to 10 times the image side, extra
+        parameters at most 1).
     """
     camera = copy.copy(camera)
     estimation = pycolmap.AbsolutePoseEstimationOptions()
@@ -397,7 +403,9 @@ def estimate_pose(points2d: np.ndarray, points3d: np.ndarray, camera: pycolmap.C
     refinement = pycolmap.AbsolutePoseRefinementOptions()
     refinement.refine_focal_length = refinement.refine_extra_params = estimate_intrinsics
     estimate = pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, estimation, refinement)
-    return None if estimate is None else (estimate, camera)
+    if estimate is None or (estimate_intrinsics and camera.has_bogus_params(*PLAUSIBLE_INTRINSICS)):
+        return None
+    return estimate, camera
 
 
 def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retrieved: list[str],
@@ -743,7 +751,8 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
         FileNotFoundError: the model, its images, the intrinsics or the ground truth are missing.
         DamagedModelError: a file of the model is truncated or damaged.
     """
-    inputs = {"--model": model_dir, "--images": image_root, "--queries": query_root}
+    inputs = {"--model": model_dir, "--images": image_root, "--queries": query_root, "--intrinsics": intrinsics,
+              "--ground-truth": ground_truth}
     check_output_avoids_inputs(Path(output).parent, localization_outputs(output), inputs, given=output)
     if register:
         check_output_avoids_inputs(register, MODEL_FILES, inputs, option="--register")

@@ -28,6 +28,7 @@ import functools
 import hashlib
 import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable
@@ -58,14 +59,21 @@ from ..matching.h5 import FORMAT_VERSION as MATCH_FORMAT_VERSION
 from ..matching.h5 import image_key, pair_key
 from ..matching.screening import ScreeningConfig, ScreeningResult, dropped_reasons, screen_pairs
 from ..matching.types import Pair
-from ..storage import LOCK_FILE, WRITE_MARGIN, check_output_avoids_inputs, folder_lock, require_free_space
+from ..storage import (
+    LOCK_FILE,
+    WRITE_MARGIN,
+    check_output_avoids_inputs,
+    check_output_folder,
+    folder_lock,
+    require_free_space,
+)
 from ..strict_json import write_json
 from ..weights import DEFAULT as DEFAULT_WEIGHTS
 from ..weights import resolve_weights
 from . import pairs as pairing
 from .database import camera_batches, import_image_set, reader_options, two_view_options, verify, write_matches
 from .evaluate import pose_errors
-from .image_set import CameraConfig, ImageSet, discover_images
+from .image_set import IMAGE_EXTENSIONS, CameraConfig, ImageSet, discover_images, is_run_folder
 from .mapping import (
     INTRINSICS,
     MappingConfig,
@@ -121,6 +129,11 @@ class PairingConfig:
             raise ValueError(f"loop_closure must be at least 0, got {self.loop_closure}")
 
 
+MAX_SHARE_INLIERS = 1000
+"""The most verified inliers that ``min_inlier_share`` asks of a pair (see
+:meth:`ReconstructConfig.verification_min_inliers`)."""
+
+
 @dataclass(frozen=True)
 class ReconstructConfig:
     """Everything :func:`reconstruct` does, with defaults chosen on the synthetic benchmark scenes."""
@@ -134,8 +147,9 @@ class ReconstructConfig:
     pairing: PairingConfig = field(default_factory=PairingConfig)
     matching: DenseMatchingConfig = field(default_factory=DenseMatchingConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
-    ransac_max_error: float = 4.0
-    min_inliers: int = 15
+    ransac_max_error: float = 4.0  # verification inlier threshold, pixels
+    min_inliers: int = 15  # verified inliers a pair needs
+    min_inlier_share: float = 0.02  # and, with PMatch, this share of num_matches (see verification_min_inliers)
     mapping: MappingConfig = field(default_factory=MappingConfig)
 
     def __post_init__(self) -> None:
@@ -144,8 +158,28 @@ class ReconstructConfig:
         check_positive("ransac_max_error", self.ransac_max_error, "pixels")
         if self.min_inliers < 8:
             raise ValueError(f"min_inliers must be at least 8 (a fundamental matrix needs 8), got {self.min_inliers}")
+        if not 0 <= self.min_inlier_share <= 1:
+            raise ValueError(f"min_inlier_share must be a share in [0, 1], got {self.min_inlier_share}")
         if self.max_image_pixels is not None and self.max_image_pixels < 1:
             raise ValueError(f"max_image_pixels must be at least 1, got {self.max_image_pixels}")
+
+    def verification_min_inliers(self) -> int:
+        """The verified inliers a pair needs to be kept for mapping.
+
+        PMatch returns matches for any pair, unrelated images too, and RANSAC finds a few dozen
+        chance inliers among them, more than ``min_inliers``; a pair of overlapping views gives
+        thousands. With PMatch a pair therefore also needs ``min_inlier_share`` of the matches
+        asked for as inliers (100 of the default 5,000), at most :data:`MAX_SHARE_INLIERS`:
+        merging and the matching grid bound what a pair keeps, whatever is asked for. COLMAP's
+        SIFT returns few matches for unrelated images, and keeps ``min_inliers``.
+
+        Returns:
+            The larger of ``min_inliers`` and that share, for PMatch; ``min_inliers`` for SIFT.
+        """
+        if self.matcher == "sift":
+            return self.min_inliers
+        share = math.ceil(self.min_inlier_share * self.matching.num_matches)
+        return max(self.min_inliers, min(share, MAX_SHARE_INLIERS))
 
 
 def _fingerprint(*parts: Any) -> str:
@@ -262,13 +296,32 @@ def _model_stats(model: pycolmap.Reconstruction) -> dict[str, float | int]:
             "observations": model.compute_num_observations()}
 
 
+def models_stats(models: list[pycolmap.Reconstruction]) -> dict[str, float | int]:
+    """The statistics of every model together, as :func:`_model_stats` gives them for one.
+
+    Args:
+        models: the models of a run (each image is registered in at most one).
+
+    Returns:
+        Registered images, points and observations summed over the models; the mean track
+        length and reprojection error over all their observations.
+    """
+    per_model = [_model_stats(m) for m in models]
+    points, observations = sum(s["points"] for s in per_model), sum(s["observations"] for s in per_model)
+    error = sum(s["mean_reprojection_error"] * s["observations"] for s in per_model)
+    return {"registered_images": sum(s["registered_images"] for s in per_model), "points": points,
+            "mean_track_length": round(observations / points, 3) if points else 0.0,
+            "mean_reprojection_error": round(error / observations, 4) if observations else 0.0,
+            "observations": observations}
+
+
 def _distributed() -> tuple[int, int]:
     """``(rank, world_size)`` under torchrun, ``(0, 1)`` otherwise."""
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
 RUN_ENTRIES = ("stages.json", "stages.tmp", "pairs.txt", "screening.json", "screened_pairs.txt", "matches*.h5*",
-               "tracks.h5", "tracks.tmp", "database.db", "sparse", ".mapping-*", "summary.json", "pictures",
+               "tracks.h5", "tracks.tmp", "database.db*", "sparse", ".mapping-*", "summary.json", "pictures",
                "global_descriptors.h5", LOCK_FILE)
 """What a run writes in its folder (names or patterns); nothing else there is touched."""
 
@@ -291,9 +344,11 @@ def check_inputs(config: ReconstructConfig, image_root: Path, output: Path, grou
             or a run folder that would write into an input.
         FileNotFoundError: a missing pairs file, ground-truth model or weights file.
     """
+    weights = config.weights if config.weights and Path(config.weights).is_file() else None
     inputs = {"the image folder": image_root, "the ground-truth model": ground_truth,
-              "the pairs file": config.pairing.pairs_file}
+              "the pairs file": config.pairing.pairs_file, "the weights file": weights}
     check_output_avoids_inputs(output, RUN_ENTRIES, inputs, may_nest_in=("the image folder",))
+    check_no_images_hidden(image_root, output)
     reader_options(config.camera)
     if config.device is not None:
         resolve_device(config.device)
@@ -303,6 +358,29 @@ def check_inputs(config: ReconstructConfig, image_root: Path, output: Path, grou
         read_model(ground_truth)
     if (config.matcher == "pmatch" and not custom_matcher) or config.pairing.method in ("auto", "retrieval"):
         resolve_weights(config.weights)
+
+
+def check_no_images_hidden(image_root: Path, output: Path) -> None:
+    """Refuse a new run folder inside the image folder that already holds image files.
+
+    A run folder is never searched for images, so the images in it would silently drop out of
+    the reconstruction.
+
+    Args:
+        image_root: the image folder.
+        output: the run folder.
+
+    Raises:
+        ValueError: ``output`` lies inside ``image_root``, is not a run folder yet and holds images.
+    """
+    out = Path(output).resolve()
+    if not out.is_dir() or is_run_folder(out) or Path(image_root).resolve() not in out.parents:
+        return
+    hidden = [p for p in out.rglob("*") if p.suffix.lower() in IMAGE_EXTENSIONS]
+    if hidden:
+        raise ValueError(f"-o {output} holds {len(hidden)} images of the image folder {image_root} (e.g. "
+                         f"{hidden[0].name}), which a run folder there would leave out; choose an empty or a new "
+                         "folder")
 
 
 def _room_for(output: Path, nbytes: int, what: str) -> None:
@@ -494,14 +572,15 @@ def merging_stage(run: _Run, pairs: list[Pair], match_fp: str) -> str:
 def database_stage(run: _Run, merge_fp: str) -> str:
     """Cameras, keypoints, matches and verified geometries in ``database.db``; returns the fingerprint."""
     config, database, tracks_path = run.config, run.output / "database.db", run.output / "tracks.h5"
-    fingerprint = _fingerprint(merge_fp, asdict(config.camera), config.ransac_max_error, config.min_inliers)
+    min_inliers = config.verification_min_inliers()
+    fingerprint = _fingerprint(merge_fp, asdict(config.camera), config.ransac_max_error, min_inliers)
 
     def work() -> None:
         # Keypoints, matches and verified inlier matches: about three times the tracks.
         _room_for(run.output, 3 * tracks_path.stat().st_size, "the COLMAP database")
         ids = import_image_set(database, run.images, config.camera)
         write_matches(database, ids, read_tracks(tracks_path, run.images.names))
-        verify(database, max_error=config.ransac_max_error, min_inliers=config.min_inliers)
+        verify(database, max_error=config.ransac_max_error, min_inliers=min_inliers)
     run.stages.run("database", fingerprint, [database], work)
     return fingerprint
 
@@ -516,8 +595,9 @@ def verified_pairs(database: Path, min_inliers: int, tried: int) -> int:
         verified = sum(1 for _, geometry in zip(*db.read_two_view_geometries(), strict=True)
                        if len(geometry.inlier_matches) >= min_inliers)
     if verified == 0:
-        raise ReconstructionError(f"no image pair passed geometric verification ({tried} pairs tried): the "
-                                  "images do not overlap, or the matches are wrong")
+        raise ReconstructionError(f"no image pair passed geometric verification with at least {min_inliers} inliers "
+                                  f"({tried} pairs tried): the images do not overlap, or the matches are wrong "
+                                  "(--min-inlier-share sets how many inliers a PMatch pair needs)")
     return verified
 
 
@@ -529,13 +609,15 @@ def mapping_stage(run: _Run, db_fp: str, verified: int) -> list[pycolmap.Reconst
     """
     database, sparse = run.output / "database.db", run.output / "sparse"
     models: list[pycolmap.Reconstruction] = []
+    known = bool(run.config.camera.params)
+    # What is refined, not how it was asked for: None and its equivalent spelled out are one setting.
+    mapping = replace(run.config.mapping, refine_intrinsics=run.config.mapping.refined_intrinsics(known))
 
     def work() -> None:
         _room_for(run.output, database.stat().st_size, "the sparse models")
-        models.extend(run_mapping(database, run.images.root, sparse, run.config.mapping,
-                                  known_intrinsics=bool(run.config.camera.params)))
+        models.extend(run_mapping(database, run.images.root, sparse, mapping))
     remove_scratch_folders(run.output)  # left by a mapping that was killed
-    if not run.stages.run("mapping", _fingerprint(db_fp, asdict(run.config.mapping)), [sparse / "0"], work):
+    if not run.stages.run("mapping", _fingerprint(db_fp, asdict(mapping)), [sparse / "0"], work):
         models.extend(read_models(sparse))
     if not models:
         raise ReconstructionError(f"mapping found no model: {verified} verified pairs, but none could "
@@ -594,7 +676,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig = Reco
     """
     output = Path(output)
     check_inputs(config, Path(image_root), output, ground_truth, matcher is not None)
-    output.mkdir(parents=True, exist_ok=True)
+    check_output_folder(output)
     rank, world_size = _distributed()
     # Every rank of a torchrun job writes into the same folder: rank 0 holds the lock for them.
     with folder_lock(output) if rank == 0 else contextlib.nullcontext():
@@ -619,7 +701,7 @@ def _run_stages(image_root: Path, output: Path, config: ReconstructConfig, rank:
         if match_fp is None:
             return {"rank": rank, "matched_shard": str(output / f"matches.rank{rank}.h5")}
         db_fp = database_stage(run, merging_stage(run, pairs, match_fp))
-    verified = verified_pairs(output / "database.db", config.min_inliers, len(pairs))
+    verified = verified_pairs(output / "database.db", config.verification_min_inliers(), len(pairs))
     models = mapping_stage(run, db_fp, verified)
     return _report(output, images, pairs, verified, models, stages.seconds, config, ground_truth)
 
@@ -688,8 +770,8 @@ def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[p
         "matcher": config.matcher, "image_root": str(images.root.resolve()), "images": len(images.names),
         "skipped_images": images.skipped,
         "pairs": len(pairs), "verified_pairs": verified,
-        **_model_stats(best), "models": [_model_stats(m) for m in models],
-        "unregistered": sorted(set(images.names) - {best.image(i).name for i in best.reg_image_ids()}),
+        **models_stats(models), "largest_model": _model_stats(best), "models": [_model_stats(m) for m in models],
+        "unregistered": sorted(set(images.names) - {m.image(i).name for m in models for i in m.reg_image_ids()}),
         "intrinsics": intrinsics_summary(config),
         "config": asdict(config),
         "image_digests": images.digests,

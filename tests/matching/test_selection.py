@@ -123,3 +123,13 @@ def test_matching_selects_by_default_but_screening_does_not():
     assert DenseMatchingConfig().selection == SelectionConfig()
     assert SelectionConfig().candidates(5000) == 10000
     assert screening_matching(DenseMatchingConfig(), ScreeningConfig()).selection is None
+
+
+def test_more_matches_than_the_grids_hold_are_capped_there_with_a_warning(caplog):
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    grid = result.certainty0to1.shape[-2] * result.certainty0to1.shape[-1]
+    with caplog.at_level("WARNING"):
+        matches = sample_pair_matches(result, image0, image1, DenseMatchingConfig(num_matches=10**12), 0)
+    assert 0 < len(matches) <= grid
+    assert f"num_matches 1000000000000 is more than the {grid} points of the matching grids" in caplog.text

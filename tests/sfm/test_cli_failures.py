@@ -46,7 +46,16 @@ def test_an_output_that_cannot_be_a_run_folder_is_a_usage_error(oracle_cli, tmp_
 @pytest.mark.parametrize("option, value, said", [("--camera-model", "FOO", "unknown camera model 'FOO'"),
                                                 ("--camera-params", "1,2", "takes 4 parameters"),
                                                 ("--ground-truth", "missing", "not a COLMAP model"),
-                                                ("--pairs", "missing.txt", "pairs file not found")])
+                                                ("--pairs", "missing.txt", "pairs file not found"),
+                                                ("--camera-params", "nan,640,320,240", "must be finite numbers"),
+                                                ("--camera-params", "0,320,240,0", "positive focal lengths"),
+                                                ("--ransac-max-error", "0", "ransac_max_error must be a positive"),
+                                                ("--ransac-max-error", "nan", "ransac_max_error must be a positive"),
+                                                ("--max-reprojection-error", "inf", "max_reprojection_error"),
+                                                ("--cell-size", "inf", "cell_size must be a positive"),
+                                                ("--top-k", "0", "top_k must be at least 1"),
+                                                ("--window", "0", "window must be at least 1"),
+                                                ("--min-inlier-share", "1.5", "min_inlier_share must be a share")])
 def test_bad_arguments_are_rejected_before_any_matching(oracle_cli, tmp_path, capsys, option, value, said):
     image_dir, oracle = oracle_cli
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out"), option, value]) == 2

@@ -97,8 +97,9 @@ def test_export_and_localize_commands_run_on_a_reconstruct_folder(scene_dir, tmp
     assert code in (0, 1)
     assert "queries localized" in capsys.readouterr().out
     assert (tmp_path / "poses.json").is_file()
-    assert main(["localize", "--model", str(tmp_path), "--images", str(image_dir), "--queries", str(queries),
-                 "-o", str(tmp_path / "p.txt"), "--weights", str(tmp_path / "random.pth")]) == 2
+    (tmp_path / "not_a_model").mkdir()
+    assert main(["localize", "--model", str(tmp_path / "not_a_model"), "--images", str(image_dir), "--queries",
+                 str(queries), "-o", str(tmp_path / "p.txt"), "--weights", str(tmp_path / "random.pth")]) == 2
     assert "not a COLMAP model" in capsys.readouterr().err
 
 

@@ -24,6 +24,11 @@ def unchanged(before: dict[Path, str]) -> bool:
     return all(p.is_file() and hashlib.sha256(p.read_bytes()).hexdigest() == h for p, h in before.items())
 
 
+def tree(root: Path) -> set[Path]:
+    """Every file and folder under ``root``."""
+    return set(root.rglob("*"))
+
+
 @pytest.fixture
 def project(scene_dir, tmp_path, monkeypatch):
     """``P/images`` (the scene), ``P/truth`` (its ground truth), and the oracle that the CLI matches with."""
@@ -42,11 +47,11 @@ def reconstruct_cli(images: Path, output: Path, *options: str) -> int:
                                                 ("truth", True), ("truth/run", True)])
 def test_reconstruct_outputs_at_inside_and_above_its_inputs(project, capsys, where, refused):
     root, oracle = project
-    before = checksums(root / "images", root / "truth")
+    before, paths = checksums(root / "images", root / "truth"), tree(root)
     code = reconstruct_cli(root / "images", root / where, "--ground-truth", str(root / "truth"))
     if refused:
         assert code == 2 and "outputs never go into an input folder" in one_line_error(capsys)
-        assert oracle.calls == 0
+        assert oracle.calls == 0 and tree(root) == paths  # not even an empty folder was made
     else:
         assert code == 0 and (root / where / "sparse" / "0").is_dir()
         assert reconstruct_cli(root / "images", root / where) == 0  # a rerun reads no output as input
@@ -87,12 +92,13 @@ def export_cli(source: Path, output: Path) -> int:
                                                 ("mvs", False)])
 def test_export_outputs_at_inside_and_above_its_inputs(run, capsys, where, refused):
     root = run
-    before = checksums(root / "images", root / "run" / "sparse")
+    before, paths = checksums(root / "images", root / "run" / "sparse"), tree(root)
     code = export_cli(root / "run", root / where)
     if refused:
         assert code == 2
         line = one_line_error(capsys)
         assert "outputs never go into an input folder" in line or "would replace" in line
+        assert tree(root) == paths
     else:
         assert code == 0 and (root / where / "stereo").is_dir()
     assert unchanged(before)
@@ -141,3 +147,28 @@ def test_overlap_rules(tmp_path):
     with pytest.raises(ValueError, match="would replace"):
         check_output_avoids_inputs(tmp_path, ("imag*",), inputs)
     check_output_avoids_inputs(tmp_path / "out", ("images",), {"the pairs file": None})
+
+
+def test_a_symbolic_link_among_the_outputs_is_not_written_through(project, capsys):
+    root, oracle = project
+    (root / "lists").mkdir()
+    (root / "lists" / "pairs.txt").write_text("view_00.jpg view_01.jpg\n")
+    (root / "run").mkdir()
+    (root / "run" / "pairs.txt").symlink_to(root / "lists" / "pairs.txt")
+    before = checksums(root / "lists", root / "images")
+    assert reconstruct_cli(root / "images", root / "run", "--pairs", str(root / "run" / "pairs.txt")) == 2
+    assert "is a symbolic link to" in one_line_error(capsys)
+    (root / "run" / "summary.json").symlink_to(root / "images" / "view_00.jpg")  # into the image folder
+    (root / "run" / "pairs.txt").unlink()
+    assert reconstruct_cli(root / "images", root / "run") == 2
+    assert "summary.json is a symbolic link" in one_line_error(capsys)
+    assert oracle.calls == 0 and unchanged(before)
+
+
+def test_a_run_folder_inside_the_image_folder_may_not_hide_images_already_there(project, capsys):
+    root, oracle = project
+    (root / "images" / "2024").mkdir()
+    shutil.copy(root / "images" / "view_00.jpg", root / "images" / "2024" / "extra.jpg")
+    assert reconstruct_cli(root / "images", root / "images" / "2024") == 2
+    assert "holds 1 images of the image folder" in one_line_error(capsys)
+    assert oracle.calls == 0

@@ -21,6 +21,7 @@ from pmatch_sfm.sfm.localize import (
 from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
 from tests.sfm.conftest import Oracle
 from tests.sfm.test_cli_failures import one_line_error
+from tests.sfm.test_inputs_untouched import checksums
 
 
 @pytest.fixture
@@ -259,6 +260,25 @@ def test_outputs_never_write_into_an_input_folder(localization_setup, tmp_path, 
     assert code == 2 and f"{option} {path}" in one_line_error(capsys)
     assert sorted(p.name for p in model_dir.iterdir()) == before
     assert not (queries[0].parent / "sub").exists() and not (tmp_path / "out").exists()
+
+
+def test_the_poses_file_never_replaces_the_ground_truth_or_the_intrinsics(localization_setup, tmp_path, no_weights,
+                                                                         capsys):
+    model_dir, image_dir, queries, *_ = localization_setup
+    for name in ("truth.txt", "truth.json"):
+        (tmp_path / name).write_text("")
+    for output, given in ((tmp_path / "truth.txt", ["--ground-truth", tmp_path / "truth.txt"]),
+                          (tmp_path / "truth.txt", ["--ground-truth", tmp_path / "truth.json"]),  # the log's name
+                          (tmp_path / "intrinsics.txt", ["--intrinsics", tmp_path / "intrinsics.txt"])):
+        before = checksums(tmp_path)
+        assert localize_cli(model_dir, image_dir, queries[0].parent, output, *given) == 2
+        assert "would replace" in one_line_error(capsys)
+        assert checksums(tmp_path) == before
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "poses.txt").symlink_to(image_dir / "notes.txt")  # writing would follow the link
+    assert localize_cli(model_dir, image_dir, queries[0].parent, tmp_path / "out" / "poses.txt") == 2
+    assert "is a symbolic link to" in one_line_error(capsys)
+    assert not (image_dir / "notes.txt").exists()
 
 
 @pytest.mark.parametrize(("camera", "said"), [

@@ -16,6 +16,8 @@ from pmatch_sfm.sfm.mapping import MappingConfig
 from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
 from pmatch_sfm.sfm.tracks import MergeConfig
+from tests.conftest import textured_image
+from tests.sfm.conftest import Oracle
 
 
 def database_contents(path):
@@ -235,3 +237,67 @@ def test_screening_drops_a_pair_without_geometry_before_it_is_matched(scene_dir,
     matched.clear()
     reconstruct(image_dir, tmp_path / "run", config, ground_truth=truth, matcher=matcher)
     assert matched == []  # screening and matching done earlier
+
+
+class TwoScenes:
+    """The oracle matches within each of two scenes, and ``num`` random matches across them.
+
+    PMatch, asked for 5,000 matches, gave pairs of two scenes 3 to 218 matches of low certainty;
+    random points in two views still put a few dozen near some epipolar line.
+    """
+
+    def __init__(self, first: Oracle, second: Oracle, num: int = 200):
+        self.first, self.second, self.num = first, second, num
+
+    def __call__(self, pairs):
+        out = []
+        for a, b in pairs:
+            for oracle in (self.first, self.second):
+                if a in oracle.views and b in oracle.views:
+                    out += oracle([(a, b)])
+                    break
+            else:
+                rng = np.random.default_rng(len(out))
+                k0, k1 = (rng.random((self.num, 2)) * [320, 240] for _ in range(2))
+                out.append(PairMatches(a, b, k0.astype(np.float32), k1.astype(np.float32),
+                                       np.ones(self.num, np.float32)))
+        return out
+
+
+def test_two_scenes_in_one_folder_give_two_models_and_the_summary_counts_both(scene_views, tmp_path, capsys,
+                                                                             monkeypatch):
+    from pmatch_sfm.rendering import sample_scene
+    from pmatch_sfm.sfm import reconstruct as reconstruct_module
+    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+
+    other = render_views(sample_scene([textured_image(256, 256, seed=s) for s in range(10, 14)],
+                                      np.random.default_rng(8), "planes"),
+                         orbit_cameras(3, (240, 320), arc_deg=40, elevation_wobble_deg=8))
+    images = tmp_path / "images"
+    for prefix, views in (("a", scene_views[:3]), ("b", other)):
+        folder, _ = write_scene(views, tmp_path / prefix, prefix=prefix)
+        shutil.copytree(folder, images, dirs_exist_ok=True)
+    names = sorted(p.name for p in images.iterdir())
+    matcher = TwoScenes(Oracle(dict(zip(names[:3], scene_views[:3], strict=True))),
+                        Oracle(dict(zip(names[3:], other, strict=True))))
+    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: matcher)
+    assert main(["reconstruct", str(images), "-o", str(tmp_path / "run"), "--mapping-budget", "off"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["verified_pairs"] == 6  # the 9 pairs across the scenes are not verified
+    assert [m["registered_images"] for m in summary["models"]] == [3, 3]
+    assert summary["registered_images"] == 6 and summary["unregistered"] == []
+    assert summary["points"] == sum(m["points"] for m in summary["models"])
+    assert "6/6 images registered in 2 models (3 + 3; the largest is sparse/0)" in capsys.readouterr().out
+
+
+def test_settings_out_of_range_are_refused_by_the_config():
+    for bad in ({"max_image_pixels": -5}, {"ransac_max_error": float("inf")}, {"min_inliers": 7},
+                {"min_inlier_share": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ReconstructConfig(**bad)
+    assert ReconstructConfig(matcher="sift").verification_min_inliers() == 15
+    assert ReconstructConfig().verification_min_inliers() == 100
+    from pmatch_sfm.matching.dense import DenseMatchingConfig
+    from pmatch_sfm.sfm.reconstruct import MAX_SHARE_INLIERS
+    huge = ReconstructConfig(matching=DenseMatchingConfig(num_matches=10**7))
+    assert huge.verification_min_inliers() == MAX_SHARE_INLIERS

@@ -70,7 +70,7 @@ def _read_npy(data: bytes, source: str) -> np.ndarray:
             stream.seek(0)
             return npy_format.read_array(stream, allow_pickle=False)
         array = ArrayUnpickler(stream, source).load()
-    except UnsafePickleError:
+    except (UnsafePickleError, MemoryError):
         raise
     except Exception as error:  # a damaged pickle raises many types
         raise ValueError(f"{source} is not a readable .npy array ({error})") from error
