@@ -241,9 +241,10 @@ def _add_match(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_match(args: argparse.Namespace) -> int:
-    from .matching.pair import match_pair
+    from .matching.pair import check_pair_output, match_pair
     from .model.pmatch import load_model
 
+    check_pair_output(args.output, args.image0, args.image1, args.homography)  # before the weights load
     check_output_folder(args.output)
     model = load_model(args.weights, args.device, args.official_settings)
     config = with_given(DenseMatchingConfig(max_cycle_error=args.max_cycle_error, propagation=args.propagation,

@@ -13,6 +13,7 @@ from .. import visualize
 from ..images import load_image
 from ..metrics import homography_errors, precision_at
 from ..model.pmatch import PMatch
+from ..storage import check_output_avoids_inputs
 from ..strict_json import write_json
 from .dense import DenseMatchingConfig, sample_pair_matches
 from .h5 import write_pair_matches
@@ -33,6 +34,19 @@ class PairSummary:
     pictures: list[str]
     homography_precision: dict[str, float] | None = None
     homography_median_error: float | None = None
+
+
+PAIR_OUTPUTS = ("matches.h5", "matches.png", "certainty.png", "warped.png", "summary.json")
+"""What :func:`match_pair` writes in its output folder."""
+
+
+def check_pair_output(output: Path, image0: Path, image1: Path, homography: Path | None) -> None:
+    """Refuse an output folder where :func:`match_pair` would replace one of its inputs.
+
+    Raises:
+        ValueError: one of :data:`PAIR_OUTPUTS` in ``output`` is an input or holds one.
+    """
+    check_output_avoids_inputs(output, PAIR_OUTPUTS, {"IMAGE0": image0, "IMAGE1": image1, "--homography": homography})
 
 
 def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: DenseMatchingConfig | None = None,
@@ -56,8 +70,13 @@ def match_pair(image0: Path, image1: Path, output: Path, model: PMatch, config: 
 
     Returns:
         What was written, with the timing and, given a homography, the accuracy.
+
+    Raises:
+        ValueError: an output would replace an input (see :data:`PAIR_OUTPUTS`), or the
+            homography is not a usable 3 x 3 matrix.
     """
     config = config or DenseMatchingConfig()
+    check_pair_output(output, image0, image1, homography)
     gt_homography = read_homography(homography) if homography else None
     rgb0, rgb1 = load_image(image0), load_image(image1)
     start = time.perf_counter()

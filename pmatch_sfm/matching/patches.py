@@ -48,8 +48,15 @@ def sample_at_pixels(channels: torch.Tensor, points: torch.Tensor,
     points outside take the border's values.
     """
     grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
-    return F.grid_sample(channels[None], grid[None], mode="bilinear", padding_mode="border",
-                         align_corners=False)[0]
+    # grid_sample spreads its work over the batch only: split the points into one batch item per
+    # thread (the image is shared, not copied); each sample is computed as it would be unsplit.
+    parts = max(1, min(torch.get_num_threads(), len(points)))
+    rows = -(-len(points) // parts)
+    if rows * parts != len(points):
+        grid = F.pad(grid, (0, 0, 0, 0, 0, rows * parts - len(points)))
+    samples = F.grid_sample(channels[None].expand(parts, -1, -1, -1), grid.reshape(parts, rows, *grid.shape[1:]),
+                            mode="bilinear", padding_mode="border", align_corners=False)  # (parts, C, rows, P)
+    return samples.transpose(0, 1).reshape(len(channels), rows * parts, -1)[:, :len(points)]
 
 
 def square_offsets(radius: int) -> torch.Tensor:
@@ -64,8 +71,10 @@ def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     The deviation is the unbiased one, so the mean over a row of the product of two standardised
     rows is ``(P - 1) / P`` times their zero-mean normalised correlation.
     """
-    deviation = values.std(dim=1, keepdim=True)
-    return (values - values.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6), deviation
+    centred = values - values.mean(dim=1, keepdim=True)
+    # Two passes by hand: Tensor.std along rows is several times slower on the CPU.
+    deviation = (centred.square().sum(dim=1, keepdim=True) / (values.shape[1] - 1)).sqrt()
+    return centred / deviation.clamp_min(1e-6), deviation
 
 
 def match_correlation(image0: np.ndarray, image1: np.ndarray, keypoints0: torch.Tensor, keypoints1: torch.Tensor,

@@ -157,7 +157,7 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         warped, affine = warp_at(neighbours)
         candidates = warped - affine @ offset
         # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
-        rows = torch.nonzero(((candidates - keypoints1).norm(dim=1) > SAME_SURFACE_PX)
+        rows = torch.nonzero(((candidates - keypoints1).square().sum(dim=1) > SAME_SURFACE_PX**2)
                              & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
         if len(rows) == 0:
             continue

@@ -172,3 +172,17 @@ def test_a_run_folder_inside_the_image_folder_may_not_hide_images_already_there(
     assert reconstruct_cli(root / "images", root / "images" / "2024") == 2
     assert "holds 1 images of the image folder" in one_line_error(capsys)
     assert oracle.calls == 0
+
+
+def test_match_refuses_an_output_that_would_replace_one_of_its_images(tmp_path, capsys):
+    import cv2
+
+    from tests.conftest import textured_image
+    pair = tmp_path / "pair"
+    pair.mkdir()
+    for name in ("matches.png", "other.png"):
+        cv2.imwrite(str(pair / name), textured_image(64, 64))
+    before, paths = checksums(pair), tree(tmp_path)
+    assert main(["match", str(pair / "matches.png"), str(pair / "other.png"), "-o", str(pair)]) == 2
+    assert "would replace" in one_line_error(capsys)
+    assert unchanged(before) and tree(tmp_path) == paths
