@@ -40,6 +40,8 @@ class SubpixelConfig:
         sigma: standard deviation of the Gaussian that smooths both images first (a wider
             basin of convergence, less sensitivity to noise); 0 for none.
         iterations: Gauss-Newton steps (each moves at most one pixel).
+        converged_step: a match whose step is at most this many pixels stops iterating (its
+            next steps would be as small); 0 stops only matches that no longer move.
         max_shift: refined positions farther than this from the network's are rejected.
         min_correlation: refined positions whose patch correlation (zero-mean normalised, in
             ``[-1, 1]``) is below this are rejected.
@@ -53,6 +55,7 @@ class SubpixelConfig:
     radius: int = 5
     sigma: float = 0.7
     iterations: int = 10
+    converged_step: float = 1e-3
     max_shift: float = 3.0
     min_correlation: float = 0.5
     jacobian_span: int = 2
@@ -65,6 +68,8 @@ class SubpixelConfig:
             raise ValueError(f"sigma must be 0 (no smoothing) or positive, got {self.sigma}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be at least 1, got {self.iterations}")
+        if not 0 <= self.converged_step < 1:
+            raise ValueError(f"converged_step must be in [0, 1) pixels, got {self.converged_step}")
         if not self.max_shift > 0:
             raise ValueError(f"max_shift must be positive, got {self.max_shift}")
         if not -1 <= self.min_correlation < 1:
@@ -171,26 +176,31 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     offsets1 = torch.einsum("nij,pj->npi", matches_affine(result, matches, config.jacobian_span), offsets0)
     template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
 
-    def correlation_and_step(points1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        samples = sample_at_pixels(channels1, points1[:, None] + offsets1)  # (3, N, P)
+    def correlation_and_step(points1: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Correlation and Gauss-Newton step of the matches ``rows``, their image-1 points at ``points1``."""
+        samples = sample_at_pixels(channels1, points1[:, None] + offsets1[rows])  # (3, N, P)
         patch, deviation = standardize(samples[0])
         gradient = samples[1:].permute(1, 2, 0)  # (N, P, 2)
         jacobian = (gradient - gradient.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6)[..., None]
         hessian = torch.einsum("npi,npj->nij", jacobian, jacobian)
         damping = 1e-3 * hessian.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-6)
         hessian = hessian + damping[:, None, None] * torch.eye(2)
-        rhs = torch.einsum("npi,np->ni", jacobian, patch - template)
+        rhs = torch.einsum("npi,np->ni", jacobian, patch - template[rows])
         step = torch.nan_to_num(-torch.linalg.solve(hessian, rhs), nan=0.0, posinf=0.0, neginf=0.0)
         step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
-        return (patch * template).mean(dim=1), step
+        return (patch * template[rows]).mean(dim=1), step
 
-    points1 = keypoints1
+    every = torch.arange(len(matches))
+    points1, active = keypoints1.clone(), every
     for iteration in range(config.iterations):
-        correlation, step = correlation_and_step(points1)
+        correlation, step = correlation_and_step(points1[active], active)
         if iteration == 0:
             start = correlation
-        points1 = points1 + step
-    end, _ = correlation_and_step(points1)
+        points1[active] += step
+        active = active[step.norm(dim=1) > config.converged_step]
+        if len(active) == 0:
+            break
+    end, _ = correlation_and_step(points1, every)
     accept = ((end > start) & (end >= config.min_correlation) & (template_deviation[:, 0] > 1e-4)
               & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
     refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores,

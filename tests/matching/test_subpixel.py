@@ -81,6 +81,17 @@ def test_refinement_recovers_a_known_warp_to_a_small_fraction_of_a_pixel():
     torch.testing.assert_close(refined.keypoints0, torch.from_numpy(points0).float())
 
 
+def test_converged_matches_stop_iterating_where_the_others_would_end_too():
+    image0 = smooth_texture(SIZE0)
+    image1 = warp_image(image0)
+    points0 = interior_points(300)
+    matches = matches_with_error(points0, np.random.default_rng(2).uniform(-1.5, 1.5, (len(points0), 2)))
+    every_step = refine_matches(image0, image1, matches, affine_result(), SubpixelConfig(converged_step=0.0))
+    stopping = refine_matches(image0, image1, matches, affine_result())
+    apart = (every_step.keypoints1 - stopping.keypoints1).norm(dim=1)
+    assert float(apart.median()) < 1e-3 and float(apart.max()) < 0.01
+
+
 def test_a_match_s_own_affine_map_shapes_its_patch_and_stays_with_it():
     """A result whose warp is a plain translation has the wrong Jacobian; matches that carry the
     true map (as propagated ones do) still refine, and keep the map through the verification."""
