@@ -54,7 +54,8 @@ def cycle_errors(result: MatchResult) -> tuple[torch.Tensor, torch.Tensor]:
                              align_corners=False).permute(0, 2, 3, 1)
         h, w = forward.shape[1:3]
         grid = normalized_grid(h, w, device=forward.device, dtype=forward.dtype)
-        return ((back - grid) * forward.new_tensor([w / 2, h / 2])).norm(dim=-1)
+        offset = (back - grid) * forward.new_tensor([w / 2, h / 2])
+        return torch.hypot(offset[..., 0], offset[..., 1])  # Tensor.norm is 100 times slower on these strides
 
     warp0to1, warp1to0 = result.warp0to1.float(), result.warp1to0.float()
     return error(warp0to1, warp1to0), error(warp1to0, warp0to1)
