@@ -167,8 +167,10 @@ def check_output_avoids_inputs(output: Path, entries: Sequence[str], inputs: Map
             raise ValueError(f"{option} {shown} {where} {what} {inputs[what]}; outputs never go into an input folder: "
                              "choose a place outside it")
         if out in input_path.parents and _is_entry(input_path.relative_to(out).parts[0], entries):
-            raise ValueError(f"{option} {shown} would replace {out / input_path.relative_to(out).parts[0]}, which "
-                             f"holds {what} {inputs[what]}; choose another output folder")
+            entry = out / input_path.relative_to(out).parts[0]
+            relation = "is" if entry == input_path else "holds"
+            raise ValueError(f"{option} {shown} would replace {entry}, which {relation} {what} {inputs[what]}; "
+                             "choose another output folder")
     links = [child for child in (out.iterdir() if out.is_dir() else ()) if child.is_symlink()
              and _is_entry(child.name, entries)]
     for link in links:
