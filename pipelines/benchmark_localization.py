@@ -1,0 +1,191 @@
+"""Localization of views held out of a model: ``pmatch-sfm localize`` against COLMAP SIFT, one run.
+
+The bundled scene (eight rendered views with their true cameras) is split: ``--held-out`` views
+are queries, the others are reconstructed with their true intrinsics held fixed, once with
+PMatch (``reconstruct``'s defaults) and once with COLMAP SIFT (COLMAP's own mapping). Each query
+is then localized with its true intrinsics:
+
+* PMatch: ``localize_queries`` against the PMatch model;
+* SIFT: the query's SIFT features matched to every image of the SIFT model (COLMAP's extractor
+  and matcher), tied to the model's 3-D points through the matched keypoints, and the pose
+  estimated by pycolmap's LO-RANSAC and refinement, accepted with COLMAP's registration
+  thresholds (30 inliers, a quarter of the correspondences).
+
+Both models are aligned to the truth by a similarity fitted to their own cameras' centres, which
+carries the query poses into the true frame. Reported per method: queries localized, median
+rotation and centre errors (the centre error relative to the scene's extent, the mean distance of
+the true cameras from their centroid), recall within (1%, 1 deg), (5%, 2 deg) and (10%, 5 deg),
+and how many of ``--unrelated`` views of another rendered scene got a pose (none should).
+
+    python -m pipelines.benchmark_localization --output benchmark_results/localization_2026-12-21
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+from pathlib import Path
+
+import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
+import numpy as np
+import pycolmap
+
+from pmatch_sfm.metrics import camera_centre, rotation_angle_deg
+from pmatch_sfm.rendering import sample_scene
+from pmatch_sfm.sfm.image_set import CameraConfig
+from pmatch_sfm.sfm.localize import camera_fields, localize_queries, read_poses
+from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
+from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
+from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+from pmatch_sfm.strict_json import write_json
+
+SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
+RECALL = ((0.01, 1.0), (0.05, 2.0), (0.10, 5.0))
+"""(share of the scene's extent, degrees) thresholds of the recall."""
+SIFT_MIN_INLIERS, SIFT_MIN_INLIER_RATIO = 30, 0.25
+"""COLMAP's ``abs_pose_min_num_inliers`` and ``abs_pose_min_inlier_ratio``."""
+
+Pose = tuple[np.ndarray, np.ndarray]
+
+
+def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """``(s, R, t)`` minimising ``|s R source + t - target|`` over ``(N, 3)`` points (Umeyama)."""
+    mean_s, mean_t = source.mean(0), target.mean(0)
+    a, b = source - mean_s, target - mean_t
+    u, d, vt = np.linalg.svd(b.T @ a / len(a))
+    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation = u @ sign @ vt
+    scale = float(np.trace(np.diag(d) @ sign) / a.var(0).sum())
+    return scale, rotation, mean_t - scale * rotation @ mean_s
+
+
+def model_poses(model: pycolmap.Reconstruction) -> dict[str, Pose]:
+    """Name -> world-to-camera ``(R, t)`` of the registered images."""
+    return {image.name: (image.cam_from_world().rotation.matrix(), np.asarray(image.cam_from_world().translation))
+            for image in model.images.values() if image.has_pose}
+
+
+def query_errors(model: pycolmap.Reconstruction, queries: dict[str, Pose], truth: dict[str, Pose]
+                 ) -> dict[str, tuple[float, float]]:
+    """Query name -> (rotation error deg, centre error) in the true frame, the model aligned by its cameras."""
+    own = model_poses(model)
+    names = sorted(set(own) & set(truth))
+    scale, rotation, shift = similarity(np.stack([camera_centre(*own[n]) for n in names]),
+                                        np.stack([camera_centre(*truth[n]) for n in names]))
+    errors = {}
+    for name, (r, t) in queries.items():
+        centre = scale * rotation @ camera_centre(r, t) + shift
+        errors[name] = (rotation_angle_deg(r @ rotation.T @ truth[name][0].T),
+                        float(np.linalg.norm(centre - camera_centre(*truth[name]))))
+    return errors
+
+
+def sift_register(query: Path, camera: pycolmap.Camera, model: pycolmap.Reconstruction,
+                  database: Path) -> Pose | None:
+    """The pose of ``query`` by SIFT matching against every registered image of ``model``."""
+    extractor = pycolmap.FeatureExtractor.create(pycolmap.FeatureExtractionOptions(), device=pycolmap.Device.cpu)
+    matcher = pycolmap.FeatureMatcher.create(pycolmap.FeatureMatchingOptions(), device=pycolmap.Device.cpu)
+    keypoints, descriptors = extractor.extract_from_uint8_array(cv2.imread(str(query), cv2.IMREAD_GRAYSCALE))
+    xy = pycolmap.keypoints_to_matrix(keypoints)[:, :2].astype(np.float64)
+    points2d, points3d, seen = [], [], set()
+    with pycolmap.Database.open(str(database)) as db:
+        ids = {image.name: image.image_id for image in db.read_all_images()}
+        for image in model.images.values():
+            if not image.has_pose:
+                continue
+            for q, d in matcher.match(keypoints, descriptors, None, db.read_descriptors(ids[image.name])):
+                point = image.points2D[int(d)]
+                if point.has_point3D() and point.point3D_id not in seen:
+                    seen.add(point.point3D_id)
+                    points2d.append(xy[q])
+                    points3d.append(model.points3D[point.point3D_id].xyz)
+    if len(points2d) < SIFT_MIN_INLIERS:
+        return None
+    estimate = pycolmap.estimate_and_refine_absolute_pose(np.array(points2d), np.array(points3d), camera)
+    if estimate is None or estimate["num_inliers"] < max(SIFT_MIN_INLIERS, SIFT_MIN_INLIER_RATIO * len(points2d)):
+        return None
+    pose = estimate["cam_from_world"]
+    return pose.rotation.matrix(), np.asarray(pose.translation)
+
+
+def summarise(errors: dict[str, tuple[float, float]], queries: list[str], extent: float,
+              unrelated_posed: int, unrelated: int) -> dict[str, float | int | str]:
+    """The row of one method: localized, median errors, recall at :data:`RECALL`, unrelated queries posed."""
+    rotations = [errors[n][0] if n in errors else np.inf for n in queries]
+    centres = [errors[n][1] / extent if n in errors else np.inf for n in queries]
+    row = {"localized": f"{len(errors)}/{len(queries)}", "median_rotation_deg": round(float(np.median(rotations)), 3),
+           "median_centre_%_extent": round(100 * float(np.median(centres)), 3)}
+    for share, degrees in RECALL:
+        within = [r <= degrees and c <= share for r, c in zip(rotations, centres, strict=True)]
+        row[f"recall_{100 * share:g}%_{degrees:g}deg"] = round(100 * float(np.mean(within)), 1)
+    return row | {"unrelated_posed": f"{unrelated_posed}/{unrelated}"}
+
+
+def unrelated_views(folder: Path, count: int) -> Path:
+    """``count`` 640x480 views of another rendered scene (random textures) in ``folder``."""
+    rng = np.random.default_rng(5)
+    photos = [cv2.GaussianBlur((rng.random((256, 256, 3)) * 255).astype(np.uint8), (0, 0), 2) for _ in range(4)]
+    scene = sample_scene(photos, np.random.default_rng(3), "boxes")
+    images, _ = write_scene(render_views(scene, orbit_cameras(count, (480, 640), arc_deg=30)), folder, prefix="other")
+    return images
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--held-out", nargs="+", default=["view_01.jpg", "view_04.jpg", "view_06.jpg"])
+    parser.add_argument("--unrelated", type=int, default=2, help="views of another scene localized too")
+    parser.add_argument("--output", type=Path, help="folder for results.json and results.md")
+    args = parser.parse_args(argv)
+    truth_model = pycolmap.Reconstruction(str(SCENE / "ground_truth"))
+    truth = model_poses(truth_model)
+    centres = np.stack([camera_centre(*pose) for pose in truth.values()])
+    extent = float(np.linalg.norm(centres - centres.mean(0), axis=1).mean())
+    cameras = {im.name: truth_model.cameras[im.camera_id] for im in truth_model.images.values()}
+    camera = cameras[args.held_out[0]]
+    known = CameraConfig(mode="single", model=camera.model.name, params=",".join(f"{p:.17g}" for p in camera.params))
+    rows = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        work = Path(scratch)
+        (work / "model_images").mkdir()
+        (work / "queries").mkdir()
+        for name in sorted(truth):
+            shutil.copy(SCENE / "images" / name, work / ("queries" if name in args.held_out else "model_images") / name)
+        others = unrelated_views(work / "unrelated", args.unrelated) if args.unrelated else None
+        if others is not None:
+            for path in sorted(others.iterdir()):
+                shutil.copy(path, work / "queries" / path.name)
+        queries = sorted(p.name for p in (work / "queries").iterdir())
+        (work / "intrinsics.txt").write_text("".join(f"{n} {camera_fields(camera)}\n" for n in queries))
+        # PMatch: reconstruct's defaults with the known camera, then localize.
+        reconstruct(work / "model_images", work / "pmatch", ReconstructConfig(camera=known))
+        model = pycolmap.Reconstruction(str(work / "pmatch" / "sparse" / "0"))
+        localize_queries(work / "pmatch" / "sparse" / "0", work / "model_images", work / "queries",
+                         work / "pmatch_poses" / "poses.txt", intrinsics=work / "intrinsics.txt")
+        posed = read_poses(work / "pmatch_poses" / "poses.txt")
+        held = {n: p for n, p in posed.items() if n in args.held_out}
+        rows["pmatch"] = summarise(query_errors(model, held, truth), args.held_out, extent,
+                                   len(posed) - len(held), args.unrelated)
+        # COLMAP SIFT: COLMAP's mapping with the known camera, then SIFT registration.
+        reconstruct(work / "model_images", work / "sift", ReconstructConfig(matcher="sift", camera=known,
+                                                                            mapping=COLMAP_MAPPING))
+        model = pycolmap.Reconstruction(str(work / "sift" / "sparse" / "0"))
+        posed = {n: pose for n in queries
+                 if (pose := sift_register(work / "queries" / n, camera, model, work / "sift" / "database.db"))}
+        held = {n: p for n, p in posed.items() if n in args.held_out}
+        rows["sift"] = summarise(query_errors(model, held, truth), args.held_out, extent,
+                                 len(posed) - len(held), args.unrelated)
+    header = ["method", *next(iter(rows.values()))]
+    text = "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+                     + ["| " + " | ".join([name, *map(str, row.values())]) + " |" for name, row in rows.items()])
+    print(text)
+    if args.output:
+        args.output.mkdir(parents=True, exist_ok=True)
+        write_json(args.output / "results.json", {"held_out": args.held_out, "unrelated": args.unrelated,
+                                                  "scene_extent": extent, "rows": rows})
+        (args.output / "results.md").write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
