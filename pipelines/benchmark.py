@@ -70,6 +70,26 @@ OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
 # apart: PMatch's wrong matches lie mostly within this band (model card, depth-edge section).
 DEPTH_EDGE_BAND_PX = 16.0
 EXAMPLE_SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
+PYRENDER_SCENE = Path(__file__).resolve().parent / "data" / "pyrender_courtyard"
+"""A scene made by another renderer (pyrender), with its true cameras (:mod:`pipelines.make_pyrender_scene`)."""
+
+
+def pyrender_ground_truth(folder: Path) -> tuple[Path, str]:
+    """The ground-truth model of :data:`PYRENDER_SCENE` written into ``folder``, and its shared
+    PINHOLE intrinsics as ``--camera-params`` spell them."""
+    import json
+
+    from pmatch_sfm.rendering import Camera
+    from pmatch_sfm.sfm.synthetic import ground_truth_model
+
+    views = json.loads((PYRENDER_SCENE / "cameras.json").read_text())
+    names = sorted(views)
+    cameras = [Camera(np.array(views[n]["K"]), np.array(views[n]["R"]), np.array(views[n]["t"]),
+                      cv2.imread(str(PYRENDER_SCENE / "images" / n)).shape[:2]) for n in names]
+    folder.mkdir(parents=True, exist_ok=True)
+    ground_truth_model(cameras, names).write(str(folder))
+    k = cameras[0].K
+    return folder, f"{k[0, 0]:.17g},{k[1, 1]:.17g},{k[0, 2]:.17g},{k[1, 2]:.17g}"
 
 
 def _timed_match(method: Method, image0: np.ndarray, image1: np.ndarray):
@@ -265,9 +285,12 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     PMatch runs as ``pmatch-sfm reconstruct`` does (its own pair matcher, with the method's
     settings), and so do the sparse peers; SIFT runs as COLMAP does (its own mapping, unchanged:
     :data:`~pmatch_sfm.sfm.mapping.COLMAP_MAPPING`). ``adjust_keypoints`` switches the merging's
-    keypoint adjustment.
+    keypoint adjustment. The scenes of the project's renderer start from EXIF or default
+    intrinsics; the scene of another renderer (``pyrender``, 12 views) is given its true
+    intrinsics, which every method holds fixed.
     """
     from pmatch_sfm.rendering import sample_scene
+    from pmatch_sfm.sfm.image_set import CameraConfig
     from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
     from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
@@ -277,22 +300,28 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     merge = MergeConfig(adjustment=AdjustmentConfig() if adjust_keypoints else None)
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
-        scenes = [("example", EXAMPLE_SCENE / "images", EXAMPLE_SCENE / "ground_truth")]
+        scenes = [("example", EXAMPLE_SCENE / "images", EXAMPLE_SCENE / "ground_truth", CameraConfig())]
         photos = _benchmark_photos()
         for index, kind in enumerate([] if quick else ["room", "planes"]):
             scene = sample_scene(photos, np.random.default_rng(50 + index), kind)
             cameras = orbit_cameras(8, (480, 640), target=(0.0, 0.0, 2.0), distance=4.0, arc_deg=50,
                                     elevation_wobble_deg=6, elevation_deg=10)
             image_dir, truth = write_scene(render_views(scene, cameras), Path(scratch) / kind)
-            scenes.append((kind, image_dir, truth))
-        for scene_name, image_dir, truth in scenes:
+            scenes.append((kind, image_dir, truth, CameraConfig()))
+        if not quick:
+            truth, params = pyrender_ground_truth(Path(scratch) / "pyrender_truth")
+            scenes.append(("pyrender", PYRENDER_SCENE / "images", truth,
+                           CameraConfig(mode="single", model="PINHOLE", params=params)))
+        for scene_name, image_dir, truth, camera in scenes:
             for name, method in methods.items():
                 output = Path(scratch) / f"{scene_name}-{name.replace(':', '_').replace('/', '_')}"
-                config, matcher = ReconstructConfig(matcher="sift", mapping=COLMAP_MAPPING), None
+                config, matcher = ReconstructConfig(matcher="sift", mapping=COLMAP_MAPPING, camera=camera), None
                 if isinstance(method, PMatchMethod):
-                    config = ReconstructConfig(weights=method.weights, matching=method.matching_config(), merge=merge)
+                    config = ReconstructConfig(weights=method.weights, matching=method.matching_config(), merge=merge,
+                                               camera=camera)
                 elif name != "sift":
-                    config, matcher = ReconstructConfig(merge=merge), MethodPairMatcher(method, image_dir)
+                    config = ReconstructConfig(merge=merge, camera=camera)
+                    matcher = MethodPairMatcher(method, image_dir)
                 row = {"scene": scene_name, "method": name}
                 try:
                     summary = reconstruct(image_dir, output, config, ground_truth=truth, matcher=matcher)
