@@ -1,9 +1,11 @@
 """Localization of views held out of a model: ``pmatch-sfm localize`` against COLMAP SIFT, one run.
 
-The bundled scene (eight rendered views with their true cameras) is split: ``--held-out`` views
-are queries, the others are reconstructed with their true intrinsics held fixed, once with
-PMatch (``reconstruct``'s defaults) and once with COLMAP SIFT (COLMAP's own mapping). Each query
-is then localized with its true intrinsics:
+Two scenes with their true cameras: the bundled one (eight views of the project's renderer) and
+the SfM suite's pyrender courtyard (twelve views of another renderer,
+:data:`pipelines.benchmark.PYRENDER_SCENE`). In each, every third view from the second is a
+query; the others are reconstructed with their true intrinsics held fixed, once with PMatch
+(``reconstruct``'s defaults) and once with COLMAP SIFT (COLMAP's own mapping). Each query is then
+localized with its true intrinsics:
 
 * PMatch: ``localize_queries`` against the PMatch model;
 * SIFT: the query's SIFT features matched to every image of the SIFT model (COLMAP's extractor
@@ -39,6 +41,8 @@ from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
 from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
 from pmatch_sfm.strict_json import write_json
+
+from .benchmark import PYRENDER_SCENE, pyrender_ground_truth
 
 SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
 RECALL = ((0.01, 1.0), (0.05, 2.0), (0.10, 5.0))
@@ -131,58 +135,71 @@ def unrelated_views(folder: Path, count: int) -> Path:
     return images
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--held-out", nargs="+", default=["view_01.jpg", "view_04.jpg", "view_06.jpg"])
-    parser.add_argument("--unrelated", type=int, default=2, help="views of another scene localized too")
-    parser.add_argument("--output", type=Path, help="folder for results.json and results.md")
-    args = parser.parse_args(argv)
-    truth_model = pycolmap.Reconstruction(str(SCENE / "ground_truth"))
+def held_out(names: list[str]) -> list[str]:
+    """Every third of the sorted ``names``, from the second on: the queries of a scene."""
+    return sorted(names)[1::3]
+
+
+def benchmark_scene(image_dir: Path, truth_dir: Path, unrelated: list[Path], work: Path) -> list[dict]:
+    """The rows of PMatch and COLMAP SIFT on one scene (see the module docstring)."""
+    truth_model = pycolmap.Reconstruction(str(truth_dir))
     truth = model_poses(truth_model)
     centres = np.stack([camera_centre(*pose) for pose in truth.values()])
     extent = float(np.linalg.norm(centres - centres.mean(0), axis=1).mean())
     cameras = {im.name: truth_model.cameras[im.camera_id] for im in truth_model.images.values()}
-    camera = cameras[args.held_out[0]]
+    queries_held = held_out(list(truth))
+    camera = cameras[queries_held[0]]
     known = CameraConfig(mode="single", model=camera.model.name, params=",".join(f"{p:.17g}" for p in camera.params))
-    rows = {}
+    (work / "model_images").mkdir(parents=True)
+    (work / "queries").mkdir()
+    for name in sorted(truth):
+        shutil.copy(image_dir / name, work / ("queries" if name in queries_held else "model_images") / name)
+    for path in unrelated:
+        shutil.copy(path, work / "queries" / path.name)
+    queries = sorted(p.name for p in (work / "queries").iterdir())
+    (work / "intrinsics.txt").write_text("".join(f"{n} {camera_fields(camera)}\n" for n in queries))
+    rows = []
+
+    def row(method: str, model: pycolmap.Reconstruction, posed: dict[str, Pose]) -> dict:
+        held = {n: pose for n, pose in posed.items() if n in queries_held}
+        return {"method": method, **summarise(query_errors(model, held, truth), queries_held, extent,
+                                              len(posed) - len(held), len(unrelated))}
+    # PMatch: reconstruct's defaults with the known camera, then localize.
+    reconstruct(work / "model_images", work / "pmatch", ReconstructConfig(camera=known))
+    localize_queries(work / "pmatch" / "sparse" / "0", work / "model_images", work / "queries",
+                     work / "pmatch_poses" / "poses.txt", intrinsics=work / "intrinsics.txt")
+    rows.append(row("pmatch", pycolmap.Reconstruction(str(work / "pmatch" / "sparse" / "0")),
+                    read_poses(work / "pmatch_poses" / "poses.txt")))
+    # COLMAP SIFT: COLMAP's mapping with the known camera, then SIFT registration.
+    reconstruct(work / "model_images", work / "sift", ReconstructConfig(matcher="sift", camera=known,
+                                                                        mapping=COLMAP_MAPPING))
+    model = pycolmap.Reconstruction(str(work / "sift" / "sparse" / "0"))
+    posed = {n: pose for n in queries
+             if (pose := sift_register(work / "queries" / n, camera, model, work / "sift" / "database.db"))}
+    rows.append(row("sift", model, posed))
+    return [{"scene": image_dir.parent.name, "queries": ", ".join(queries_held), **r} for r in rows]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--unrelated", type=int, default=2, help="views of another scene localized too")
+    parser.add_argument("--output", type=Path, help="folder for results.json and results.md")
+    args = parser.parse_args(argv)
+    rows = []
     with tempfile.TemporaryDirectory() as scratch:
         work = Path(scratch)
-        (work / "model_images").mkdir()
-        (work / "queries").mkdir()
-        for name in sorted(truth):
-            shutil.copy(SCENE / "images" / name, work / ("queries" if name in args.held_out else "model_images") / name)
-        others = unrelated_views(work / "unrelated", args.unrelated) if args.unrelated else None
-        if others is not None:
-            for path in sorted(others.iterdir()):
-                shutil.copy(path, work / "queries" / path.name)
-        queries = sorted(p.name for p in (work / "queries").iterdir())
-        (work / "intrinsics.txt").write_text("".join(f"{n} {camera_fields(camera)}\n" for n in queries))
-        # PMatch: reconstruct's defaults with the known camera, then localize.
-        reconstruct(work / "model_images", work / "pmatch", ReconstructConfig(camera=known))
-        model = pycolmap.Reconstruction(str(work / "pmatch" / "sparse" / "0"))
-        localize_queries(work / "pmatch" / "sparse" / "0", work / "model_images", work / "queries",
-                         work / "pmatch_poses" / "poses.txt", intrinsics=work / "intrinsics.txt")
-        posed = read_poses(work / "pmatch_poses" / "poses.txt")
-        held = {n: p for n, p in posed.items() if n in args.held_out}
-        rows["pmatch"] = summarise(query_errors(model, held, truth), args.held_out, extent,
-                                   len(posed) - len(held), args.unrelated)
-        # COLMAP SIFT: COLMAP's mapping with the known camera, then SIFT registration.
-        reconstruct(work / "model_images", work / "sift", ReconstructConfig(matcher="sift", camera=known,
-                                                                            mapping=COLMAP_MAPPING))
-        model = pycolmap.Reconstruction(str(work / "sift" / "sparse" / "0"))
-        posed = {n: pose for n in queries
-                 if (pose := sift_register(work / "queries" / n, camera, model, work / "sift" / "database.db"))}
-        held = {n: p for n, p in posed.items() if n in args.held_out}
-        rows["sift"] = summarise(query_errors(model, held, truth), args.held_out, extent,
-                                 len(posed) - len(held), args.unrelated)
-    header = ["method", *next(iter(rows.values()))]
+        unrelated = sorted(unrelated_views(work / "unrelated", args.unrelated).iterdir()) if args.unrelated else []
+        pyrender_truth, _ = pyrender_ground_truth(work / "pyrender_truth")
+        for index, (image_dir, truth_dir) in enumerate([(SCENE / "images", SCENE / "ground_truth"),
+                                                        (PYRENDER_SCENE / "images", pyrender_truth)]):
+            rows += benchmark_scene(image_dir, truth_dir, unrelated, work / str(index))
+    header = list(rows[0])
     text = "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-                     + ["| " + " | ".join([name, *map(str, row.values())]) + " |" for name, row in rows.items()])
+                     + ["| " + " | ".join(str(r[k]) for k in header) + " |" for r in rows])
     print(text)
     if args.output:
         args.output.mkdir(parents=True, exist_ok=True)
-        write_json(args.output / "results.json", {"held_out": args.held_out, "unrelated": args.unrelated,
-                                                  "scene_extent": extent, "rows": rows})
+        write_json(args.output / "results.json", {"unrelated": args.unrelated, "rows": rows})
         (args.output / "results.md").write_text(text + "\n")
     return 0
 
