@@ -330,12 +330,12 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
                     continue
                 truth_errors = summary["ground_truth"]
                 rows.append(row | {
-                    "registered": f"{summary['largest_model']['registered_images']}/{summary['images']}",
+                    "registered": f"{summary['models'][0]['registered_images']}/{summary['images']}",
                     "median_rotation_deg": _round(truth_errors["median_rotation_error_deg"]),
                     **{k: round(v, 1) for k, v in truth_errors.items() if k.startswith("auc@")},
-                    "track_length": summary["largest_model"]["mean_track_length"],
-                    "reprojection_px": summary["largest_model"]["mean_reprojection_error"],
-                    "points": summary["largest_model"]["points"],
+                    "track_length": summary["models"][0]["mean_track_length"],
+                    "reprojection_px": summary["models"][0]["mean_reprojection_error"],
+                    "points": summary["models"][0]["points"],
                     "seconds": {k: v for k, v in summary["seconds"].items() if v}})
     return rows
 

@@ -35,6 +35,7 @@ import pycolmap
 
 from pmatch_sfm.metrics import camera_centre, rotation_angle_deg
 from pmatch_sfm.rendering import sample_scene
+from pmatch_sfm.sfm.evaluate import model_poses
 from pmatch_sfm.sfm.image_set import CameraConfig
 from pmatch_sfm.sfm.localize import camera_fields, localize_queries, read_poses
 from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
@@ -62,12 +63,6 @@ def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarra
     rotation = u @ sign @ vt
     scale = float(np.trace(np.diag(d) @ sign) / a.var(0).sum())
     return scale, rotation, mean_t - scale * rotation @ mean_s
-
-
-def model_poses(model: pycolmap.Reconstruction) -> dict[str, Pose]:
-    """Name -> world-to-camera ``(R, t)`` of the registered images."""
-    return {image.name: (image.cam_from_world().rotation.matrix(), np.asarray(image.cam_from_world().translation))
-            for image in model.images.values() if image.has_pose}
 
 
 def query_errors(model: pycolmap.Reconstruction, queries: dict[str, Pose], truth: dict[str, Pose]

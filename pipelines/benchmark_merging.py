@@ -67,7 +67,7 @@ def main() -> None:
             merge = MergeConfig(cell_size=cell, radius=cell, adjustment=adjustment)
             config = dataclasses.replace(ReconstructConfig(), merge=merge)
             summary = reconstruct(image_dir, matches, config, ground_truth=truth, matcher=oracle)
-            truth_errors, largest = summary["ground_truth"], summary["largest_model"]
+            truth_errors, largest = summary["ground_truth"], summary["models"][0]
             rows.append({"cell_px": cell, "adjusted": adjusted,
                          "registered": f"{largest['registered_images']}/{summary['images']}",
                          "points": largest["points"], "track_length": largest["mean_track_length"],

@@ -152,11 +152,11 @@ def row_of(run: Path, name: str, views: int, status: int | None, wall: float, pe
         seconds["matching"] = round(pair_seconds(run / "matches.h5", run_pairs(run)), 1)
     truth = summary.get("ground_truth", {})
     return row | {
-        "registered": summary["largest_model"]["registered_images"], "pairs": summary["pairs"],
+        "registered": summary["models"][0]["registered_images"], "pairs": summary["pairs"],
         "candidate_pairs": summary.get("screening", {}).get("candidate_pairs", summary["pairs"]),
-        "verified_pairs": summary["verified_pairs"], "points": summary["largest_model"]["points"],
-        "track_length": summary["largest_model"]["mean_track_length"],
-        "reprojection_px": summary["largest_model"]["mean_reprojection_error"],
+        "verified_pairs": summary["verified_pairs"], "points": summary["models"][0]["points"],
+        "track_length": summary["models"][0]["mean_track_length"],
+        "reprojection_px": summary["models"][0]["mean_reprojection_error"],
         "median_rotation_deg": truth.get("median_rotation_error_deg"),
         **{k: round(v, 1) for k, v in truth.items() if k.startswith("auc@")},
         "seconds": seconds, "end_to_end_seconds": round(sum(seconds.values()), 1),

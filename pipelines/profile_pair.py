@@ -32,13 +32,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from pmatch_sfm.images import images_to_batch
-from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher, capped_num_matches, grid_points
+from pmatch_sfm.matching import dense
+from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher, sample_pair_matches
 from pmatch_sfm.matching.h5 import write_pair_matches
-from pmatch_sfm.matching.propagation import propagate_matches
-from pmatch_sfm.matching.selection import select_matches
-from pmatch_sfm.matching.subpixel import refine_matches
 from pmatch_sfm.model.pmatch import PMatch, load_model
-from pmatch_sfm.model.sampling import sample_matches
 from pmatch_sfm.strict_json import write_json
 
 EXAMPLE_PAIR = Path(__file__).resolve().parents[1] / "examples" / "scene" / "images"
@@ -49,6 +46,9 @@ NETWORK_MODULES = {"encoder": "encoder", "T (pMIM attention)": "pmim_transformer
 NETWORK_STAGES = {*NETWORK_MODULES, "similarity and embeddings", "decoder D", "resizing", "upsample pass",
                   "network and upsample pass"}
 """The stages that :meth:`PMatch.match` runs (the FLOPs are counted over them)."""
+SAMPLING_STEPS = {"sample_matches": "sampling", "propagate_matches": "propagation",
+                  "refine_matches": "sub-pixel refinement", "select_matches": "selection"}
+"""The steps of :func:`pmatch_sfm.matching.dense.sample_pair_matches` -> their table rows."""
 
 
 class StageClock:
@@ -105,7 +105,7 @@ class StageClock:
 
 
 def instrument(model: PMatch, clock: StageClock) -> None:
-    """Time the network's stages on ``clock``: modules by hooks, the similarity and embeddings by wrapping."""
+    """Time the stages on ``clock``: the network's modules by hooks, its methods and the sampling steps by wrapping."""
     for name, module in NETWORK_MODULES.items():
         clock.hook(model.get_submodule(module), name)
     clock.wrap(model.global_matcher, "similarity", "similarity and embeddings")
@@ -113,6 +113,8 @@ def instrument(model: PMatch, clock: StageClock) -> None:
     clock.hook(model.global_matcher, "decoder D")  # the global matcher's forward: D, positional embedding
     clock.wrap(model, "_resize_pair", "resizing")
     clock.wrap(model, "_upsample_pass", "upsample pass")
+    for function, name in SAMPLING_STEPS.items():  # sample_pair_matches looks them up in its module
+        clock.wrap(dense, function, name)
 
 
 def profile_run(model: PMatch, matcher: PMatchPairMatcher, names: tuple[str, str], config: DenseMatchingConfig,
@@ -125,20 +127,7 @@ def profile_run(model: PMatch, matcher: PMatchPairMatcher, names: tuple[str, str
     with clock.stage("network and upsample pass"), torch.inference_mode():
         result = model.match(batch0, batch1, symmetric=True, working_size=config.working_size,
                              upsample_size=config.upsample_size)
-    num = capped_num_matches(config.num_matches, grid_points(result))
-    sampled = num if config.selection is None else config.selection.candidates(num)
-    with clock.stage("sampling"):
-        matches = sample_matches(result, sampled, threshold=config.threshold,
-                                 max_cycle_error=config.max_cycle_error, seed=0)
-    if config.propagation is not None:
-        with clock.stage("propagation"):
-            matches = propagate_matches(image0, image1, matches, result, config.propagation)
-    if config.subpixel is not None:
-        with clock.stage("sub-pixel refinement"):
-            matches = refine_matches(image0, image1, matches, result, config.subpixel)
-    if config.selection is not None:
-        with clock.stage("selection"):
-            matches = select_matches(image0, image1, matches, result, num, config.selection)
+    matches = sample_pair_matches(result, image0, image1, config, seed=0)
     with clock.stage("writing"):
         write_pair_matches(scratch / "matches.h5", *names, matches, size0, size1, overwrite=True)
 

@@ -33,7 +33,9 @@ decoding (decoded, 50 MP take 150 MB as 8-bit RGB, 400 MB as 16-bit RGBA)."""
 
 _BYTES_PER_BLIND_PIXEL = 1 / 1000
 """A file whose header gives no size is decoded only if it has at most this many bytes per pixel of
-the limit (50 KB at 50 MP): no common codec packs much more than a thousand pixels into a byte."""
+the limit (50 KB at 50 MP). Deflate packs about a thousand pixels into a byte at most (a constant
+8000x8000 grey PNG: 1,026); a lossless WebP packs far more (25,580 for a constant RGB one), but
+WebP, like every format with a header reader, never takes this path."""
 
 
 class ImageReadError(ValueError):

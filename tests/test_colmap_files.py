@@ -53,18 +53,15 @@ def test_whole_models_pass_in_both_formats_and_without_rigs(models, tmp_path):
     check_model_files(legacy)
 
 
-@pytest.mark.parametrize("damage", BINARY_DAMAGE)
-@pytest.mark.parametrize("name", BINARY_FILES)
-def test_a_damaged_binary_file_is_named(models, tmp_path, name, damage):
-    folder, path = damaged_copy(models[0], tmp_path, name, BINARY_DAMAGE[damage])
-    with pytest.raises(DamagedModelError, match=f"{path} is truncated or damaged"):
-        read_model(folder)
+DAMAGED_FILES = ([(0, name, damage) for name in BINARY_FILES for damage in BINARY_DAMAGE]
+                 + [(1, name, damage) for name in TEXT_FILES for damage in TEXT_DAMAGE])
+"""(model: 0 binary, 1 text; file; damage) of every damaged-file case."""
 
 
-@pytest.mark.parametrize("damage", TEXT_DAMAGE)
-@pytest.mark.parametrize("name", TEXT_FILES)
-def test_a_damaged_text_file_is_named(models, tmp_path, name, damage):
-    folder, path = damaged_copy(models[1], tmp_path, name, TEXT_DAMAGE[damage])
+@pytest.mark.parametrize(("model", "name", "damage"), DAMAGED_FILES)
+def test_a_damaged_file_is_named(models, tmp_path, model, name, damage):
+    cases = BINARY_DAMAGE if model == 0 else TEXT_DAMAGE
+    folder, path = damaged_copy(models[model], tmp_path, name, cases[damage])
     with pytest.raises(DamagedModelError, match=f"{path} is truncated or damaged"):
         read_model(folder)
 

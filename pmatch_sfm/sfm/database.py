@@ -9,7 +9,6 @@ placeholders (pycolmap 4.2.1 silently skips geometries written without a configu
 from __future__ import annotations
 
 import logging
-import math
 import tempfile
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import numpy as np
 import pycolmap
 
-from .image_set import CameraConfig, ImageSet
+from .image_set import CameraConfig, ImageSet, check_camera_params
 from .tracks import MergedMatches
 
 logger = logging.getLogger(__name__)
@@ -44,13 +43,7 @@ def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
             values = [float(v) for v in camera.params.split(",")]
         except ValueError as error:
             raise ValueError(f"camera parameters must be comma-separated numbers, got {camera.params!r}") from error
-        template = pycolmap.Camera.create_from_model_id(0, model_id, 1.0, 1, 1)
-        if len(values) != len(template.params):
-            raise ValueError(f"camera model {camera.model} takes {len(template.params)} parameters "
-                             f"({template.params_info}), got {len(values)}")
-        if not all(math.isfinite(v) for v in values) or any(values[i] <= 0 for i in template.focal_length_idxs()):
-            raise ValueError(f"camera parameters must be finite numbers with positive focal lengths "
-                             f"({template.params_info}), got {camera.params!r}")
+        check_camera_params(pycolmap.Camera.create_from_model_id(0, model_id, 1.0, 1, 1), values, "--camera-params")
         options.camera_params = camera.params
     return options
 

@@ -60,8 +60,8 @@ class PoseErrors:
                 **pose_auc(np.array(list(self.relative_deg.values())))}
 
 
-def _poses(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Name -> world-to-camera ``(R, t)`` of the registered images."""
+def model_poses(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Name -> world-to-camera ``(R (3, 3), t (3,))`` of the registered images of ``model``."""
     out = {}
     for image in model.images.values():
         if image.has_pose:
@@ -80,7 +80,7 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
         max_centre_error: inlier threshold of the robust alignment in ground-truth units
             (default: 5% of the spread of the true camera centres).
     """
-    est, gt = _poses(model), _poses(truth)
+    est, gt = model_poses(model), model_poses(truth)
     common = sorted(set(est) & set(gt))
     relative = {}
     for a, b in itertools.combinations(sorted(gt), 2):
@@ -104,7 +104,7 @@ def pose_errors(model: pycolmap.Reconstruction, truth: pycolmap.Reconstruction,
         sim3 = pycolmap.align_reconstructions_via_proj_centers(aligned, truth, threshold)
         if sim3 is not None:
             aligned.transform(sim3)
-            est_aligned = _poses(aligned)
+            est_aligned = model_poses(aligned)
             centre = {}
             for name in common:
                 centre[name] = float(np.linalg.norm(camera_centre(*est_aligned[name]) - camera_centre(*gt[name])))

@@ -42,7 +42,7 @@ from ..metrics import camera_centre, rotation_angle_deg
 from ..model.pmatch import load_model
 from ..storage import check_output_avoids_inputs, check_output_file, check_output_folder
 from ..strict_json import write_json
-from .image_set import ImageSet, discover_images
+from .image_set import ImageSet, check_camera_params, discover_images
 from .mapping import read_model
 from .retrieval import global_descriptors
 
@@ -170,11 +170,7 @@ def parse_camera(fields: Sequence[str], where: str = "camera") -> pycolmap.Camer
     if width < 1 or height < 1:
         raise ValueError(f"{where}: the image size must be positive, got {width}x{height}")
     camera = pycolmap.Camera.create_from_model_name(0, model, 1.0, width, height)
-    if len(values) != len(camera.params):
-        raise ValueError(f"{where}: {model} takes {len(camera.params)} parameters ({camera.params_info}), "
-                         f"got {len(values)}")
-    if not (np.isfinite(values).all() and (values[camera.focal_length_idxs()] > 0).all()):
-        raise ValueError(f"{where}: camera parameters must be finite and focal lengths positive, got {text!r}")
+    check_camera_params(camera, values, where)
     camera.params = values
     return camera
 

@@ -296,17 +296,16 @@ def _model_stats(model: pycolmap.Reconstruction) -> dict[str, float | int]:
             "observations": model.compute_num_observations()}
 
 
-def models_stats(models: list[pycolmap.Reconstruction]) -> dict[str, float | int]:
-    """The statistics of every model together, as :func:`_model_stats` gives them for one.
+def models_stats(per_model: list[dict[str, float | int]]) -> dict[str, float | int]:
+    """The statistics of every model together, from those of each (:func:`_model_stats`).
 
     Args:
-        models: the models of a run (each image is registered in at most one).
+        per_model: the statistics of each model of a run (each image is registered in at most one).
 
     Returns:
         Registered images, points and observations summed over the models; the mean track
         length and reprojection error over all their observations.
     """
-    per_model = [_model_stats(m) for m in models]
     points, observations = sum(s["points"] for s in per_model), sum(s["observations"] for s in per_model)
     error = sum(s["mean_reprojection_error"] * s["observations"] for s in per_model)
     return {"registered_images": sum(s["registered_images"] for s in per_model), "points": points,
@@ -765,12 +764,12 @@ def intrinsics_summary(config: ReconstructConfig) -> dict[str, Any]:
 def _report(output: Path, images: ImageSet, pairs, verified: int, models: list[pycolmap.Reconstruction],
             seconds: dict[str, float], config: ReconstructConfig, ground_truth: Path | None) -> dict[str, Any]:
     start = time.perf_counter()
-    best = models[0]
+    best, per_model = models[0], [_model_stats(m) for m in models]
     summary: dict[str, Any] = {
         "matcher": config.matcher, "image_root": str(images.root.resolve()), "images": len(images.names),
         "skipped_images": images.skipped,
         "pairs": len(pairs), "verified_pairs": verified,
-        **models_stats(models), "largest_model": _model_stats(best), "models": [_model_stats(m) for m in models],
+        **models_stats(per_model), "models": per_model,  # largest (sparse/0) first
         "unregistered": sorted(set(images.names) - {m.image(i).name for m in models for i in m.reg_image_ids()}),
         "intrinsics": intrinsics_summary(config),
         "config": asdict(config),

@@ -43,12 +43,15 @@ def test_an_output_that_cannot_be_a_run_folder_is_a_usage_error(oracle_cli, tmp_
     assert oracle.calls == 0
 
 
+FINITE_CAMERA = "camera parameters must be finite and focal lengths positive"
+
+
 @pytest.mark.parametrize("option, value, said", [("--camera-model", "FOO", "unknown camera model 'FOO'"),
                                                 ("--camera-params", "1,2", "takes 4 parameters"),
                                                 ("--ground-truth", "missing", "not a COLMAP model"),
                                                 ("--pairs", "missing.txt", "pairs file not found"),
-                                                ("--camera-params", "nan,640,320,240", "must be finite numbers"),
-                                                ("--camera-params", "0,320,240,0", "positive focal lengths"),
+                                                ("--camera-params", "nan,640,320,240", FINITE_CAMERA),
+                                                ("--camera-params", "0,320,240,0", FINITE_CAMERA),
                                                 ("--ransac-max-error", "0", "ransac_max_error must be a positive"),
                                                 ("--ransac-max-error", "nan", "ransac_max_error must be a positive"),
                                                 ("--max-reprojection-error", "inf", "max_reprojection_error"),
