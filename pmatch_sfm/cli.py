@@ -142,17 +142,21 @@ def _add_subpixel_argument(p: argparse.ArgumentParser) -> None:
 
 
 def parse_propagation(text: str) -> PropagationConfig | None:
-    """Parses ``--propagation``: ``DISTANCES[:MARGIN[:MIN_CORRELATION]]`` or ``off`` (``None``).
+    """Parses ``--propagation``: ``DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]]`` or ``off`` (``None``).
 
     ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` and
-    ``MIN_CORRELATION`` patch correlations (e.g. ``4,8,12,16,24:0.05:0.8``).
+    ``MIN_CORRELATION`` patch correlations, ``FINALISTS`` a count or ``all`` (e.g.
+    ``4,8,12,16,24:0.05:0.8:2``).
     """
     def build(fields: list[str]) -> PropagationConfig:
         options: dict = {"distances": tuple(float(d) for d in fields[0].split(","))}
-        for name, value in zip(("margin", "min_correlation"), fields[1:], strict=False):
+        for name, value in zip(("margin", "min_correlation"), fields[1:3], strict=False):
             options[name] = float(value)
+        if len(fields) == 4:
+            options["finalists"] = None if fields[3] == "all" else int(fields[3])
         return PropagationConfig(**options)
-    return _parse_colon_fields(text, 3, build, "DISTANCES[:MARGIN[:MIN_CORRELATION]] (e.g. 4,8,12:0.05:0.8)")
+    return _parse_colon_fields(text, 4, build,
+                               "DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]] (e.g. 4,8,12:0.05:0.8:2)")
 
 
 def propagation_spelling(config: PropagationConfig | None) -> str:
@@ -162,16 +166,18 @@ def propagation_spelling(config: PropagationConfig | None) -> str:
     """
     if config is None:
         return "off"
-    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}"
+    finalists = "all" if config.finalists is None else config.finalists
+    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}:{finalists}"
 
 
 def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
     default = PropagationConfig()
     p.add_argument("--propagation", type=parse_propagation, default=default,
-                   metavar="DISTANCES[:MARGIN[:MIN_CORRELATION]]|off",
+                   metavar="DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]]|off",
                    help="sampled matches take the warp of a neighbour on rings of these radii (pixels) when "
                    "its patch correlates MARGIN better and at least MIN_CORRELATION, which mends depth edges; "
-                   "or 'off' "
+                   "FINALISTS candidates per match, the best on a sparse patch, are scored on the whole patch "
+                   "('all': every candidate); or 'off' "
                    f"(default {propagation_spelling(default)})")
 
 

@@ -24,7 +24,7 @@ import torch
 from tqdm import tqdm
 
 from ..images import load_image
-from ..model.pmatch import PMatch
+from ..model.pmatch import PMatch, Pyramid
 from ..model.result import MatchResult, SparseMatches
 from ..model.sampling import (
     DEFAULT_MAX_CYCLE_ERROR,
@@ -34,6 +34,7 @@ from ..model.sampling import (
     sample_matches,
 )
 from ..storage import WRITE_MARGIN, require_free_space
+from .feature_cache import FeatureCache, cache_friendly_order
 from .h5 import (
     UnreadableFileError,
     copy_readable_pairs,
@@ -72,6 +73,8 @@ class DenseMatchingConfig:
         max_load_side: images with a longer side are downscaled right after decoding, so memory
             stays bounded for huge photos; keypoints are scaled back to the original pixels.
         batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).
+        feature_cache_mb: memory for the encoder's pyramids of recently matched images, which
+            the other pairs of these images reuse (:mod:`.feature_cache`; 0: none).
         propagation: sampled matches take a neighbouring pixel's warp where its patch fits
             better, which mends depth edges (:mod:`pmatch_sfm.matching.propagation`; ``None``: off).
         subpixel: photometric refinement of the sampled matches in the loaded images, after the
@@ -88,6 +91,7 @@ class DenseMatchingConfig:
     upsample_size: int | None = None
     max_load_side: int = 1600
     batch_size: int = 1
+    feature_cache_mb: float = 256.0
     propagation: PropagationConfig | None = field(default_factory=PropagationConfig)
     subpixel: SubpixelConfig | None = field(default_factory=SubpixelConfig)
     selection: SelectionConfig | None = field(default_factory=SelectionConfig)
@@ -102,6 +106,8 @@ class DenseMatchingConfig:
             raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
         if self.max_load_side < 64:
             raise ValueError(f"max_load_side must be at least 64, got {self.max_load_side}")
+        if not 0 <= self.feature_cache_mb < float("inf"):
+            raise ValueError(f"feature_cache_mb must be 0 (no cache) or a positive size, got {self.feature_cache_mb}")
 
 
 def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndarray,
@@ -162,10 +168,15 @@ def pair_seed(name0: str, name1: str) -> int:
 
 
 class PMatchPairMatcher:
-    """PMatch as a :data:`PairMatcher` over images of ``image_root`` (names relative to it)."""
+    """PMatch as a :data:`PairMatcher` over images of ``image_root`` (names relative to it).
+
+    Each image's encoder pyramid is kept in a :class:`FeatureCache` of ``config.feature_cache_mb``
+    for the next pairs it is in, so the images must not change while the matcher is in use.
+    """
 
     def __init__(self, model: PMatch, image_root: Path, config: DenseMatchingConfig = DenseMatchingConfig()):
         self.model, self.image_root, self.config = model, Path(image_root), config
+        self.features = FeatureCache(int(config.feature_cache_mb * 2**20))
 
     def _load(self, name: str) -> tuple[np.ndarray, tuple[int, int]]:
         """The image, downscaled to ``max_load_side`` if larger, and its original ``(H, W)``."""
@@ -183,18 +194,26 @@ class PMatchPairMatcher:
         size = self.config.batch_size
         return [m for start in range(0, len(pairs), size) for m in self._batch(pairs[start:start + size])]
 
+    def _pyramid(self, name: str, image: np.ndarray) -> Pyramid:
+        """The encoder's pyramid of the image ``name``, from the cache or computed now."""
+        return self.features.get(name, lambda: self.model.encode_for_matching(image, self.config.working_size))
+
+    def _match(self, pairs: Sequence[Pair], images0: list[np.ndarray], images1: list[np.ndarray]) -> MatchResult:
+        """The dense result of pairs whose images share one size per side, in one forward pass."""
+        pyramids0 = concatenate_pyramids([self._pyramid(a, i) for (a, _), i in zip(pairs, images0, strict=True)])
+        pyramids1 = concatenate_pyramids([self._pyramid(b, i) for (_, b), i in zip(pairs, images1, strict=True)])
+        return self.model.match(images0, images1, symmetric=True, working_size=self.config.working_size,
+                                upsample_size=self.config.upsample_size, pyramids=(pyramids0, pyramids1))
+
     def _batch(self, pairs: Sequence[Pair]) -> list[PairMatches]:
         loaded = [(self._load(a), self._load(b)) for a, b in pairs]
         shapes = {(first[0].shape, second[0].shape) for first, second in loaded}
         with torch.inference_mode():
             if len(shapes) == 1:
-                result = self.model.match([f[0] for f, _ in loaded], [s[0] for _, s in loaded], symmetric=True,
-                                          working_size=self.config.working_size,
-                                          upsample_size=self.config.upsample_size)
+                result = self._match(pairs, [f[0] for f, _ in loaded], [s[0] for _, s in loaded])
                 results = [result[i] for i in range(len(pairs))]
             else:
-                results = [self.model.match(f[0], s[0], symmetric=True, working_size=self.config.working_size,
-                                            upsample_size=self.config.upsample_size) for f, s in loaded]
+                results = [self._match([pair], [f[0]], [s[0]]) for pair, (f, s) in zip(pairs, loaded, strict=True)]
         out = []
         for (name0, name1), (first, second), result in zip(pairs, loaded, results, strict=True):
             sparse = sample_pair_matches(result, first[0], second[0], self.config, pair_seed(name0, name1))
@@ -204,6 +223,13 @@ class PMatchPairMatcher:
                                    sparse.keypoints1.numpy() * scale1, sparse.scores.numpy().astype(np.float32),
                                    affine * scale1[:, None] / scale0[None, :]))
         return out
+
+
+def concatenate_pyramids(pyramids: Sequence[Pyramid]) -> Pyramid:
+    """One pyramid of the batches of ``pyramids`` (equal shapes per stride), in order."""
+    if len(pyramids) == 1:
+        return pyramids[0]
+    return {stride: torch.cat([p[stride] for p in pyramids]) for stride in pyramids[0]}
 
 
 def _scale(loaded_hw: tuple[int, int], original_hw: tuple[int, int]) -> np.ndarray:
@@ -221,6 +247,10 @@ def shard_of(pairs: Sequence[Pair], rank: int, world_size: int) -> list[Pair]:
         raise ValueError(f"shard {rank} of {world_size} does not exist")
     return list(pairs[rank::world_size])
 
+
+CACHE_BLOCK = 8
+"""Images per block of :func:`cache_friendly_order` when matching: three blocks of pyramids at
+the shipped weights' working size (8 MB an image) fit the default feature cache."""
 
 KEPT_SETTINGS = 2
 """Match files of other settings kept next to the current one (so switching back reuses them);
@@ -346,7 +376,8 @@ def _write_batch(output: Path, batch: Sequence[Pair], results: Sequence[PairMatc
 
 def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
                 sizes: dict[str, tuple[int, int]], digests: dict[str, str] | None = None, batch_size: int = 1,
-                overwrite: bool = False, fingerprint: str | None = None, progress: bool = True) -> Path:
+                overwrite: bool = False, fingerprint: str | None = None, progress: bool = True,
+                order_block: int | None = CACHE_BLOCK) -> Path:
     """Match every pair not yet in ``output`` (an HDF5 file, layout in :mod:`.h5`).
 
     Args:
@@ -364,6 +395,8 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
         fingerprint: the settings of the matcher; a cache made with other settings is kept aside
             and one made with these settings earlier is reused.
         progress: show a progress bar.
+        order_block: the pairs to match run in :func:`cache_friendly_order` of this block
+            (``None``: in the order given).
 
     Returns:
         ``output``.
@@ -374,6 +407,8 @@ def match_pairs(pairs: Sequence[Pair], output: Path, matcher: PairMatcher, *,
     output.parent.mkdir(parents=True, exist_ok=True)
     done = _open_cache(output, overwrite, fingerprint, sizes, digests)
     todo = [pair for pair in pairs if find_pair(*pair, done) is None]
+    if order_block is not None:
+        todo = cache_friendly_order(todo, order_block)
     if len(todo) < len(pairs):
         logger.info("%s: %d of %d pairs already matched", output.name, len(pairs) - len(todo), len(pairs))
     with tqdm(total=len(todo), desc="matching", unit="pair", disable=not progress) as bar:

@@ -6,6 +6,8 @@ Shared by the photometric steps that run on sampled matches (:mod:`.propagation`
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import cv2
 import numpy as np
 import torch
@@ -59,10 +61,58 @@ def sample_at_pixels(channels: torch.Tensor, points: torch.Tensor,
     return samples.transpose(0, 1).reshape(len(channels), rows * parts, -1)[:, :len(points)]
 
 
-def square_offsets(radius: int) -> torch.Tensor:
-    """``(P, 2)`` float32 ``(x, y)`` offsets of a square patch of ``2 * radius + 1`` pixels a side."""
-    steps = torch.arange(-radius, radius + 1, dtype=torch.float32)
+CHUNK_ROWS = 4096
+"""Patches handled at once by :func:`patch_correlation`: 4,096 patches of 121 float32 samples
+are 2 MB, so the elementwise work on them runs in the CPU's cache instead of memory."""
+
+
+def row_chunks(count: int, size: int = CHUNK_ROWS) -> Iterator[slice]:
+    """Consecutive slices of at most ``size`` rows that cover ``range(count)``."""
+    return (slice(start, min(start + size, count)) for start in range(0, count, size))
+
+
+def square_offsets(radius: int, step: int = 1) -> torch.Tensor:
+    """``(P, 2)`` float32 ``(x, y)`` offsets of a square patch of ``2 * radius + 1`` pixels a side.
+
+    With ``step > 1``, points ``step`` pixels apart in each row and column, placed symmetrically
+    about the centre (``step`` 2 and radius 5: the 36 points at odd offsets from -5 to 5).
+    """
+    count = 2 * radius // step + 1
+    steps = (torch.arange(count, dtype=torch.float32) - (count - 1) / 2) * step
     return torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1).reshape(-1, 2)
+
+
+def sample_patches(channels: torch.Tensor, centres: torch.Tensor, affine: torch.Tensor, offsets: torch.Tensor,
+                   size_hw: tuple[int, int] | None = None) -> torch.Tensor:
+    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` ``channels`` on affinely shaped patches.
+
+    Sample ``p`` of patch ``n`` lies at ``centres[n] + affine[n] @ offsets[p]`` (COLMAP pixels of
+    an image of ``size_hw``, default ``(h, w)``; ``centres`` ``(N, 2)``, ``affine`` ``(N, 2, 2)``,
+    ``offsets`` ``(P, 2)``).
+    """
+    return sample_at_pixels(channels, centres[:, None] + torch.einsum("nij,pj->npi", affine, offsets), size_hw)
+
+
+def patch_correlation(grey1: torch.Tensor, templates: torch.Tensor, centres: torch.Tensor, affine: torch.Tensor,
+                      offsets: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` mean products of standardised templates with the image-1 patches they are compared with.
+
+    Args:
+        grey1: ``(1, H, W)`` grey image 1.
+        templates: ``(N, P)`` image-0 patches, standardised by :func:`standardize`.
+        centres: ``(N, 2)`` COLMAP pixels of image 1, the patches' centres.
+        affine: ``(N, 2, 2)`` maps that shape each image-1 patch (see :func:`sample_patches`).
+        offsets: ``(P, 2)`` the templates' offsets.
+
+    Returns:
+        ``(P - 1) / P`` times each pair's zero-mean normalised correlation (see
+        :func:`standardize`), computed :data:`CHUNK_ROWS` patches at a time.
+    """
+    out = templates.new_empty(len(templates))
+    for rows in row_chunks(len(templates)):
+        values, _ = standardize(sample_patches(grey1, centres[rows], affine[rows], offsets)[0])
+        out[rows] = (values * templates[rows]).mean(dim=1)
+    return out
 
 
 def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -94,11 +144,9 @@ def match_correlation(image0: np.ndarray, image1: np.ndarray, keypoints0: torch.
     Returns:
         The correlations; texture-less patches correlate about 0.
     """
-    patch = square_offsets(radius)
+    patch = square_offsets(radius).to(keypoints0.device)
     grey0 = torch.from_numpy(smoothed_grey(image0, sigma))[None].to(keypoints0.device)
     grey1 = torch.from_numpy(smoothed_grey(image1, sigma))[None].to(keypoints0.device)
-    patch = patch.to(keypoints0.device)
-    values0, _ = standardize(sample_at_pixels(grey0, keypoints0.float()[:, None] + patch)[0])
-    points1 = keypoints1.float()[:, None] + torch.einsum("nij,pj->npi", affine.float(), patch)
-    values1, _ = standardize(sample_at_pixels(grey1, points1)[0])
-    return (values0 * values1).sum(dim=1) / (len(patch) - 1)
+    templates, _ = standardize(sample_at_pixels(grey0, keypoints0.float()[:, None] + patch)[0])
+    mean_products = patch_correlation(grey1, templates, keypoints1.float(), affine.float(), patch)
+    return mean_products * len(patch) / (len(patch) - 1)

@@ -13,7 +13,9 @@ every sampled match is compared with the candidates its neighbours propose:
   (zoom, rotation and foreshortening included);
 * each candidate is scored by the zero-mean normalised correlation of the image-0 patch with the
   image-1 patch warped by that same affine map; the best candidate replaces the match when it
-  correlates ``margin`` better, and at least ``min_correlation``.
+  correlates ``margin`` better, and at least ``min_correlation``;
+* to save time, all candidates are first scored on a sparse patch (every ``screening_step``-th
+  pixel), and only each match's ``finalists`` best are scored on the whole patch.
 
 A patch centred on one side of an edge is mostly that side, so the motion of that side fits it
 best. Texture-less patches correlate with nothing, so they keep the network's match.
@@ -21,13 +23,21 @@ best. Texture-less patches correlate with nothing, so they keep the network's ma
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..model.result import MatchResult, SparseMatches
-from .patches import check_matched_images, sample_at_pixels, smoothed_grey, square_offsets, standardize
+from .patches import (
+    check_matched_images,
+    patch_correlation,
+    sample_at_pixels,
+    smoothed_grey,
+    square_offsets,
+    standardize,
+)
 from .subpixel import affine_maps, warp_and_jacobian
 
 SAME_SURFACE_PX = 1.0
@@ -49,6 +59,10 @@ class PropagationConfig:
             network's match stays.
         jacobian_span: half width, in cells of the dense grid, of the central differences that
             give the local affine maps.
+        finalists: candidates per match scored on the whole patch, the best of a first score on
+            a sparse patch (``None``: every candidate is scored on the whole patch).
+        screening_step: spacing, in pixels, of the sparse patch's points (2: 36 of the 121
+            points of the default patch).
     """
 
     distances: tuple[float, ...] = (4.0, 8.0, 12.0, 16.0, 24.0)
@@ -58,6 +72,8 @@ class PropagationConfig:
     margin: float = 0.05
     min_correlation: float = 0.8
     jacobian_span: int = 2
+    finalists: int | None = 2
+    screening_step: int = 2
 
     def __post_init__(self) -> None:
         if not self.distances or not all(d > 0 for d in self.distances):
@@ -74,6 +90,11 @@ class PropagationConfig:
             raise ValueError(f"min_correlation must be in [-1, 1), got {self.min_correlation}")
         if self.jacobian_span < 1:
             raise ValueError(f"jacobian_span must be at least 1 cell, got {self.jacobian_span}")
+        if self.finalists is not None and self.finalists < 1:
+            raise ValueError(f"finalists must be at least 1 or None (score every candidate), got {self.finalists}")
+        if not 1 <= self.screening_step <= 2 * self.radius:
+            raise ValueError(f"screening_step must be in [1, {2 * self.radius}] pixels (the patch's side), "
+                             f"got {self.screening_step}")
 
 
 def neighbour_offsets(config: PropagationConfig) -> torch.Tensor:
@@ -129,18 +150,8 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
     if len(matches) == 0:
         return matches
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
-    best_points = keypoints1.clone()
     grey0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]
     grey1 = torch.from_numpy(smoothed_grey(image1, config.sigma))[None]
-    patch = square_offsets(config.radius)  # (P, 2)
-    template, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
-
-    def correlation(points1: torch.Tensor, affine: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """Correlation of the image-0 patches of ``rows`` with image-1 patches at ``points1`` through ``affine``."""
-        patches1 = points1[:, None] + torch.einsum("nij,pj->npi", affine, patch)
-        values, _ = standardize(sample_at_pixels(grey1, patches1)[0])
-        return (values * template[rows]).mean(dim=1)
-
     field = warp_and_jacobian(result, config.jacobian_span).to(keypoints0.device)  # (6, h, w)
 
     def warp_at(points0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -148,10 +159,47 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         values = sample_at_pixels(field, points0[:, None], result.size0)[:, :, 0]
         return values[:2].T, affine_maps(values[2:])
 
-    best_affine = matches.affine.float().clone() if matches.affine is not None else warp_at(keypoints0)[1]
-    # The score to beat: the match's own correlation plus the margin, then the best candidate's.
-    best = correlation(keypoints1, best_affine, torch.arange(len(matches))) + config.margin
-    best = best.clamp_min(config.min_correlation)
+    own_affine = matches.affine.float() if matches.affine is not None else warp_at(keypoints0)[1]
+    rows, points, affine = neighbour_candidates(keypoints0, keypoints1, warp_at, result, config)
+    patch = square_offsets(config.radius)
+    if config.finalists is not None:
+        sparse = square_offsets(config.radius, config.screening_step)
+        templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + sparse)[0])
+        first = patch_correlation(grey1, templates[rows], points, affine, sparse)
+        kept = best_per_row(rows, first, config.finalists)
+        rows, points, affine = rows[kept], points[kept], affine[kept]
+    templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
+    score = patch_correlation(grey1, templates[rows], points, affine, patch)
+    winners = best_per_row(rows, score, 1)
+    rows, points, affine, score = rows[winners], points[winners], affine[winners], score[winners]
+    # The score to beat: the match's own correlation plus the margin, and at least min_correlation.
+    own = patch_correlation(grey1, templates[rows], keypoints1[rows], own_affine[rows], patch)
+    better = score > (own + config.margin).clamp_min(config.min_correlation)
+    rows, points, affine = rows[better], points[better], affine[better]
+    best_points, best_affine = keypoints1.clone(), own_affine.clone()
+    best_points[rows], best_affine[rows] = points, affine
+    return SparseMatches(matches.keypoints0, best_points, matches.scores, best_affine)
+
+
+def neighbour_candidates(keypoints0: torch.Tensor, keypoints1: torch.Tensor,
+                         warp_at: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]], result: MatchResult,
+                         config: PropagationConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every neighbour's candidate worth scoring, for all matches.
+
+    Args:
+        keypoints0: ``(N, 2)`` image-0 points of the matches.
+        keypoints1: ``(N, 2)`` their image-1 points.
+        warp_at: the dense warp and its affine map at image-0 points.
+        result: the dense result (image sizes).
+        config: the neighbours' rings.
+
+    Returns:
+        ``rows`` ``(M,)``: the match each candidate is for; ``points`` ``(M, 2)``: its image-1
+        point; ``affine`` ``(M, 2, 2)``: the neighbour's map. Candidates of neighbours outside
+        image 0, landing outside image 1 or within :data:`SAME_SURFACE_PX` of the match are left
+        out.
+    """
+    found = []
     for offset in neighbour_offsets(config):
         neighbours = keypoints0 + offset
         warped, affine = warp_at(neighbours)
@@ -159,12 +207,27 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
         rows = torch.nonzero(((candidates - keypoints1).square().sum(dim=1) > SAME_SURFACE_PX**2)
                              & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
-        if len(rows) == 0:
-            continue
-        score = correlation(candidates[rows], affine[rows], rows)
-        better = score > best[rows]
-        wins = rows[better]
-        best[wins] = score[better]
-        best_points[wins] = candidates[wins]
-        best_affine[wins] = affine[wins]
-    return SparseMatches(matches.keypoints0, best_points, matches.scores, best_affine)
+        found.append((rows, candidates[rows], affine[rows]))
+    rows, points, affine = (torch.cat(parts) for parts in zip(*found, strict=True))
+    return rows, points, affine
+
+
+def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.Tensor:
+    """Indices of the ``keep`` highest ``scores`` of each value of ``rows`` (fewer where it has fewer).
+
+    Args:
+        rows: ``(M,)`` int64 group of each entry.
+        scores: ``(M,)`` float scores.
+        keep: entries kept per group, at least 1.
+
+    Returns:
+        ``(K,)`` int64 indices into ``rows``, grouped by row; ties go to the earlier entry.
+    """
+    by_score = torch.argsort(scores, descending=True, stable=True)
+    order = by_score[torch.argsort(rows[by_score], stable=True)]
+    grouped = rows[order]
+    first = torch.ones_like(grouped, dtype=torch.bool)
+    first[1:] = grouped[1:] != grouped[:-1]
+    positions = torch.arange(len(order))
+    rank = positions - torch.cummax(torch.where(first, positions, 0), dim=0).values
+    return order[rank < keep]

@@ -27,7 +27,14 @@ import torch
 import torch.nn.functional as F
 
 from ..model.result import MatchResult, SparseMatches
-from .patches import check_matched_images, sample_at_pixels, smoothed_grey, square_offsets, standardize
+from .patches import (
+    check_matched_images,
+    row_chunks,
+    sample_at_pixels,
+    smoothed_grey,
+    square_offsets,
+    standardize,
+)
 
 
 @dataclass(frozen=True)
@@ -172,8 +179,42 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
     channels0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]  # no gradients needed
     channels1 = intensity_and_gradients(image1, config.sigma)
+    affine = matches_affine(result, matches, config.jacobian_span).float()
+    points1, start, end = keypoints1.clone(), keypoints1.new_empty(len(matches)), keypoints1.new_empty(len(matches))
+    textured = torch.empty(len(matches), dtype=torch.bool)
+    for rows in row_chunks(len(matches)):
+        points1[rows], start[rows], end[rows], textured[rows] = align_patches(
+            channels0, channels1, keypoints0[rows], keypoints1[rows], affine[rows], config)
+    accept = ((end > start) & (end >= config.min_correlation) & textured
+              & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
+    refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores,
+                            matches.affine)
+    if config.discard_below is None:
+        return refined
+    return refined.select(torch.where(accept, end, start) >= config.discard_below)
+
+
+def align_patches(channels0: torch.Tensor, channels1: torch.Tensor, keypoints0: torch.Tensor, keypoints1: torch.Tensor,
+                  affine: torch.Tensor, config: SubpixelConfig) -> tuple[torch.Tensor, ...]:
+    """Gauss-Newton alignment of the image-1 patches of matches to their image-0 patches.
+
+    Args:
+        channels0: ``(1, H0, W0)`` smoothed grey image 0.
+        channels1: ``(3, H1, W1)`` smoothed grey image 1 and its x and y derivatives
+            (:func:`intensity_and_gradients`).
+        keypoints0: ``(N, 2)`` COLMAP pixels of image 0, the patches' centres.
+        keypoints1: ``(N, 2)`` their matches in image 1, where the alignment starts.
+        affine: ``(N, 2, 2)`` local affine maps 0 -> 1 that shape the image-1 patches.
+        config: radius, iterations and the stopping step.
+
+    Returns:
+        ``points1`` ``(N, 2)``: the aligned image-1 points; ``start`` and ``end`` ``(N,)``: the
+        patches' correlation (``(P - 1) / P`` times the zero-mean normalised one) at
+        ``keypoints1`` and at ``points1``; ``textured`` ``(N,)``: whether the image-0 patch has
+        any contrast.
+    """
     offsets0 = square_offsets(config.radius)  # (P, 2)
-    offsets1 = torch.einsum("nij,pj->npi", matches_affine(result, matches, config.jacobian_span), offsets0)
+    offsets1 = torch.einsum("nij,pj->npi", affine, offsets0)
     template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
 
     def correlation_and_step(points1: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -190,7 +231,7 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
         return (patch * template[rows]).mean(dim=1), step
 
-    every = torch.arange(len(matches))
+    every = torch.arange(len(keypoints0))
     points1, active = keypoints1.clone(), every
     for iteration in range(config.iterations):
         correlation, step = correlation_and_step(points1[active], active)
@@ -201,10 +242,4 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         if len(active) == 0:
             break
     end, _ = correlation_and_step(points1, every)
-    accept = ((end > start) & (end >= config.min_correlation) & (template_deviation[:, 0] > 1e-4)
-              & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
-    refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores,
-                            matches.affine)
-    if config.discard_below is None:
-        return refined
-    return refined.select(torch.where(accept, end, start) >= config.discard_below)
+    return points1, start, end, template_deviation[:, 0] > 1e-4

@@ -38,6 +38,8 @@ from .result import MatchResult, SparseMatches
 from .sampling import DEFAULT_NUM_MATCHES, sample_matches
 
 SCALES = (8, 4, 2, 1)
+Pyramid = dict[int, torch.Tensor]
+"""Feature maps by stride, ``{s: (B, C_s, H/s, W/s)}`` (see :meth:`PMatch.encode`)."""
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -246,7 +248,7 @@ class PMatch(nn.Module):
         """ImageNet-normalised, channels-last copy of RGB images ``(B, 3, H, W)`` in ``[0, 1]``."""
         return normalize_image(image, self.mean, self.std)
 
-    def encode(self, image: torch.Tensor) -> dict[int, torch.Tensor]:
+    def encode(self, image: torch.Tensor) -> Pyramid:
         """Feature pyramid ``{1, 2, 4, 8}`` of RGB images ``(B, 3, H, W)`` in ``[0, 1]``.
 
         Stride 1 holds the ImageNet-normalised image itself; stride 8 holds the FPN feature
@@ -309,11 +311,16 @@ class PMatch(nn.Module):
                                  f"got {tuple(image.shape)}")
         if image0.shape[0] != image1.shape[0]:
             raise ValueError(f"batch sizes differ: {image0.shape[0]} vs {image1.shape[0]}")
-        same_size = image0.shape == image1.shape
-        if same_size:
+        if image0.shape == image1.shape:
             pyramid0, pyramid1 = _halves(self.encode(torch.cat([image0, image1])))
         else:
             pyramid0, pyramid1 = self.encode(image0), self.encode(image1)
+        return self.forward_pyramids(pyramid0, pyramid1, symmetric)
+
+    def forward_pyramids(self, pyramid0: Pyramid, pyramid1: Pyramid, symmetric: bool = False) -> PMatchOutput:
+        """:meth:`forward` from the images' :meth:`encode` pyramids, which are not modified."""
+        pyramid0, pyramid1 = dict(pyramid0), dict(pyramid1)
+        same_size = pyramid0[1].shape == pyramid1[1].shape
         if not symmetric:
             direction, similarity = self._one_way(pyramid0, pyramid1)
             return PMatchOutput(direction, None, similarity)
@@ -362,9 +369,28 @@ class PMatch(nn.Module):
 
     # ------------------------------------------------------------------ inference API
     @torch.inference_mode()
+    def encode_for_matching(self, image: image_io.ImageBatchLike, working_size: int | None = None) -> Pyramid:
+        """The :meth:`encode` pyramid of images at the working resolution, as :meth:`match` computes it.
+
+        It depends on one image only, so a caller that matches an image in several pairs can
+        compute it once and pass it to :meth:`match` (``pyramids``) for each of them.
+
+        Args:
+            image: an image or a batch of one size (see :mod:`pmatch_sfm.images`).
+            working_size: as for :meth:`match`.
+        """
+        batch = image_io.images_to_batch(image).to(self.device)
+        was_training = self.training
+        self.eval()
+        try:
+            return self.encode(self._resize(batch, self._working_shape(working_size)))
+        finally:
+            self.train(was_training)
+
+    @torch.inference_mode()
     def match(self, image0: image_io.ImageBatchLike, image1: image_io.ImageBatchLike, *,
               symmetric: bool = True, working_size: int | None = None,
-              upsample_size: int | None = None) -> MatchResult:
+              upsample_size: int | None = None, pyramids: tuple[Pyramid, Pyramid] | None = None) -> MatchResult:
         """Dense matches of one pair or a batch of pairs.
 
         Args:
@@ -378,6 +404,8 @@ class PMatch(nn.Module):
                 images resized to it; ``0``: no pass. Default ``config.fixed_upsample_size`` where
                 set, else ``config.upsample_size``, applied only where it is larger than the
                 working size.
+            pyramids: :meth:`encode_for_matching` of ``image0`` and ``image1`` at this
+                ``working_size``, used instead of encoding them again (the result is the same).
 
         Returns:
             A :class:`MatchResult`; its pixel conversions refer to the ORIGINAL images.
@@ -409,8 +437,11 @@ class PMatch(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            work0, work1 = self._resize_pair(batch0, batch1, self._working_shape(working_size))
-            out = self(work0, work1, symmetric=symmetric)
+            if pyramids is None:
+                work0, work1 = self._resize_pair(batch0, batch1, self._working_shape(working_size))
+                out = self(work0, work1, symmetric=symmetric)
+            else:
+                out = self.forward_pyramids(*pyramids, symmetric=symmetric)
             directions = [(out.forward.warps[1], out.forward.certainty_logits[1])]
             coarse = [out.forward.certainty_logits[8]]
             if symmetric:
@@ -441,12 +472,15 @@ class PMatch(nn.Module):
         long_side = self.config.working_size if working_size is None else working_size
         return default if default is not None and default > long_side else None
 
+    def _resize(self, batch: torch.Tensor, shape: tuple[int, int] | int) -> torch.Tensor:
+        """``batch`` at ``shape``: a fixed ``(H, W)``, or a long side with the aspect ratio kept."""
+        target = shape if isinstance(shape, tuple) else image_io.working_size(tuple(batch.shape[-2:]), shape)
+        return image_io.resize(batch, target, self.config.resize_filter)
+
     def _resize_pair(self, batch0: torch.Tensor, batch1: torch.Tensor,
                      shape: tuple[int, int] | int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both batches at ``shape``: a fixed ``(H, W)``, or a long side with each aspect ratio kept."""
-        def target(batch: torch.Tensor) -> tuple[int, int]:
-            return shape if isinstance(shape, tuple) else image_io.working_size(tuple(batch.shape[-2:]), shape)
-        return tuple(image_io.resize(b, target(b), self.config.resize_filter) for b in (batch0, batch1))
+        """Both batches at ``shape`` (see :meth:`_resize`)."""
+        return self._resize(batch0, shape), self._resize(batch1, shape)
 
     def _upsample_pass(self, batch0: torch.Tensor, batch1: torch.Tensor,
                        directions: list[tuple[torch.Tensor, torch.Tensor]],

@@ -5,7 +5,15 @@ import pytest
 import torch
 
 from pmatch_sfm.coordinates import pixels_to_normalized
-from pmatch_sfm.matching.patches import match_correlation, sample_at_pixels, standardize
+from pmatch_sfm.matching.patches import (
+    CHUNK_ROWS,
+    match_correlation,
+    patch_correlation,
+    row_chunks,
+    sample_at_pixels,
+    square_offsets,
+    standardize,
+)
 
 from .test_subpixel import SIZE0, A, interior_points, smooth_texture, truth, warp_image
 
@@ -54,3 +62,33 @@ def test_standardized_rows_agree_with_torch_std():
     torch.testing.assert_close(deviation, values.std(dim=1, keepdim=True), rtol=1e-5, atol=1e-7)
     torch.testing.assert_close(rows, (values - values.mean(dim=1, keepdim=True)) / values.std(dim=1, keepdim=True),
                                rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize(("radius", "step", "side"), [(5, 1, 11), (5, 2, 6), (5, 3, 4), (4, 2, 5)])
+def test_sparse_patches_are_evenly_spaced_and_centred(radius, step, side):
+    offsets = square_offsets(radius, step)
+    columns = offsets[:side, 0]
+    assert offsets.shape == (side * side, 2)
+    torch.testing.assert_close(columns.diff(), torch.full((side - 1,), float(step)))
+    torch.testing.assert_close(offsets.mean(dim=0), torch.zeros(2))
+    assert float(offsets.abs().max()) <= radius
+
+
+def test_row_chunks_cover_every_row_once():
+    assert [(c.start, c.stop) for c in row_chunks(10, 4)] == [(0, 4), (4, 8), (8, 10)]
+    assert list(row_chunks(0, 4)) == []
+
+
+def test_patch_correlation_in_chunks_is_the_correlation_of_all_patches_at_once():
+    image1 = torch.from_numpy(smooth_texture(SIZE0, seed=5)[..., 0] / 255.0).float()[None]
+    generator = torch.Generator().manual_seed(0)
+    count = CHUNK_ROWS + 123
+    centres = torch.rand(count, 2, generator=generator) * torch.tensor([SIZE0[1], SIZE0[0]])
+    affine = torch.eye(2) + 0.1 * torch.randn(count, 2, 2, generator=generator)
+    offsets = square_offsets(5)
+    templates, _ = standardize(torch.randn(count, len(offsets), generator=generator))
+    points = centres[:, None] + torch.einsum("nij,pj->npi", affine, offsets)
+    values, _ = standardize(sample_at_pixels(image1, points)[0])
+    expected = (values * templates).mean(dim=1)
+    torch.testing.assert_close(patch_correlation(image1, templates, centres, affine, offsets), expected,
+                               atol=1e-5, rtol=0)

@@ -12,7 +12,7 @@ import torch
 from pmatch_sfm.cli import parse_propagation, propagation_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from pmatch_sfm.matching.dense import DenseMatchingConfig
-from pmatch_sfm.matching.propagation import PropagationConfig, neighbour_offsets, propagate_matches
+from pmatch_sfm.matching.propagation import PropagationConfig, best_per_row, neighbour_offsets, propagate_matches
 from pmatch_sfm.matching.screening import ScreeningConfig
 from pmatch_sfm.model.result import MatchResult, SparseMatches
 from pmatch_sfm.sfm.reconstruct import screening_matching
@@ -85,7 +85,9 @@ def grid_points(x_range: tuple[int, int], y_range: tuple[int, int]) -> torch.Ten
     return torch.stack([xs, ys], dim=-1).reshape(-1, 2).float() + 0.5
 
 
-def test_matches_in_the_bleeding_band_take_the_background_motion():
+@pytest.mark.parametrize("config", [PropagationConfig(), PropagationConfig(finalists=None),
+                                    PropagationConfig(finalists=1, screening_step=3)])
+def test_matches_in_the_bleeding_band_take_the_background_motion(config):
     image0, image1 = depth_edge_pair()
     result = bleeding_result()
     # Background pixels 2 to 8 px right of the edge, away from the square's corners.
@@ -93,7 +95,7 @@ def test_matches_in_the_bleeding_band_take_the_background_motion():
     matches = matches_of(result, points0)
     before = (matches.keypoints1 - true_matches(points0)).norm(dim=1)
     assert before.min() > DISPARITY - 1e-3  # every match starts on the wrong side
-    propagated = propagate_matches(image0, image1, matches, result)
+    propagated = propagate_matches(image0, image1, matches, result, config)
     after = (propagated.keypoints1 - true_matches(points0)).norm(dim=1)
     assert float((after < 0.5).float().mean()) > 0.95
     torch.testing.assert_close(propagated.keypoints0, matches.keypoints0)
@@ -171,6 +173,28 @@ def test_no_matches_and_mismatched_images():
         propagate_matches(image0, image1, empty, batch)
 
 
+def test_screening_keeps_the_winner_of_the_whole_patch_score():
+    """With every candidate a finalist, the screened propagation is the exhaustive one (up to the
+    rounding of the correlations, which can swap two neighbours that propose the same point)."""
+    image0, image1 = depth_edge_pair(SHEARED)
+    result = bleeding_result(SHEARED)
+    points0 = grid_points((FRONT_RIGHT - 6, FRONT_RIGHT + int(BLEED) + 2), (FRONT_TOP, FRONT_BOTTOM))
+    matches = matches_of(result, points0)
+    exhaustive = propagate_matches(image0, image1, matches, result, PropagationConfig(finalists=None))
+    everyone = propagate_matches(image0, image1, matches, result, PropagationConfig(finalists=40))
+    assert (exhaustive.keypoints1 != matches.keypoints1).any()
+    torch.testing.assert_close(everyone.keypoints1, exhaustive.keypoints1, rtol=0, atol=1e-3)
+    torch.testing.assert_close(everyone.affine, exhaustive.affine, rtol=0, atol=1e-3)
+
+
+def test_best_per_row_keeps_the_highest_scores_of_each_row_and_the_first_of_ties():
+    rows = torch.tensor([2, 0, 2, 2, 0, 5, 2])
+    scores = torch.tensor([0.1, 0.3, 0.9, 0.5, 0.7, -1.0, 0.9])
+    assert sorted(best_per_row(rows, scores, 1).tolist()) == [2, 4, 5]
+    assert sorted(best_per_row(rows, scores, 2).tolist()) == [1, 2, 4, 5, 6]
+    assert len(best_per_row(rows, scores, 10)) == len(rows)
+
+
 def test_neighbours_lie_on_the_rings():
     config = PropagationConfig(distances=(3.0, 10.0), directions=6)
     offsets = neighbour_offsets(config)
@@ -181,7 +205,8 @@ def test_neighbours_lie_on_the_rings():
 @pytest.mark.parametrize("options", [{"distances": ()}, {"distances": (4.0, -1.0)}, {"directions": 0},
                                      {"radius": 0}, {"sigma": -1.0}, {"margin": -0.1}, {"margin": 2.0},
                                      {"min_correlation": 1.0}, {"min_correlation": -1.5},
-                                     {"jacobian_span": 0}])
+                                     {"jacobian_span": 0}, {"finalists": 0}, {"screening_step": 0},
+                                     {"screening_step": 11}])
 def test_invalid_settings_are_refused(options):
     with pytest.raises(ValueError):
         PropagationConfig(**options)
@@ -191,9 +216,12 @@ def test_propagation_spelling_round_trips():
     assert parse_propagation("off") is None
     assert parse_propagation("4,8:0.1") == PropagationConfig(distances=(4.0, 8.0), margin=0.1)
     assert parse_propagation("4:0.1:0.5") == PropagationConfig(distances=(4.0,), margin=0.1, min_correlation=0.5)
-    for config in (None, PropagationConfig(), PropagationConfig(distances=(2.5, 6.0), margin=0.2, min_correlation=0)):
+    assert parse_propagation("4:0.1:0.5:all").finalists is None
+    assert parse_propagation("4:0.1:0.5:3").finalists == 3
+    for config in (None, PropagationConfig(), PropagationConfig(distances=(2.5, 6.0), margin=0.2, min_correlation=0),
+                   PropagationConfig(finalists=None)):
         assert parse_propagation(propagation_spelling(config)) == config
-    for bad in ("", "4,x", "4:0.1:2", "4:0.1:0.5:1", "-4"):
+    for bad in ("", "4,x", "4:0.1:2", "4:0.1:0.5:0", "4:0.1:0.5:1:2", "4:0.1:0.5:x", "-4"):
         with pytest.raises(argparse.ArgumentTypeError, match="DISTANCES"):
             parse_propagation(bad)
 
