@@ -79,20 +79,37 @@ class WarpLinks:
     weights: np.ndarray
 
 
-def _scatter(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
-    """``(size, D)`` sums of the rows of ``values (M, D)`` by ``index (M,)``."""
-    return np.stack([np.bincount(index, weights=values[:, d], minlength=size)
-                     for d in range(values.shape[1])], axis=1)
+class _LinkOperator:
+    """The links' residual map ``s -> s_j - J s_i`` and its transpose, on shifts stored as ``(2, K)``.
 
+    Keypoint shifts are kept as two contiguous rows (x and y) and each link's ``J`` as four
+    columns, so every product is a plain elementwise NumPy operation and every sum over links one
+    ``bincount``: several times faster than stacked ``(M, 2, 2)`` products and scatters of
+    ``(M, 2)`` rows.
+    """
 
-def _apply_affine(affine: np.ndarray, vectors: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """``J @ v`` (or ``J^T @ v``) for stacks ``(M, 2, 2)`` and ``(M, 2)``."""
-    return np.einsum("mba,mb->ma" if transpose else "mab,mb->ma", affine, vectors)
+    def __init__(self, links: WarpLinks, size: int) -> None:
+        self.source, self.target, self.size = links.source, links.target, size
+        affine = links.affine.astype(np.float64)
+        self.j00, self.j01 = np.ascontiguousarray(affine[:, 0, 0]), np.ascontiguousarray(affine[:, 0, 1])
+        self.j10, self.j11 = np.ascontiguousarray(affine[:, 1, 0]), np.ascontiguousarray(affine[:, 1, 1])
 
+    def apply_affine(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``J @ (x, y)`` of each link, for ``(M,)`` components."""
+        return self.j00 * x + self.j01 * y, self.j10 * x + self.j11 * y
 
-def _link_residuals(shift: np.ndarray, links: WarpLinks, offsets: np.ndarray) -> np.ndarray:
-    """``(M, 2)`` residuals ``(s_j - J s_i) + e`` of the links for keypoint shifts ``(K, 2)``."""
-    return shift[links.target] - _apply_affine(links.affine, shift[links.source]) + offsets
+    def residuals(self, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(M,)`` x and y of ``s_j - J s_i`` for shifts ``(2, K)``."""
+        jx, jy = self.apply_affine(shift[0][self.source], shift[1][self.source])
+        return shift[0][self.target] - jx, shift[1][self.target] - jy
+
+    def gather(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The transpose of :meth:`residuals`: ``(2, K)`` sums of link values ``(M,)`` per keypoint."""
+        tx, ty = self.j00 * x + self.j10 * y, self.j01 * x + self.j11 * y  # J^T @ (x, y)
+        return np.stack([np.bincount(self.target, weights=x, minlength=self.size)
+                         - np.bincount(self.source, weights=tx, minlength=self.size),
+                         np.bincount(self.target, weights=y, minlength=self.size)
+                         - np.bincount(self.source, weights=ty, minlength=self.size)])
 
 
 def adjust_keypoints(keypoints: np.ndarray, links: WarpLinks,
@@ -111,50 +128,59 @@ def adjust_keypoints(keypoints: np.ndarray, links: WarpLinks,
     if len(links.weights) == 0:
         return keypoints.astype(np.float32)
     centres = keypoints.astype(np.float64)
-    affine = links.affine.astype(np.float64)
+    operator = _LinkOperator(links, size)
     # Residual at zero shift: where the merged keypoints break each raw match.
-    offsets = ((centres[links.target] - links.target_points)
-               - _apply_affine(affine, centres[links.source] - links.source_points))
-    links = WarpLinks(links.source, links.target, links.source_points, links.target_points, affine,
-                      links.weights.astype(np.float64))
-    support = (np.bincount(links.source, weights=links.weights, minlength=size)
-               + np.bincount(links.target, weights=links.weights, minlength=size))
+    source_steps = centres[links.source] - links.source_points
+    jx, jy = operator.apply_affine(source_steps[:, 0], source_steps[:, 1])
+    target_steps = centres[links.target] - links.target_points
+    offsets = np.stack([target_steps[:, 0] - jx, target_steps[:, 1] - jy])  # (2, M)
+    match_weights = links.weights.astype(np.float64)
+    support = (np.bincount(links.source, weights=match_weights, minlength=size)
+               + np.bincount(links.target, weights=match_weights, minlength=size))
     prior = config.prior_weight * np.maximum(support, 1e-9)
 
-    weights = links.weights
-    shift = np.zeros((size, 2))
+    weights = match_weights
+    shift = np.zeros((2, size))
     for round_ in range(config.rounds):
         if round_:
-            residual = np.linalg.norm(_link_residuals(shift, links, offsets), axis=1)
-            weights = links.weights * np.minimum(1.0, config.huber_px / np.maximum(residual, 1e-12))
-        shift = _solve(links, weights, offsets, prior, size, config.iterations)
-    shift[np.linalg.norm(shift, axis=1) > config.max_shift] = 0.0
-    return (centres + shift).astype(np.float32)
+            rx, ry = operator.residuals(shift)
+            residual = np.hypot(rx + offsets[0], ry + offsets[1])
+            weights = match_weights * np.minimum(1.0, config.huber_px / np.maximum(residual, 1e-12))
+        shift = _solve(operator, weights, offsets, prior, config.iterations)
+    shift[:, np.hypot(shift[0], shift[1]) > config.max_shift] = 0.0
+    return (centres + shift.T).astype(np.float32)
 
 
-def _solve(links: WarpLinks, weights: np.ndarray, offsets: np.ndarray, prior: np.ndarray, size: int,
+def _solve(operator: _LinkOperator, weights: np.ndarray, offsets: np.ndarray, prior: np.ndarray,
            iterations: int) -> np.ndarray:
-    """Shifts ``(K, 2)`` minimising ``sum w |s_j - J s_i + e|^2 + sum prior |s|^2`` (PCG)."""
+    """Shifts ``(2, K)`` minimising ``sum w |s_j - J s_i + e|^2 + sum prior |s|^2`` (PCG).
+
+    ``offsets`` are the ``(2, M)`` residuals ``e`` at zero shift, ``weights`` ``(M,)`` and
+    ``prior`` ``(K,)``.
+    """
     def normal(shift: np.ndarray) -> np.ndarray:
-        weighted = weights[:, None] * (shift[links.target] - _apply_affine(links.affine, shift[links.source]))
-        return (prior[:, None] * shift + _scatter(links.target, weighted, size)
-                - _scatter(links.source, _apply_affine(links.affine, weighted, transpose=True), size))
+        rx, ry = operator.residuals(shift)
+        return prior * shift + operator.gather(weights * rx, weights * ry)
 
-    weighted_offsets = weights[:, None] * offsets
-    rhs = (_scatter(links.source, _apply_affine(links.affine, weighted_offsets, transpose=True), size)
-           - _scatter(links.target, weighted_offsets, size))
+    rhs = -operator.gather(weights * offsets[0], weights * offsets[1])
     # Block-Jacobi preconditioner: the 2 x 2 diagonal blocks of the normal matrix, inverted.
-    gram = np.einsum("mba,mbc->mac", links.affine, links.affine) * weights[:, None, None]
-    blocks = (_scatter(links.source, gram.reshape(-1, 4), size).reshape(-1, 2, 2)
-              + (prior + np.bincount(links.target, weights=weights, minlength=size))[:, None, None] * np.eye(2))
-    inverse = np.linalg.inv(blocks)
+    # A link adds w I to its target's block and w J^T J to its source's.
+    j00, j01, j10, j11 = operator.j00, operator.j01, operator.j10, operator.j11
+    gram = [j00 * j00 + j10 * j10, j00 * j01 + j10 * j11, j01 * j01 + j11 * j11]  # J^T J: xx, xy, yy
+    xx, xy, yy = (np.bincount(operator.source, weights=weights * g, minlength=operator.size) for g in gram)
+    diagonal = prior + np.bincount(operator.target, weights=weights, minlength=operator.size)
+    xx, yy = xx + diagonal, yy + diagonal
+    determinant = xx * yy - xy * xy
 
-    shift = np.zeros((size, 2))
+    def precondition(residual: np.ndarray) -> np.ndarray:
+        return np.stack([yy * residual[0] - xy * residual[1], xx * residual[1] - xy * residual[0]]) / determinant
+
+    shift = np.zeros_like(rhs)
     residual = rhs.copy()
     tolerance = 1e-12 * float(np.sum(rhs * rhs))
     if tolerance == 0.0:  # every link already agrees (or has no weight): nothing moves
         return shift
-    preconditioned = np.einsum("kab,kb->ka", inverse, residual)
+    preconditioned = precondition(residual)
     direction = preconditioned.copy()
     rho = float(np.sum(residual * preconditioned))
     for _ in range(iterations):
@@ -167,7 +193,7 @@ def _solve(links: WarpLinks, weights: np.ndarray, offsets: np.ndarray, prior: np
         residual -= step * image
         if float(np.sum(residual * residual)) < tolerance:
             break
-        preconditioned = np.einsum("kab,kb->ka", inverse, residual)
+        preconditioned = precondition(residual)
         rho_next = float(np.sum(residual * preconditioned))
         direction = preconditioned + (rho_next / rho) * direction
         rho = rho_next
