@@ -216,6 +216,12 @@ def _add_num_matches_argument(p: argparse.ArgumentParser) -> None:
                    help=f"matches kept per pair (default {default_of(DenseMatchingConfig, 'num_matches')})")
 
 
+def _add_feature_cache_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--feature-cache-mb", type=float, metavar="MB",
+                   help="memory for the encoder features of recently matched images, reused by their other "
+                   f"pairs; 0 for none (default {default_of(DenseMatchingConfig, 'feature_cache_mb'):g})")
+
+
 def _add_upsample_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--upsample-size", type=int,
                         help="long side of an extra stride-1 refinement pass after matching, 0 for none "
@@ -312,6 +318,7 @@ def _add_reconstruct(subparsers: argparse._SubParsersAction) -> None:
     _add_selection_argument(p)
     p.add_argument("--batch-size", type=int,
                    help=f"pairs per forward pass (default {default_of(DenseMatchingConfig, 'batch_size')})")
+    _add_feature_cache_argument(p)
     p.add_argument("--cell-size", type=float,
                    help=f"keypoint merging cell in pixels (default {default_of(MergeConfig, 'cell_size')})")
     p.add_argument("--radius", type=float,
@@ -419,7 +426,8 @@ def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
                                                 propagation=args.propagation, subpixel=args.subpixel,
                                                 selection=args.selection),
                             num_matches=args.num_matches, threshold=args.threshold, working_size=args.working_size,
-                            upsample_size=args.upsample_size, batch_size=args.batch_size))
+                            upsample_size=args.upsample_size, batch_size=args.batch_size,
+                            feature_cache_mb=args.feature_cache_mb))
 
 
 def _run_reconstruct(args: argparse.Namespace) -> int:
@@ -517,6 +525,7 @@ def _add_localize(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--radius", type=positive_float, help="px between a match and a model keypoint "
                    f"(default {default_of(LocalizeConfig, 'match_radius')})")
     _add_num_matches_argument(p)
+    _add_feature_cache_argument(p)
     p.add_argument("--covisibility-clustering", action="store_true", help="one pose per co-visible group, best kept")
     p.add_argument("--register", type=Path, help="write a copy of the model with the localized queries added")
     p.add_argument("--ground-truth", type=Path, help="true query poses (same format) to print recall and errors")
@@ -530,7 +539,7 @@ def _run_localize(args: argparse.Namespace) -> int:
     from .sfm.localize import localize_queries, parse_recall_thresholds
 
     thresholds = RECALL_THRESHOLDS if args.thresholds is None else parse_recall_thresholds(args.thresholds)
-    matching = with_given(DenseMatchingConfig(), num_matches=args.num_matches)
+    matching = with_given(DenseMatchingConfig(), num_matches=args.num_matches, feature_cache_mb=args.feature_cache_mb)
     config = with_given(LocalizeConfig(covisibility_clustering=args.covisibility_clustering),
                         top_k=args.top_k, match_radius=args.radius)
 

@@ -206,6 +206,7 @@ def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_give
     assert parse("--propagation", "6,12:0.1").matching.propagation == PropagationConfig(distances=(6, 12), margin=0.1)
     assert parse("--selection", "off").matching.selection is None
     assert parse("--selection", "3:8").matching.selection == SelectionConfig(oversample=3.0, bins=8)
+    assert parse("--feature-cache-mb", "64").matching.feature_cache_mb == 64
     assert config.matching.threshold == ReconstructConfig().matching.threshold
     assert (config.pairing.pairs_file, config.pairing.method) == ("my pairs.txt", "auto")
     assert config.merge.adjustment is None and config.camera.mode == "single"

@@ -14,8 +14,9 @@ import os
 import time
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import h5py
@@ -108,6 +109,12 @@ class DenseMatchingConfig:
             raise ValueError(f"max_load_side must be at least 64, got {self.max_load_side}")
         if not 0 <= self.feature_cache_mb < float("inf"):
             raise ValueError(f"feature_cache_mb must be 0 (no cache) or a positive size, got {self.feature_cache_mb}")
+
+    def result_settings(self) -> dict[str, Any]:
+        """The settings that decide the matches (all but the memory for cached features), as a dict."""
+        settings = asdict(self)
+        del settings["feature_cache_mb"]
+        return settings
 
 
 def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndarray,

@@ -94,24 +94,25 @@ def sample_patches(channels: torch.Tensor, centres: torch.Tensor, affine: torch.
 
 
 def patch_correlation(grey1: torch.Tensor, templates: torch.Tensor, centres: torch.Tensor, affine: torch.Tensor,
-                      offsets: torch.Tensor) -> torch.Tensor:
+                      offsets: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
     """``(N,)`` mean products of standardised templates with the image-1 patches they are compared with.
 
     Args:
         grey1: ``(1, H, W)`` grey image 1.
-        templates: ``(N, P)`` image-0 patches, standardised by :func:`standardize`.
+        templates: ``(T, P)`` image-0 patches, standardised by :func:`standardize`.
         centres: ``(N, 2)`` COLMAP pixels of image 1, the patches' centres.
         affine: ``(N, 2, 2)`` maps that shape each image-1 patch (see :func:`sample_patches`).
         offsets: ``(P, 2)`` the templates' offsets.
+        rows: ``(N,)`` the template of each patch (default: patch ``n`` with template ``n``).
 
     Returns:
         ``(P - 1) / P`` times each pair's zero-mean normalised correlation (see
         :func:`standardize`), computed :data:`CHUNK_ROWS` patches at a time.
     """
-    out = templates.new_empty(len(templates))
-    for rows in row_chunks(len(templates)):
-        values, _ = standardize(sample_patches(grey1, centres[rows], affine[rows], offsets)[0])
-        out[rows] = (values * templates[rows]).mean(dim=1)
+    out = templates.new_empty(len(centres))
+    for chunk in row_chunks(len(centres)):
+        values, _ = standardize(sample_patches(grey1, centres[chunk], affine[chunk], offsets)[0])
+        out[chunk] = (values * templates[chunk if rows is None else rows[chunk]]).mean(dim=1)
     return out
 
 

@@ -165,15 +165,15 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
     if config.finalists is not None:
         sparse = square_offsets(config.radius, config.screening_step)
         templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + sparse)[0])
-        first = patch_correlation(grey1, templates[rows], points, affine, sparse)
+        first = patch_correlation(grey1, templates, points, affine, sparse, rows)
         kept = best_per_row(rows, first, config.finalists)
         rows, points, affine = rows[kept], points[kept], affine[kept]
     templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
-    score = patch_correlation(grey1, templates[rows], points, affine, patch)
+    score = patch_correlation(grey1, templates, points, affine, patch, rows)
     winners = best_per_row(rows, score, 1)
     rows, points, affine, score = rows[winners], points[winners], affine[winners], score[winners]
     # The score to beat: the match's own correlation plus the margin, and at least min_correlation.
-    own = patch_correlation(grey1, templates[rows], keypoints1[rows], own_affine[rows], patch)
+    own = patch_correlation(grey1, templates, keypoints1[rows], own_affine[rows], patch, rows)
     better = score > (own + config.margin).clamp_min(config.min_correlation)
     rows, points, affine = rows[better], points[better], affine[better]
     best_points, best_affine = keypoints1.clone(), own_affine.clone()

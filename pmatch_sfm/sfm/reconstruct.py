@@ -484,7 +484,7 @@ def screening_stage(run: _Run, pairs: list[Pair], pairs_fp: str,
     if config is None:
         return pairs, pairs_fp
     record, kept_path = run.output / "screening.json", run.output / SCREENED_PAIRS
-    fingerprint = _fingerprint(pairs_fp, asdict(config), asdict(run.config.matching), run.weights_id,
+    fingerprint = _fingerprint(pairs_fp, asdict(config), run.config.matching.result_settings(), run.weights_id,
                                "custom matcher" if matcher is not None else "pmatch")
 
     def work() -> None:
@@ -538,7 +538,7 @@ def matching_stage(run: _Run, pairs: list[Pair], pairs_fp: str, matcher: PairMat
     images = run.images
     # The match file is keyed by the matcher's settings only: its pairs carry the content hashes
     # of their images, so other pairs or replaced images reuse what still holds.
-    settings_fp = _fingerprint(run.weights_id, asdict(config.matching), MATCH_FORMAT_VERSION,
+    settings_fp = _fingerprint(run.weights_id, config.matching.result_settings(), MATCH_FORMAT_VERSION,
                                "custom matcher" if matcher is not None else "pmatch")
     pair_matcher = matcher or _LazyPMatch(run.model, images.root, config.matching)
     if run.world_size > 1:

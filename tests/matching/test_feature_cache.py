@@ -115,3 +115,10 @@ def test_a_bad_cache_size_is_refused():
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="feature_cache_mb"):
             DenseMatchingConfig(feature_cache_mb=bad)
+
+
+def test_the_cache_size_does_not_change_the_settings_that_key_stored_matches():
+    default = DenseMatchingConfig()
+    assert replace(default, feature_cache_mb=0).result_settings() == default.result_settings()
+    assert replace(default, num_matches=100).result_settings() != default.result_settings()
+    assert "feature_cache_mb" not in default.result_settings()
