@@ -17,7 +17,9 @@ Both models are aligned to the truth by a similarity fitted to their own cameras
 carries the query poses into the true frame. Reported per method: queries localized, median
 rotation and centre errors (the centre error relative to the scene's extent, the mean distance of
 the true cameras from their centroid), recall within (1%, 1 deg), (5%, 2 deg) and (10%, 5 deg),
-and how many of ``--unrelated`` views of another rendered scene got a pose (none should).
+how many of ``--unrelated`` views of another rendered scene got a pose (none should), and the
+seconds per query (the whole localization, model loading and retrieval included, over every
+query, unrelated ones too).
 
     python -m pipelines.benchmark_localization --output benchmark_results/localization_2026-12-21
 """
@@ -27,6 +29,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
@@ -155,23 +158,26 @@ def benchmark_scene(image_dir: Path, truth_dir: Path, unrelated: list[Path], wor
     (work / "intrinsics.txt").write_text("".join(f"{n} {camera_fields(camera)}\n" for n in queries))
     rows = []
 
-    def row(method: str, model: pycolmap.Reconstruction, posed: dict[str, Pose]) -> dict:
+    def row(method: str, model: pycolmap.Reconstruction, posed: dict[str, Pose], seconds: float) -> dict:
         held = {n: pose for n, pose in posed.items() if n in queries_held}
         return {"method": method, **summarise(query_errors(model, held, truth), queries_held, extent,
-                                              len(posed) - len(held), len(unrelated))}
+                                              len(posed) - len(held), len(unrelated)),
+                "seconds_per_query": round(seconds / len(queries), 2)}
     # PMatch: reconstruct's defaults with the known camera, then localize.
     reconstruct(work / "model_images", work / "pmatch", ReconstructConfig(camera=known))
+    started = time.perf_counter()
     localize_queries(work / "pmatch" / "sparse" / "0", work / "model_images", work / "queries",
                      work / "pmatch_poses" / "poses.txt", intrinsics=work / "intrinsics.txt")
     rows.append(row("pmatch", pycolmap.Reconstruction(str(work / "pmatch" / "sparse" / "0")),
-                    read_poses(work / "pmatch_poses" / "poses.txt")))
+                    read_poses(work / "pmatch_poses" / "poses.txt"), time.perf_counter() - started))
     # COLMAP SIFT: COLMAP's mapping with the known camera, then SIFT registration.
     reconstruct(work / "model_images", work / "sift", ReconstructConfig(matcher="sift", camera=known,
                                                                         mapping=COLMAP_MAPPING))
     model = pycolmap.Reconstruction(str(work / "sift" / "sparse" / "0"))
+    started = time.perf_counter()
     posed = {n: pose for n in queries
              if (pose := sift_register(work / "queries" / n, camera, model, work / "sift" / "database.db"))}
-    rows.append(row("sift", model, posed))
+    rows.append(row("sift", model, posed, time.perf_counter() - started))
     return [{"scene": image_dir.parent.name, "queries": ", ".join(queries_held), **r} for r in rows]
 
 

@@ -166,8 +166,10 @@ def propagation_spelling(config: PropagationConfig | None) -> str:
     """
     if config is None:
         return "off"
-    finalists = "all" if config.finalists is None else config.finalists
-    return ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}:{finalists}"
+    spelling = ",".join(f"{d:g}" for d in config.distances) + f":{config.margin:g}:{config.min_correlation:g}"
+    if config.finalists != PropagationConfig.finalists:
+        spelling += f":{'all' if config.finalists is None else config.finalists}"
+    return spelling
 
 
 def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
