@@ -178,8 +178,8 @@ def _add_propagation_argument(p: argparse.ArgumentParser) -> None:
                    metavar="DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]]|off",
                    help="sampled matches take the warp of a neighbour on rings of these radii (pixels) when "
                    "its patch correlates MARGIN better and at least MIN_CORRELATION, which mends depth edges; "
-                   "FINALISTS candidates per match, the best on a sparse patch, are scored on the whole patch "
-                   "('all': every candidate); or 'off' "
+                   "with FINALISTS, only that many candidates per match, the best on a sparse patch, are scored "
+                   "on the whole patch (faster, less accurate; 'all': every candidate); or 'off' "
                    f"(default {propagation_spelling(default)})")
 
 

@@ -26,18 +26,19 @@ def normalized_grid(height: int, width: int, *, device: torch.device | None = No
     return torch.stack([grid_x, grid_y], dim=-1)
 
 
-def _wh(size_hw: tuple[int, int], like: torch.Tensor) -> torch.Tensor:
+def size_wh(size_hw: tuple[int, int], like: torch.Tensor) -> torch.Tensor:
+    """``(2,)`` tensor ``(W, H)`` of an image of ``size_hw``, with the device and dtype of ``like``."""
     return torch.tensor([size_hw[1], size_hw[0]], device=like.device, dtype=like.dtype)
 
 
 def normalized_to_pixels(points: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
     """Normalised ``(..., 2)`` points to COLMAP pixel coordinates of an image of ``(H, W)``."""
-    return (points + 1) * 0.5 * _wh(size_hw, points)
+    return (points + 1) * 0.5 * size_wh(size_hw, points)
 
 
 def pixels_to_normalized(points: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
     """COLMAP pixel coordinates ``(..., 2)`` of an image of ``(H, W)`` to normalised ones."""
-    return points / _wh(size_hw, points) * 2 - 1
+    return points / size_wh(size_hw, points) * 2 - 1
 
 
 def inside_image(points: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..coordinates import pixels_to_normalized
+from ..coordinates import pixels_to_normalized, size_wh
 from ..model.result import MatchResult
 
 
@@ -49,16 +49,25 @@ def sample_at_pixels(channels: torch.Tensor, points: torch.Tensor,
     The pixels are those of an image of ``size_hw`` (default ``(h, w)``) that ``channels`` covers;
     points outside take the border's values.
     """
-    grid = pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:]))
+    return sample_normalized(channels, pixels_to_normalized(points, size_hw or tuple(channels.shape[-2:])))
+
+
+def sample_normalized(channels: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples ``(C, N, P)`` of ``(C, h, w)`` ``channels`` at ``(N, P, 2)`` normalised points.
+
+    The points follow ``grid_sample``'s convention (``align_corners=False``); points outside take
+    the border's values.
+    """
     # grid_sample spreads its work over the batch only: split the points into one batch item per
     # thread (the image is shared, not copied); each sample is computed as it would be unsplit.
-    parts = max(1, min(torch.get_num_threads(), len(points)))
-    rows = -(-len(points) // parts)
-    if rows * parts != len(points):
-        grid = F.pad(grid, (0, 0, 0, 0, 0, rows * parts - len(points)))
+    count = len(grid)
+    parts = max(1, min(torch.get_num_threads(), count))
+    rows = -(-count // parts)
+    if rows * parts != count:
+        grid = F.pad(grid, (0, 0, 0, 0, 0, rows * parts - count))
     samples = F.grid_sample(channels[None].expand(parts, -1, -1, -1), grid.reshape(parts, rows, *grid.shape[1:]),
                             mode="bilinear", padding_mode="border", align_corners=False)  # (parts, C, rows, P)
-    return samples.transpose(0, 1).reshape(len(channels), rows * parts, -1)[:, :len(points)]
+    return samples.transpose(0, 1).reshape(len(channels), rows * parts, -1)[:, :count]
 
 
 CHUNK_ROWS = 4096
@@ -90,7 +99,10 @@ def sample_patches(channels: torch.Tensor, centres: torch.Tensor, affine: torch.
     an image of ``size_hw``, default ``(h, w)``; ``centres`` ``(N, 2)``, ``affine`` ``(N, 2, 2)``,
     ``offsets`` ``(P, 2)``).
     """
-    return sample_at_pixels(channels, centres[:, None] + torch.einsum("nij,pj->npi", affine, offsets), size_hw)
+    # Normalising the centres and the maps first spares a pass over the (N, P, 2) points.
+    scale = 2 / size_wh(size_hw or tuple(channels.shape[-2:]), centres)
+    grid = (centres * scale - 1)[:, None] + torch.einsum("nij,pj->npi", affine * scale[:, None], offsets)
+    return sample_normalized(channels, grid)
 
 
 def patch_correlation(grey1: torch.Tensor, templates: torch.Tensor, centres: torch.Tensor, affine: torch.Tensor,

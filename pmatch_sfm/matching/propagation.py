@@ -14,8 +14,10 @@ every sampled match is compared with the candidates its neighbours propose:
 * each candidate is scored by the zero-mean normalised correlation of the image-0 patch with the
   image-1 patch warped by that same affine map; the best candidate replaces the match when it
   correlates ``margin`` better, and at least ``min_correlation``;
-* to save time, all candidates are first scored on a sparse patch (every ``screening_step``-th
-  pixel), and only each match's ``finalists`` best are scored on the whole patch.
+* optionally (``finalists``), to save time, all candidates are first scored on a sparse patch
+  (every ``screening_step``-th pixel) and only each match's ``finalists`` best on the whole
+  patch; off by default, because it cost pose accuracy where it was measured
+  (``docs/benchmarks.md``).
 
 A patch centred on one side of an edge is mostly that side, so the motion of that side fits it
 best. Texture-less patches correlate with nothing, so they keep the network's match.
@@ -60,7 +62,7 @@ class PropagationConfig:
         jacobian_span: half width, in cells of the dense grid, of the central differences that
             give the local affine maps.
         finalists: candidates per match scored on the whole patch, the best of a first score on
-            a sparse patch (``None``: every candidate is scored on the whole patch).
+            a sparse patch (``None``, the default: every candidate is scored on the whole patch).
         screening_step: spacing, in pixels, of the sparse patch's points (2: 36 of the 121
             points of the default patch).
     """
@@ -72,7 +74,7 @@ class PropagationConfig:
     margin: float = 0.05
     min_correlation: float = 0.8
     jacobian_span: int = 2
-    finalists: int | None = 2
+    finalists: int | None = None
     screening_step: int = 2
 
     def __post_init__(self) -> None:
@@ -195,21 +197,20 @@ def neighbour_candidates(keypoints0: torch.Tensor, keypoints1: torch.Tensor,
 
     Returns:
         ``rows`` ``(M,)``: the match each candidate is for; ``points`` ``(M, 2)``: its image-1
-        point; ``affine`` ``(M, 2, 2)``: the neighbour's map. Candidates of neighbours outside
-        image 0, landing outside image 1 or within :data:`SAME_SURFACE_PX` of the match are left
-        out.
+        point; ``affine`` ``(M, 2, 2)``: the neighbour's map; ring by ring, then by match.
+        Candidates of neighbours outside image 0, landing outside image 1 or within
+        :data:`SAME_SURFACE_PX` of the match are left out.
     """
-    found = []
-    for offset in neighbour_offsets(config):
-        neighbours = keypoints0 + offset
-        warped, affine = warp_at(neighbours)
-        candidates = warped - affine @ offset
-        # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
-        rows = torch.nonzero(((candidates - keypoints1).square().sum(dim=1) > SAME_SURFACE_PX**2)
-                             & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
-        found.append((rows, candidates[rows], affine[rows]))
-    rows, points, affine = (torch.cat(parts) for parts in zip(*found, strict=True))
-    return rows, points, affine
+    offsets = neighbour_offsets(config)[:, None]  # (K, 1, 2)
+    neighbours = (keypoints0 + offsets).reshape(-1, 2)  # (K * N, 2), offset by offset
+    warped, affine = warp_at(neighbours)
+    steps = offsets.expand(-1, len(keypoints0), -1).reshape(-1, 2)
+    candidates = warped - (affine @ steps[:, :, None])[:, :, 0]
+    own = keypoints1.repeat(len(offsets), 1)
+    # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
+    keep = torch.nonzero(((candidates - own).square().sum(dim=1) > SAME_SURFACE_PX**2)
+                         & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
+    return keep % len(keypoints0), candidates[keep], affine[keep]
 
 
 def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.Tensor:
@@ -221,13 +222,17 @@ def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.T
         keep: entries kept per group, at least 1.
 
     Returns:
-        ``(K,)`` int64 indices into ``rows``, grouped by row; ties go to the earlier entry.
+        ``(K,)`` int64 indices into ``rows``, in increasing order; ties go to the earlier entry.
     """
-    by_score = torch.argsort(scores, descending=True, stable=True)
-    order = by_score[torch.argsort(rows[by_score], stable=True)]
-    grouped = rows[order]
-    first = torch.ones_like(grouped, dtype=torch.bool)
-    first[1:] = grouped[1:] != grouped[:-1]
-    positions = torch.arange(len(order))
-    rank = positions - torch.cummax(torch.where(first, positions, 0), dim=0).values
-    return order[rank < keep]
+    groups = int(rows.max()) + 1 if len(rows) else 0
+    positions = torch.arange(len(rows))
+    left, chosen = scores.clone(), torch.zeros(len(rows), dtype=torch.bool)
+    for _ in range(keep):
+        best = torch.full((groups,), -torch.inf).scatter_reduce(0, rows, left, "amax")
+        # The first entry of each group that reaches its best score.
+        at_best = (left == best[rows]) & (left > -torch.inf)
+        first = torch.full((groups,), len(rows)).scatter_reduce(0, rows[at_best], positions[at_best], "amin")
+        first = first[first < len(rows)]
+        chosen[first] = True
+        left[first] = -torch.inf
+    return positions[chosen]

@@ -26,11 +26,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..coordinates import size_wh
 from ..model.result import MatchResult, SparseMatches
 from .patches import (
     check_matched_images,
     row_chunks,
     sample_at_pixels,
+    sample_normalized,
     smoothed_grey,
     square_offsets,
     standardize,
@@ -214,12 +216,14 @@ def align_patches(channels0: torch.Tensor, channels1: torch.Tensor, keypoints0: 
         any contrast.
     """
     offsets0 = square_offsets(config.radius)  # (P, 2)
-    offsets1 = torch.einsum("nij,pj->npi", affine, offsets0)
+    # Image-1 points in grid_sample's normalised coordinates, the patch shape computed once.
+    scale = 2 / size_wh(tuple(channels1.shape[-2:]), keypoints1)
+    offsets1 = torch.einsum("nij,pj->npi", affine * scale[:, None], offsets0)
     template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
 
     def correlation_and_step(points1: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Correlation and Gauss-Newton step of the matches ``rows``, their image-1 points at ``points1``."""
-        samples = sample_at_pixels(channels1, points1[:, None] + offsets1[rows])  # (3, N, P)
+        samples = sample_normalized(channels1, (points1 * scale - 1)[:, None] + offsets1[rows])  # (3, N, P)
         patch, deviation = standardize(samples[0])
         gradient = samples[1:].permute(1, 2, 0)  # (N, P, 2)
         jacobian = (gradient - gradient.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6)[..., None]

@@ -85,7 +85,7 @@ def grid_points(x_range: tuple[int, int], y_range: tuple[int, int]) -> torch.Ten
     return torch.stack([xs, ys], dim=-1).reshape(-1, 2).float() + 0.5
 
 
-@pytest.mark.parametrize("config", [PropagationConfig(), PropagationConfig(finalists=None),
+@pytest.mark.parametrize("config", [PropagationConfig(), PropagationConfig(finalists=2),
                                     PropagationConfig(finalists=1, screening_step=3)])
 def test_matches_in_the_bleeding_band_take_the_background_motion(config):
     image0, image1 = depth_edge_pair()
