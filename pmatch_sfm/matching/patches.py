@@ -67,7 +67,7 @@ def sample_normalized(channels: torch.Tensor, grid: torch.Tensor) -> torch.Tenso
         grid = F.pad(grid, (0, 0, 0, 0, 0, rows * parts - count))
     samples = F.grid_sample(channels[None].expand(parts, -1, -1, -1), grid.reshape(parts, rows, *grid.shape[1:]),
                             mode="bilinear", padding_mode="border", align_corners=False)  # (parts, C, rows, P)
-    return samples.transpose(0, 1).reshape(len(channels), rows * parts, -1)[:, :count]
+    return samples.transpose(0, 1).reshape(len(channels), rows * parts, grid.shape[1])[:, :count]
 
 
 CHUNK_ROWS = 4096

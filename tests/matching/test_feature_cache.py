@@ -122,3 +122,10 @@ def test_the_cache_size_does_not_change_the_settings_that_key_stored_matches():
     assert replace(default, feature_cache_mb=0).result_settings() == default.result_settings()
     assert replace(default, num_matches=100).result_settings() != default.result_settings()
     assert "feature_cache_mb" not in default.result_settings()
+
+
+def test_a_pair_without_confident_matches_gives_an_empty_result(small_model, three_views):
+    """Screening at a low resolution can leave a pair with no match above the threshold."""
+    config = DenseMatchingConfig(num_matches=50, working_size=128, upsample_size=0, threshold=0.999999)
+    (matches,) = PMatchPairMatcher(small_model, three_views, config)([("v0.png", "v2.png")])
+    assert matches.keypoints0.shape == (0, 2) and matches.affine.shape == (0, 2, 2)

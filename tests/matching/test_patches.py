@@ -92,3 +92,9 @@ def test_patch_correlation_in_chunks_is_the_correlation_of_all_patches_at_once()
     expected = (values * templates).mean(dim=1)
     torch.testing.assert_close(patch_correlation(image1, templates, centres, affine, offsets), expected,
                                atol=1e-5, rtol=0)
+
+
+def test_no_points_give_no_samples():
+    channels = torch.rand(4, 10, 12)
+    assert sample_at_pixels(channels, torch.zeros(0, 1, 2)).shape == (4, 0, 1)
+    assert sample_at_pixels(channels, torch.zeros(0, 9, 2)).shape == (4, 0, 9)
