@@ -71,8 +71,9 @@ def sample_normalized(channels: torch.Tensor, grid: torch.Tensor) -> torch.Tenso
 
 
 CHUNK_ROWS = 4096
-"""Patches handled at once by :func:`patch_correlation`: 4,096 patches of 121 float32 samples
-are 2 MB, so the elementwise work on them runs in the CPU's cache instead of memory."""
+"""Patches handled at once by the photometric steps (:func:`patch_correlation`, the sub-pixel
+alignment): 4,096 patches of 121 float32 samples are 2 MB, which keeps the elementwise work on
+them in the CPU's cache."""
 
 
 def row_chunks(count: int, size: int = CHUNK_ROWS) -> Iterator[slice]:
