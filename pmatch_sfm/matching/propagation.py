@@ -35,6 +35,7 @@ from ..model.result import MatchResult, SparseMatches
 from .patches import (
     check_matched_images,
     patch_correlation,
+    row_chunks,
     sample_at_pixels,
     smoothed_grey,
     square_offsets,
@@ -44,6 +45,9 @@ from .subpixel import affine_maps, warp_and_jacobian
 
 SAME_SURFACE_PX = 1.0
 """Candidates closer than this to the match they would replace are not scored."""
+
+NEIGHBOURS_AT_ONCE = 2**20
+"""Neighbour points whose warps are looked up in one call (40 rings of 10,000 matches: one call)."""
 
 
 @dataclass(frozen=True)
@@ -202,15 +206,21 @@ def neighbour_candidates(keypoints0: torch.Tensor, keypoints1: torch.Tensor,
         :data:`SAME_SURFACE_PX` of the match are left out.
     """
     offsets = neighbour_offsets(config)[:, None]  # (K, 1, 2)
-    neighbours = (keypoints0 + offsets).reshape(-1, 2)  # (K * N, 2), offset by offset
-    warped, affine = warp_at(neighbours)
-    steps = offsets.expand(-1, len(keypoints0), -1).reshape(-1, 2)
-    candidates = warped - (affine @ steps[:, :, None])[:, :, 0]
-    own = keypoints1.repeat(len(offsets), 1)
-    # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
-    keep = torch.nonzero(((candidates - own).square().sum(dim=1) > SAME_SURFACE_PX**2)
-                         & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
-    return keep % len(keypoints0), candidates[keep], affine[keep]
+    # Rings at once, in groups of at most NEIGHBOURS_AT_ONCE points, which bounds the memory.
+    per_group = max(1, NEIGHBOURS_AT_ONCE // max(1, len(keypoints0)))
+    found = []
+    for group in row_chunks(len(offsets), per_group):
+        neighbours = (keypoints0 + offsets[group]).reshape(-1, 2)  # offset by offset
+        warped, affine = warp_at(neighbours)
+        steps = offsets[group].expand(-1, len(keypoints0), -1).reshape(-1, 2)
+        candidates = warped - (affine @ steps[:, :, None])[:, :, 0]
+        own = keypoints1.repeat(len(offsets[group]), 1)
+        # A candidate within a pixel of the match is the same surface: the sub-pixel step's business.
+        keep = torch.nonzero(((candidates - own).square().sum(dim=1) > SAME_SURFACE_PX**2)
+                             & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
+        found.append((keep % len(keypoints0), candidates[keep], affine[keep]))
+    rows, points, affine = (torch.cat(parts) for parts in zip(*found, strict=True))
+    return rows, points, affine
 
 
 def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.Tensor:

@@ -130,6 +130,11 @@ def test_moved_matches_take_the_winning_neighbours_affine_map():
                                atol=1e-3, rtol=0)
 
 
+def edge_band_matches(result: MatchResult) -> SparseMatches:
+    """The result's matches on a band across the square's right edge, the bled pixels included."""
+    return matches_of(result, grid_points((FRONT_RIGHT - 6, FRONT_RIGHT + int(BLEED) + 2), (FRONT_TOP, FRONT_BOTTOM)))
+
+
 def test_matches_at_the_image_border_stay():
     image0, image1 = depth_edge_pair()
     result = bleeding_result()
@@ -178,13 +183,24 @@ def test_screening_keeps_the_winner_of_the_whole_patch_score():
     rounding of the correlations, which can swap two neighbours that propose the same point)."""
     image0, image1 = depth_edge_pair(SHEARED)
     result = bleeding_result(SHEARED)
-    points0 = grid_points((FRONT_RIGHT - 6, FRONT_RIGHT + int(BLEED) + 2), (FRONT_TOP, FRONT_BOTTOM))
-    matches = matches_of(result, points0)
+    matches = edge_band_matches(result)
     exhaustive = propagate_matches(image0, image1, matches, result, PropagationConfig(finalists=None))
     everyone = propagate_matches(image0, image1, matches, result, PropagationConfig(finalists=40))
     assert (exhaustive.keypoints1 != matches.keypoints1).any()
     torch.testing.assert_close(everyone.keypoints1, exhaustive.keypoints1, rtol=0, atol=1e-3)
     torch.testing.assert_close(everyone.affine, exhaustive.affine, rtol=0, atol=1e-3)
+
+
+def test_neighbours_looked_up_in_groups_give_the_same_matches(monkeypatch):
+    from pmatch_sfm.matching import propagation
+    image0, image1 = depth_edge_pair(SHEARED)
+    result = bleeding_result(SHEARED)
+    matches = edge_band_matches(result)
+    at_once = propagate_matches(image0, image1, matches, result)
+    monkeypatch.setattr(propagation, "NEIGHBOURS_AT_ONCE", 3 * len(matches) + 1)  # three rings a call
+    grouped = propagate_matches(image0, image1, matches, result)
+    torch.testing.assert_close(grouped.keypoints1, at_once.keypoints1, rtol=0, atol=1e-4)
+    torch.testing.assert_close(grouped.affine, at_once.affine, rtol=0, atol=1e-4)
 
 
 def test_best_per_row_keeps_the_highest_scores_of_each_row_and_the_first_of_ties():
@@ -193,6 +209,7 @@ def test_best_per_row_keeps_the_highest_scores_of_each_row_and_the_first_of_ties
     assert sorted(best_per_row(rows, scores, 1).tolist()) == [2, 4, 5]
     assert sorted(best_per_row(rows, scores, 2).tolist()) == [1, 2, 4, 5, 6]
     assert len(best_per_row(rows, scores, 10)) == len(rows)
+    assert len(best_per_row(rows[:0], scores[:0], 2)) == 0
 
 
 def test_neighbours_lie_on_the_rings():
