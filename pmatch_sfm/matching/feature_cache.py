@@ -67,8 +67,8 @@ def cache_friendly_order(pairs: Sequence[Pair], block: int) -> list[Pair]:
     Images are numbered by first appearance and cut into blocks of ``block`` images; the pairs
     run by tile (the blocks of their two images), then by image. Within a row of tiles one block
     stays while the other changes, so a least-recently-used cache of three blocks loads each
-    image about once per row of tiles (exhaustive pairs of ``n`` images: about ``n / block``
-    times instead of ``n / 2``).
+    image about once per row of tiles it is in (exhaustive pairs of ``n`` images: about
+    ``n / (2 * block)`` times on average instead of ``n / 2``).
 
     Args:
         pairs: ``(name0, name1)`` pairs; each keeps its own orientation.
