@@ -70,9 +70,9 @@ def test_the_tiled_order_keeps_every_pair_and_loads_each_image_a_few_times():
     ordered = cache_friendly_order(pairs, block=4)
     assert sorted(ordered) == sorted(pairs)  # the same pairs, each in its own orientation
     # Exhaustive pairs in the given order cycle through all images: a 12-image cache misses
-    # almost every time; tiled, each image is loaded about 60 / 4 times.
+    # almost every time; tiled, each image is loaded about 60 / (2 * 4) times on average.
     assert lru_misses(pairs, 12) > 1500
-    assert lru_misses(ordered, 12) <= 60 * (60 // 4 + 1)
+    assert lru_misses(ordered, 12) <= 60 * (60 // 8 + 1)
     with pytest.raises(ValueError, match="at least 1"):
         cache_friendly_order(pairs, 0)
 
