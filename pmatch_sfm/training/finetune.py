@@ -31,7 +31,7 @@ from .losses import (
     refinement_masks,
     total_loss,
 )
-from .photometric import PhotometricConfig, augment
+from .photometric import PhotometricConfig, augment_pair
 from .photos import load_photos, photo_files
 from .planar_scenes import ScenePairConfig, sample_scene_pair
 from .supervision import DenseTruth, coarse_match_targets, truths_from_sample, with_scales
@@ -108,9 +108,10 @@ class SyntheticPairs(Dataset):
         if rng.random() < self.scene_fraction:
             pair = sample_scene_pair(self.textures, rng, self.homography.image_size, self.scenes)
             if self.photometric is not None:
-                for key in ("image0", "image1"):
-                    view = (pair[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-                    pair[key] = rgb_to_tensor(augment(view, rng, self.photometric))
+                views = [(pair[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                         for key in ("image0", "image1")]
+                for key, view in zip(("image0", "image1"), augment_pair(views, rng, self.photometric), strict=True):
+                    pair[key] = rgb_to_tensor(view)
             return pair
         photo = self.photos[int(rng.integers(len(self.photos)))]
         return sample_pair(photo, rng, self.homography, self.photometric)

@@ -17,7 +17,7 @@ import torch
 
 from ..coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from ..images import rgb_to_tensor
-from .photometric import PhotometricConfig, augment
+from .photometric import PhotometricConfig, augment_pair
 
 _HALF_PIXEL = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
 
@@ -112,7 +112,7 @@ def sample_pair_and_homography(photo: np.ndarray, rng: np.random.Generator, conf
     h1 = _view_homography(rng, out_hw, centre + shift, scales[1], config)
     views = [_render(photo, h, out_hw) for h in (h0, h1)]
     if photometric is not None:
-        views = [augment(v, rng, photometric) for v in views]
+        views = augment_pair(views, rng, photometric)
     warp0to1, valid0 = _warp_and_validity(h0, h1, out_hw, out_hw, photo_hw)
     warp1to0, valid1 = _warp_and_validity(h1, h0, out_hw, out_hw, photo_hw)
     images = [rgb_to_tensor(v) for v in views]
