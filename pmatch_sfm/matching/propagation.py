@@ -235,13 +235,13 @@ def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.T
         ``(K,)`` int64 indices into ``rows``, in increasing order; ties go to the earlier entry.
     """
     groups = int(rows.max()) + 1 if len(rows) else 0
-    positions = torch.arange(len(rows))
-    left, chosen = scores.clone(), torch.zeros(len(rows), dtype=torch.bool)
+    positions = torch.arange(len(rows), device=rows.device)
+    left, chosen = scores.clone(), torch.zeros(len(rows), dtype=torch.bool, device=rows.device)
     for _ in range(keep):
-        best = torch.full((groups,), -torch.inf).scatter_reduce(0, rows, left, "amax")
+        best = scores.new_full((groups,), -torch.inf).scatter_reduce(0, rows, left, "amax")
         # The first entry of each group that reaches its best score.
         at_best = (left == best[rows]) & (left > -torch.inf)
-        first = torch.full((groups,), len(rows)).scatter_reduce(0, rows[at_best], positions[at_best], "amin")
+        first = positions.new_full((groups,), len(rows)).scatter_reduce(0, rows[at_best], positions[at_best], "amin")
         first = first[first < len(rows)]
         chosen[first] = True
         left[first] = -torch.inf
