@@ -33,6 +33,7 @@ from .config import (
 )
 from .encoder import ResNetFPN
 from .global_matcher import GlobalMatcher
+from .modes import evaluation_mode
 from .refiner import ConvRefiner
 from .result import MatchResult, SparseMatches
 from .sampling import DEFAULT_NUM_MATCHES, sample_matches
@@ -380,12 +381,8 @@ class PMatch(nn.Module):
             working_size: as for :meth:`match`.
         """
         batch = image_io.images_to_batch(image).to(self.device)
-        was_training = self.training
-        self.eval()
-        try:
+        with evaluation_mode(self):
             return self.encode(self._resize(batch, self._working_shape(working_size)))
-        finally:
-            self.train(was_training)
 
     @torch.inference_mode()
     def match(self, image0: image_io.ImageBatchLike, image1: image_io.ImageBatchLike, *,
@@ -434,9 +431,7 @@ class PMatch(nn.Module):
         if upsample_size is not None and upsample_size < 0:
             raise ValueError(f"upsample_size must be a positive long side or 0 for no pass, got {upsample_size}")
         size0, size1 = tuple(batch0.shape[-2:]), tuple(batch1.shape[-2:])
-        was_training = self.training
-        self.eval()
-        try:
+        with evaluation_mode(self):
             if pyramids is None:
                 work0, work1 = self._resize_pair(batch0, batch1, self._working_shape(working_size))
                 out = self(work0, work1, symmetric=symmetric)
@@ -450,8 +445,6 @@ class PMatch(nn.Module):
             upsample_shape = self._upsample_shape(upsample_size, working_size)
             if upsample_shape is not None:
                 directions = self._upsample_pass(batch0, batch1, directions, upsample_shape)
-        finally:
-            self.train(was_training)
         dense = [self._to_result_layout(w, c, c8) for (w, c), c8 in zip(directions, coarse, strict=True)]
         backward = dense[1] if symmetric else (None, None)
         return MatchResult(dense[0][0], dense[0][1], backward[0], backward[1], size0, size1)

@@ -17,6 +17,7 @@ from ..configuration import from_dict
 from ..devices import resolve_device
 from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
+from ..model.modes import evaluation_mode
 from ..model.pmatch import SCALES, DenseDirection, PMatch
 from .datasets import open_dataset
 from .freezing import freeze_all_but, frozen_parts_to_eval
@@ -173,17 +174,15 @@ def compute_loss(model: PMatch, batch: dict[str, torch.Tensor], config: Finetune
 @torch.no_grad()
 def validate(model: PMatch, pairs: list[dict[str, torch.Tensor]]) -> dict[str, float]:
     """Dense PCK@1/3/5 px (in pixels of the pairs' resolution) and mean end-point error, image 0 -> 1."""
-    was_training = model.training
-    model.eval()
     errors = []
-    for pair in pairs:
-        image0, image1 = pair["image0"][None].to(model.device), pair["image1"][None].to(model.device)
-        warp = model(image0, image1).forward.warps[1][0].permute(1, 2, 0).cpu()
-        h, w = image1.shape[-2:]  # errors in support-image pixels
-        scale = torch.tensor([w / 2, h / 2])
-        error = ((warp - pair["warp0to1"]) * scale).norm(dim=-1)
-        errors.append(error[pair["valid0"]])
-    model.train(was_training)
+    with evaluation_mode(model):
+        for pair in pairs:
+            image0, image1 = pair["image0"][None].to(model.device), pair["image1"][None].to(model.device)
+            warp = model(image0, image1).forward.warps[1][0].permute(1, 2, 0).cpu()
+            h, w = image1.shape[-2:]  # errors in support-image pixels
+            scale = torch.tensor([w / 2, h / 2])
+            error = ((warp - pair["warp0to1"]) * scale).norm(dim=-1)
+            errors.append(error[pair["valid0"]])
     error = torch.cat(errors)
     if error.numel() == 0:
         raise ValueError("the validation pairs have no co-visible pixels: check the validation data")

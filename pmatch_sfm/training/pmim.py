@@ -23,6 +23,7 @@ from torch import nn
 
 from ..devices import resolve_device
 from ..model.config import PMatchConfig, config_from_dict, config_to_dict, get_preset
+from ..model.modes import evaluation_mode
 from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack, normalize_image
 from ..model.refiner import ConvRefiner, DepthwiseBlock, PretextRefiner
 from .finetune import SyntheticPairs, training_pairs
@@ -247,19 +248,17 @@ class PretrainTask:
     @torch.no_grad()
     def validate(self, model: PMIMNet) -> dict[str, float]:
         """Mean L1 reconstruction error of the masked source pixels on the validation pairs."""
-        was_training = model.training
-        model.eval()
         generator = torch.Generator().manual_seed(self.config.seed)
         errors = []
-        for pair in self.val_pairs:
-            image0, image1 = pair["image0"][None].to(model.mask_token.device), pair["image1"][None].to(
-                model.mask_token.device)
-            mask0, mask1 = (m.to(image0.device) for m in self._masks(
-                1, tuple(image0.shape[-2:]), (self.config.source_ratio, 0.0), generator, torch.device("cpu")))
-            recon = model(image0, image1, mask0, mask1)[PRETEXT_SCALES[-1]][0]
-            region = mask0 if mask0.any() else torch.ones_like(mask0)  # r1 = 0: score every pixel
-            errors.append(float((recon - image0).abs().mean(1)[region].mean()))
-        model.train(was_training)
+        with evaluation_mode(model):
+            for pair in self.val_pairs:
+                image0, image1 = pair["image0"][None].to(model.mask_token.device), pair["image1"][None].to(
+                    model.mask_token.device)
+                mask0, mask1 = (m.to(image0.device) for m in self._masks(
+                    1, tuple(image0.shape[-2:]), (self.config.source_ratio, 0.0), generator, torch.device("cpu")))
+                recon = model(image0, image1, mask0, mask1)[PRETEXT_SCALES[-1]][0]
+                region = mask0 if mask0.any() else torch.ones_like(mask0)  # r1 = 0: score every pixel
+                errors.append(float((recon - image0).abs().mean(1)[region].mean()))
         return {"masked_l1": sum(errors) / len(errors)}
 
     def score(self, metrics: dict[str, float]) -> float:
