@@ -106,6 +106,16 @@ def sample_patches(channels: torch.Tensor, centres: torch.Tensor, affine: torch.
     return sample_normalized(channels, grid)
 
 
+def templates_at(grey0: torch.Tensor, centres: torch.Tensor,
+                 offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Standardised image-0 patches ``(N, P)`` and their ``(N, 1)`` deviations (:func:`standardize`).
+
+    The patches of ``(1, H, W)`` ``grey0`` are centred on ``(N, 2)`` COLMAP pixels, their points
+    at ``(P, 2)`` ``offsets``.
+    """
+    return standardize(sample_at_pixels(grey0, centres[:, None] + offsets)[0])
+
+
 def patch_correlation(grey1: torch.Tensor, templates: torch.Tensor, centres: torch.Tensor, affine: torch.Tensor,
                       offsets: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
     """``(N,)`` mean products of standardised templates with the image-1 patches they are compared with.
@@ -161,6 +171,6 @@ def match_correlation(image0: np.ndarray, image1: np.ndarray, keypoints0: torch.
     patch = square_offsets(radius).to(keypoints0.device)
     grey0 = torch.from_numpy(smoothed_grey(image0, sigma))[None].to(keypoints0.device)
     grey1 = torch.from_numpy(smoothed_grey(image1, sigma))[None].to(keypoints0.device)
-    templates, _ = standardize(sample_at_pixels(grey0, keypoints0.float()[:, None] + patch)[0])
+    templates, _ = templates_at(grey0, keypoints0.float(), patch)
     mean_products = patch_correlation(grey1, templates, keypoints1.float(), affine.float(), patch)
     return mean_products * len(patch) / (len(patch) - 1)

@@ -39,7 +39,7 @@ from .patches import (
     sample_at_pixels,
     smoothed_grey,
     square_offsets,
-    standardize,
+    templates_at,
 )
 from .subpixel import affine_maps, warp_and_jacobian
 
@@ -170,11 +170,11 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
     patch = square_offsets(config.radius)
     if config.finalists is not None:
         sparse = square_offsets(config.radius, config.screening_step)
-        templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + sparse)[0])
+        templates, _ = templates_at(grey0, keypoints0, sparse)
         first = patch_correlation(grey1, templates, points, affine, sparse, rows)
         kept = best_per_row(rows, first, config.finalists)
         rows, points, affine = rows[kept], points[kept], affine[kept]
-    templates, _ = standardize(sample_at_pixels(grey0, keypoints0[:, None] + patch)[0])
+    templates, _ = templates_at(grey0, keypoints0, patch)
     score = patch_correlation(grey1, templates, points, affine, patch, rows)
     winners = best_per_row(rows, score, 1)
     rows, points, affine, score = rows[winners], points[winners], affine[winners], score[winners]
@@ -219,8 +219,7 @@ def neighbour_candidates(keypoints0: torch.Tensor, keypoints1: torch.Tensor,
         keep = torch.nonzero(((candidates - own).square().sum(dim=1) > SAME_SURFACE_PX**2)
                              & _inside(neighbours, result.size0) & _inside(candidates, result.size1))[:, 0]
         found.append((keep % len(keypoints0), candidates[keep], affine[keep]))
-    rows, points, affine = (torch.cat(parts) for parts in zip(*found, strict=True))
-    return rows, points, affine
+    return tuple(torch.cat(parts) for parts in zip(*found, strict=True))
 
 
 def best_per_row(rows: torch.Tensor, scores: torch.Tensor, keep: int) -> torch.Tensor:

@@ -36,6 +36,7 @@ from .patches import (
     smoothed_grey,
     square_offsets,
     standardize,
+    templates_at,
 )
 
 
@@ -219,7 +220,7 @@ def align_patches(channels0: torch.Tensor, channels1: torch.Tensor, keypoints0: 
     # Image-1 points in grid_sample's normalised coordinates, the patch shape computed once.
     scale = 2 / size_wh(tuple(channels1.shape[-2:]), keypoints1)
     offsets1 = torch.einsum("nij,pj->npi", affine * scale[:, None], offsets0)
-    template, template_deviation = standardize(sample_at_pixels(channels0, keypoints0[:, None] + offsets0)[0])
+    template, template_deviation = templates_at(channels0, keypoints0, offsets0)
 
     def correlation_and_step(points1: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Correlation and Gauss-Newton step of the matches ``rows``, their image-1 points at ``points1``."""
