@@ -57,6 +57,7 @@ from pmatch_sfm.metrics import (
     relative_pose_error,
     values_at_pixels,
 )
+from pmatch_sfm.model.spec import ModelSpec
 from pmatch_sfm.strict_json import write_json
 
 from .methods import Method, MethodPairMatcher, PMatchMethod, build_methods
@@ -79,8 +80,8 @@ def pyrender_ground_truth(folder: Path) -> tuple[Path, str]:
     PINHOLE intrinsics as ``--camera-params`` spell them."""
     import json
 
-    from pmatch_sfm.rendering import Camera
-    from pmatch_sfm.sfm.synthetic import ground_truth_model
+    from pmatch_sfm.synthetic.colmap_scenes import ground_truth_model
+    from pmatch_sfm.synthetic.rendering import Camera
 
     views = json.loads((PYRENDER_SCENE / "cameras.json").read_text())
     names = sorted(views)
@@ -185,8 +186,8 @@ def _benchmark_photos() -> list[np.ndarray]:
 
 def suite_homography(methods: dict[str, Method], quick: bool, photo_dir: Path | None = None) -> list[dict]:
     """Corner-error AUC on generated HPatches-like pairs (fixed seeds)."""
-    from pmatch_sfm.training.homography_pairs import HomographyConfig, sample_pair_and_homography
-    from pmatch_sfm.training.photometric import PhotometricConfig
+    from pmatch_sfm.synthetic.homography_pairs import HomographyConfig, sample_pair_and_homography
+    from pmatch_sfm.synthetic.photometric import PhotometricConfig
     from pmatch_sfm.training.photos import load_photos
 
     photos = (load_photos(sorted(p for p in photo_dir.iterdir() if p.suffix.lower() in {".jpg", ".png"}))
@@ -253,7 +254,7 @@ def pose_rows(methods: dict[str, Method], pairs: list[tuple], load=lambda image:
 def rendered_pose_pairs(count: int) -> list[tuple]:
     """``count`` fixed rendered-scene pairs ``(image0, image1, K0, K1, R, t)``, 480x640, at least
     20% co-visible, textured with the benchmark photos."""
-    from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
+    from pmatch_sfm.synthetic.rendering import correspondence, render, sample_cameras, sample_scene
 
     photos = _benchmark_photos()
     pairs = []
@@ -289,13 +290,13 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
     intrinsics; the scene of another renderer (``pyrender``, 12 views) is given its true
     intrinsics, which every method holds fixed.
     """
-    from pmatch_sfm.rendering import sample_scene
     from pmatch_sfm.sfm.image_set import CameraConfig
     from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
     from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, ReconstructionError, reconstruct
-    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
     from pmatch_sfm.sfm.tracks import MergeConfig
+    from pmatch_sfm.synthetic.colmap_scenes import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.synthetic.rendering import sample_scene
 
     merge = MergeConfig(adjustment=AdjustmentConfig() if adjust_keypoints else None)
     rows = []
@@ -317,14 +318,14 @@ def suite_sfm(methods: dict[str, Method], quick: bool, adjust_keypoints: bool = 
                 output = Path(scratch) / f"{scene_name}-{name.replace(':', '_').replace('/', '_')}"
                 config, matcher = ReconstructConfig(matcher="sift", mapping=COLMAP_MAPPING, camera=camera), None
                 if isinstance(method, PMatchMethod):
-                    config = ReconstructConfig(weights=method.weights, matching=method.matching_config(), merge=merge,
-                                               camera=camera)
+                    config = ReconstructConfig(model=ModelSpec(method.weights), matching=method.matching_config(),
+                                               merge=merge, camera=camera)
                 elif name != "sift":
                     config = ReconstructConfig(merge=merge, camera=camera)
                     matcher = MethodPairMatcher(method, image_dir)
                 row = {"scene": scene_name, "method": name}
                 try:
-                    summary = reconstruct(image_dir, output, config, ground_truth=truth, matcher=matcher)
+                    summary = reconstruct(image_dir, output, config, ground_truth=truth, matcher=matcher).to_dict()
                 except ReconstructionError as error:
                     rows.append(row | {"registered": 0, "error": str(error)})
                     continue

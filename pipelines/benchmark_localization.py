@@ -37,14 +37,16 @@ import numpy as np
 import pycolmap
 
 from pmatch_sfm.metrics import camera_centre, rotation_angle_deg
-from pmatch_sfm.rendering import sample_scene
+from pmatch_sfm.sfm.cameras import format_camera
 from pmatch_sfm.sfm.evaluate import model_poses
 from pmatch_sfm.sfm.image_set import CameraConfig
-from pmatch_sfm.sfm.localize import camera_fields, localize_queries, read_poses
+from pmatch_sfm.sfm.localize import localize_queries
 from pmatch_sfm.sfm.mapping import COLMAP_MAPPING
+from pmatch_sfm.sfm.poses import read_poses
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
-from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
 from pmatch_sfm.strict_json import write_json
+from pmatch_sfm.synthetic.colmap_scenes import orbit_cameras, render_views, write_scene
+from pmatch_sfm.synthetic.rendering import sample_scene
 
 from .benchmark import PYRENDER_SCENE, pyrender_ground_truth
 
@@ -155,7 +157,7 @@ def benchmark_scene(image_dir: Path, truth_dir: Path, unrelated: list[Path], wor
     for path in unrelated:
         shutil.copy(path, work / "queries" / path.name)
     queries = sorted(p.name for p in (work / "queries").iterdir())
-    (work / "intrinsics.txt").write_text("".join(f"{n} {camera_fields(camera)}\n" for n in queries))
+    (work / "intrinsics.txt").write_text("".join(f"{n} {format_camera(camera)}\n" for n in queries))
     rows = []
 
     def row(method: str, model: pycolmap.Reconstruction, posed: dict[str, Pose], seconds: float) -> dict:

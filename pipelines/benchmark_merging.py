@@ -26,12 +26,12 @@ import numpy as np
 
 from pmatch_sfm.matching.dense import pair_seed
 from pmatch_sfm.matching.types import PairMatches
-from pmatch_sfm.rendering import sample_scene
 from pmatch_sfm.sfm.keypoint_adjustment import AdjustmentConfig
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
-from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
 from pmatch_sfm.sfm.tracks import MergeConfig
 from pmatch_sfm.strict_json import write_json
+from pmatch_sfm.synthetic.colmap_scenes import oracle_matches, orbit_cameras, render_views, write_scene
+from pmatch_sfm.synthetic.rendering import sample_scene
 
 
 def main() -> None:
@@ -66,7 +66,7 @@ def main() -> None:
             adjustment = AdjustmentConfig(max_shift=cell) if adjusted else None
             merge = MergeConfig(cell_size=cell, radius=cell, adjustment=adjustment)
             config = dataclasses.replace(ReconstructConfig(), merge=merge)
-            summary = reconstruct(image_dir, matches, config, ground_truth=truth, matcher=oracle)
+            summary = reconstruct(image_dir, matches, config, ground_truth=truth, matcher=oracle).to_dict()
             truth_errors, largest = summary["ground_truth"], summary["models"][0]
             rows.append({"cell_px": cell, "adjusted": adjusted,
                          "registered": f"{largest['registered_images']}/{summary['images']}",

@@ -58,8 +58,8 @@ STAGES = ("images", "pairs", "screening", "matching", "merging", "database", "ma
 
 def write_scenes(folder: Path, views: list[int]) -> dict[int, tuple[Path, Path]]:
     """Render the courtyard once and write the first ``n`` views for each ``n`` in ``views``."""
-    from pmatch_sfm.rendering import sample_scene
-    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.synthetic.colmap_scenes import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.synthetic.rendering import sample_scene
     from pmatch_sfm.training.photos import load_photos, photo_files
 
     scenes = {n: (folder / f"views{n}" / "images", folder / f"views{n}" / "ground_truth") for n in views}

@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pmatch_sfm.rendering import render, sample_cameras, sample_scene
 from pmatch_sfm.strict_json import json_text, write_json
+from pmatch_sfm.synthetic.homography_pairs import sample_pair
+from pmatch_sfm.synthetic.planar_scenes import sample_scene_pair
+from pmatch_sfm.synthetic.rendering import render, sample_cameras, sample_scene
 from pmatch_sfm.training.datasets import View, pair_sample
 from pmatch_sfm.training.finetune import FinetuneConfig, FinetuneTask, SyntheticPairs
-from pmatch_sfm.training.homography_pairs import sample_pair
 from pmatch_sfm.training.loop import load_stage_config
-from pmatch_sfm.training.planar_scenes import sample_scene_pair
 from pmatch_sfm.training.pmim import PretrainConfig, PretrainTask
 
 

@@ -28,21 +28,14 @@ show how much of a difference in pose AUC the choice of the sampled matches alon
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 
-from pmatch_sfm.cli import (
-    parse_max_cycle_error,
-    parse_propagation,
-    parse_selection,
-    parse_subpixel,
-    propagation_spelling,
-    selection_spelling,
-    subpixel_spelling,
-)
+from pmatch_sfm.configuration import OFF, parse_setting, setting_spelling
 from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.matching.selection import SelectionConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
@@ -51,6 +44,11 @@ from pmatch_sfm.strict_json import json_text, write_json
 
 from .benchmark import pose_rows, rendered_pose_pairs, suite_homography, suite_real
 from .methods import PMatchMethod
+
+
+def parse_max_cycle_error(text: str) -> float | None:
+    """``--max-cycle-errors`` items: pixels, or ``off``."""
+    return None if text == OFF else float(text)
 
 
 def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None], pose_pairs: int,
@@ -73,8 +71,8 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
                               subpixel=subpixel, propagation=propagation, selection=selection, seed=seed)
         torch.manual_seed(0)
         row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle,
-               "propagation": propagation_spelling(propagation), "subpixel": subpixel_spelling(subpixel),
-               "selection": selection_spelling(selection), "seed": seed}
+               "propagation": setting_spelling(propagation), "subpixel": setting_spelling(subpixel),
+               "selection": setting_spelling(selection), "seed": seed}
         for real in suite_real({method.name: method}, quick=True):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
@@ -129,11 +127,14 @@ def main(argv: list[str] | None = None) -> None:
                         help="forward-backward thresholds of the sampling (matching-grid pixels), 'off' for none")
     parser.add_argument("--upsample-sizes", nargs="+", type=_upsample_size, default=[0],
                         help="long sides of a stride-1 refinement pass after matching, 'none' for none")
-    parser.add_argument("--subpixel", nargs="+", type=parse_subpixel, default=[SubpixelConfig()],
+    parser.add_argument("--subpixel", nargs="+",
+                        type=functools.partial(parse_setting, SubpixelConfig), default=[SubpixelConfig()],
                         help="sub-pixel refinements: RADIUS[:SIGMA[:DISCARD_BELOW]] or 'off'")
-    parser.add_argument("--propagation", nargs="+", type=parse_propagation, default=[PropagationConfig()],
+    parser.add_argument("--propagation", nargs="+",
+                        type=functools.partial(parse_setting, PropagationConfig), default=[PropagationConfig()],
                         help="propagations at depth edges: DISTANCES[:MARGIN[:MIN_CORRELATION]] or 'off'")
-    parser.add_argument("--selection", nargs="+", type=parse_selection, default=[SelectionConfig()],
+    parser.add_argument("--selection", nargs="+",
+                        type=functools.partial(parse_setting, SelectionConfig), default=[SelectionConfig()],
                         help="selections by patch correlation: OVERSAMPLE[:BINS] or 'off'")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="sampling seeds")
     parser.add_argument("--pose-pairs", type=int, default=20)

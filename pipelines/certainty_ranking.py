@@ -44,8 +44,8 @@ from pmatch_sfm.matching.patches import match_correlation
 from pmatch_sfm.matching.subpixel import matches_affine
 from pmatch_sfm.metrics import disparity_errors, distance_to_depth_edges, distance_to_edges, values_at_pixels
 from pmatch_sfm.model.pmatch import PMatch
-from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
 from pmatch_sfm.strict_json import write_json
+from pmatch_sfm.synthetic.rendering import correspondence, render, sample_cameras, sample_scene
 
 CORRECT_PX = 3.0
 TOP_SHARES = (0.10, 0.25, 0.50)

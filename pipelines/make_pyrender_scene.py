@@ -1,6 +1,6 @@
 """A multi-view scene made by another renderer (pyrender, OpenGL through OSMesa), for the benchmarks.
 
-The project's own renderer (``pmatch_sfm/rendering.py``) makes the training pairs and the bundled
+The project's own renderer (``pmatch_sfm/synthetic/rendering.py``) makes the training pairs and the bundled
 scene, so scenes from it flatter the matcher trained on them. This script renders a courtyard of
 textured boxes and walls with pyrender instead: OpenGL rasterisation with mipmapped textures,
 directional and point lights and shading, none of which the project's renderer does. It writes

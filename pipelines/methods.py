@@ -18,7 +18,7 @@ images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense met
 
 from __future__ import annotations
 
-import argparse
+import functools
 import re
 from collections.abc import Sequence
 from typing import Protocol
@@ -28,14 +28,7 @@ import numpy as np
 import pycolmap
 import torch
 
-from pmatch_sfm.cli import (
-    parse_propagation,
-    parse_selection,
-    parse_subpixel,
-    propagation_spelling,
-    selection_spelling,
-    subpixel_spelling,
-)
+from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.matching.selection import SelectionConfig
@@ -80,11 +73,11 @@ class PMatchMethod:
         if max_cycle_error != DEFAULT_MAX_CYCLE_ERROR:
             self.name += f"-cycle:{'off' if max_cycle_error is None else max_cycle_error}"
         if propagation != PropagationConfig():
-            self.name += f"-propagation:{propagation_spelling(propagation)}"
+            self.name += f"-propagation:{setting_spelling(propagation)}"
         if subpixel != SubpixelConfig():
-            self.name += f"-subpixel:{subpixel_spelling(subpixel)}"
+            self.name += f"-subpixel:{setting_spelling(subpixel)}"
         if selection != SelectionConfig():
-            self.name += f"-selection:{selection_spelling(selection)}"
+            self.name += f"-selection:{setting_spelling(selection)}"
         self.num, self.threshold, self.working_size = num, threshold, working_size
         self.max_cycle_error, self.upsample_size = max_cycle_error, upsample_size
         self.propagation, self.subpixel, self.selection, self.seed = propagation, subpixel, selection, seed
@@ -128,7 +121,8 @@ class SiftMethod:
         return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
 
 
-_PMATCH_SUFFIXES = {"propagation": parse_propagation, "subpixel": parse_subpixel, "selection": parse_selection}
+_PMATCH_SUFFIXES = {name: functools.partial(parse_setting, cls) for name, cls in
+                    (("propagation", PropagationConfig), ("subpixel", SubpixelConfig), ("selection", SelectionConfig))}
 
 
 def _split_pmatch_name(name: str) -> tuple[str, dict[str, str]]:
@@ -151,7 +145,7 @@ def _pmatch_method(name: str) -> PMatchMethod:
     base, spellings = _split_pmatch_name(name)
     try:
         steps = {step: _PMATCH_SUFFIXES[step](spelling) for step, spelling in spellings.items()}
-    except argparse.ArgumentTypeError as error:
+    except ValueError as error:
         raise ValueError(f"method {name!r}: {error}") from None
     return PMatchMethod(base.partition(":")[2] or None, **steps)
 

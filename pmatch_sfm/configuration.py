@@ -7,11 +7,16 @@ import json
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import tomllib
+
 T = TypeVar("T")
+
+OFF = "off"
+"""The spelling of an optional setting that is switched off (``None``), on the command line and in files."""
 
 
 def check_positive(name: str, value: float, unit: str = "") -> None:
@@ -46,9 +51,16 @@ def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T
 def _convert(hint: Any, value: Any, where: str) -> Any:
     if dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
         return from_dict(hint, value, where)
+    if dataclasses.is_dataclass(hint) and isinstance(value, str) and hasattr(hint, "parse"):
+        try:
+            return hint.parse(value)
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
     origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):  # ``X | None``: convert as X unless None
+    if origin in (typing.Union, types.UnionType):  # ``X | None``: convert as X unless None or "off"
         present = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value == OFF and present != [str]:
+            return None
         return value if value is None or len(present) != 1 else _convert(present[0], value, where)
     if origin is tuple and isinstance(value, (list, tuple)):
         args = typing.get_args(hint)
@@ -74,3 +86,47 @@ def load_json_config(cls: type[T], path: str | Path) -> T:
     except json.JSONDecodeError as error:
         raise ValueError(f"{path} is not valid JSON: {error}") from error
     return from_dict(cls, data, str(path))
+
+
+def load_config_file(cls: type[T], path: str | Path) -> T:
+    """Read a JSON or TOML (``.toml``) file into ``cls`` (see :func:`from_dict`).
+
+    TOML has no null: an optional setting is switched off with the string ``"off"``, and a
+    setting with a spelling (``propagation = "4,8:0.05:0.8"``) may be given as that string.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".toml":
+        return load_json_config(cls, path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path} is not valid TOML: {error}") from error
+    return from_dict(cls, data, str(path))
+
+
+def colon_fields(text: str, max_fields: int, build: Callable[[list[str]], T], expected: str) -> T:
+    """``build`` of the ``:``-separated fields of a setting's spelling (e.g. ``5:0.7``).
+
+    Raises:
+        ValueError: more than ``max_fields`` fields, or a ``ValueError`` of ``build``; the
+            message says what was ``expected``.
+    """
+    fields = text.split(":")
+    try:
+        if len(fields) > max_fields:
+            raise ValueError("too many fields")
+        return build(fields)
+    except ValueError as error:
+        raise ValueError(f"expected {expected} or '{OFF}', got {text!r} ({error})") from None
+
+
+def parse_setting(cls: type[T], text: str) -> T | None:
+    """An optional setting from its spelling: ``None`` for ``off``, else ``cls.parse(text)``."""
+    return None if text == OFF else cls.parse(text)
+
+
+def setting_spelling(value: Any) -> str:
+    """The spelling :func:`parse_setting` reads back: ``off`` for ``None``, else ``value.spelling()``."""
+    return OFF if value is None else value.spelling()

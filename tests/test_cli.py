@@ -135,8 +135,8 @@ def test_train_validate_scores_weights_on_the_validation_pairs_they_were_trained
 
     from pmatch_sfm import PMatch
     from pmatch_sfm.configuration import to_dict
+    from pmatch_sfm.synthetic.homography_pairs import HomographyConfig
     from pmatch_sfm.training.finetune import FinetuneConfig, validate, validation_pairs
-    from pmatch_sfm.training.homography_pairs import HomographyConfig
 
     tiny = FinetuneConfig(val_pairs=2, homography=HomographyConfig(image_size=(64, 80)))
     model = PMatch.from_preset("small").eval()
@@ -159,12 +159,12 @@ def test_train_validate_scores_weights_on_the_validation_pairs_they_were_trained
 
 
 def test_a_run_stopped_before_its_first_validation_reports_no_best_checkpoint(tmp_path, capsys):
-    from pmatch_sfm.cli import _report_best
+    from pmatch_sfm.cli.train import report_best
 
-    _report_best(tmp_path / "best.pth")
+    report_best(tmp_path / "best.pth")
     assert "no best checkpoint yet" in capsys.readouterr().out
     (tmp_path / "best.pth").write_bytes(b"")
-    _report_best(tmp_path / "best.pth")
+    report_best(tmp_path / "best.pth")
     assert capsys.readouterr().out.strip() == f"best checkpoint: {tmp_path / 'best.pth'}"
 
 
@@ -190,7 +190,8 @@ def test_official_settings_reach_the_loader_and_are_refused_for_our_weights(smal
 
 
 def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_given():
-    from pmatch_sfm.cli import build_parser, reconstruct_config
+    from pmatch_sfm.cli import build_parser
+    from pmatch_sfm.cli.reconstruct import reconstruct_config
     from pmatch_sfm.matching.propagation import PropagationConfig
     from pmatch_sfm.matching.selection import SelectionConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig
@@ -213,7 +214,8 @@ def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_give
 
 
 def test_mapping_budget_and_screening_options():
-    from pmatch_sfm.cli import build_parser, reconstruct_config
+    from pmatch_sfm.cli import build_parser
+    from pmatch_sfm.cli.reconstruct import reconstruct_config
     from pmatch_sfm.matching.screening import ScreeningConfig
     from pmatch_sfm.sfm.mapping_budget import MappingBudget
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pmatch_sfm.images import ImageReadError, ImageTooLargeError, load_image, read_image_size
-from pmatch_sfm.sfm.synthetic import with_exif
+from pmatch_sfm.synthetic.colmap_scenes import with_exif
 from tests.conftest import textured_image
 from tests.crafted_images import claims_of_every_format, png_claiming
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..configuration import colon_fields
 from ..model.result import MatchResult, SparseMatches
 from .patches import (
     check_matched_images,
@@ -80,6 +81,30 @@ class PropagationConfig:
     jacobian_span: int = 2
     finalists: int | None = None
     screening_step: int = 2
+
+    @classmethod
+    def parse(cls, text: str) -> PropagationConfig:
+        """The config of a spelling ``DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]]``.
+
+        ``DISTANCES`` is a comma-separated list of ring radii in pixels, ``MARGIN`` and
+        ``MIN_CORRELATION`` patch correlations, ``FINALISTS`` a count or ``all`` (e.g.
+        ``4,8,12,16,24:0.05:0.8:2``); the other fields keep their defaults.
+        """
+        def build(fields: list[str]) -> PropagationConfig:
+            options: dict = {"distances": tuple(float(d) for d in fields[0].split(","))}
+            for name, value in zip(("margin", "min_correlation"), fields[1:3], strict=False):
+                options[name] = float(value)
+            if len(fields) == 4:
+                options["finalists"] = None if fields[3] == "all" else int(fields[3])
+            return cls(**options)
+        return colon_fields(text, 4, build, "DISTANCES[:MARGIN[:MIN_CORRELATION[:FINALISTS]]] (e.g. 4,8,12:0.05:0.8:2)")
+
+    def spelling(self) -> str:
+        """The spelling that :meth:`parse` reads back into the parameters it sets."""
+        spelling = ",".join(f"{d:g}" for d in self.distances) + f":{self.margin:g}:{self.min_correlation:g}"
+        if self.finalists != PropagationConfig.finalists:
+            spelling += f":{'all' if self.finalists is None else self.finalists}"
+        return spelling
 
     def __post_init__(self) -> None:
         if not self.distances or not all(d > 0 for d in self.distances):

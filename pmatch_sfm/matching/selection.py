@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..configuration import colon_fields
 from ..model.result import MatchResult, SparseMatches
 from ..model.sampling import grid_cells
 from .patches import check_matched_images, match_correlation
@@ -49,6 +50,24 @@ class SelectionConfig:
     bins: int = 8
     radius: int = 5
     sigma: float = 0.7
+
+    @classmethod
+    def parse(cls, text: str) -> SelectionConfig:
+        """The config of a spelling ``OVERSAMPLE[:BINS]`` (e.g. ``2:8``); the other fields keep their defaults.
+
+        ``OVERSAMPLE`` is the number of matches sampled per match kept, ``BINS`` the cells per side
+        of image 0 within which they are ranked.
+        """
+        def build(fields: list[str]) -> SelectionConfig:
+            options: dict = {"oversample": float(fields[0])}
+            if len(fields) > 1:
+                options["bins"] = int(fields[1])
+            return cls(**options)
+        return colon_fields(text, 2, build, "OVERSAMPLE or OVERSAMPLE:BINS (e.g. 2:8)")
+
+    def spelling(self) -> str:
+        """The spelling that :meth:`parse` reads back into the parameters it sets."""
+        return f"{self.oversample:g}:{self.bins}"
 
     def __post_init__(self) -> None:
         if not self.oversample >= 1:

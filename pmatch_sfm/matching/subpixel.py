@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..configuration import colon_fields
 from ..coordinates import size_wh
 from ..model.result import MatchResult, SparseMatches
 from .patches import (
@@ -70,6 +71,27 @@ class SubpixelConfig:
     min_correlation: float = 0.5
     jacobian_span: int = 2
     discard_below: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> SubpixelConfig:
+        """The config of a spelling ``RADIUS[:SIGMA[:DISCARD_BELOW]]`` (e.g. ``5:0.7:0.8``).
+
+        The radius and sigma are in pixels, the discard threshold a patch correlation; the other
+        fields keep their defaults.
+        """
+        def build(fields: list[str]) -> SubpixelConfig:
+            options: dict = {"radius": int(fields[0])}
+            if len(fields) > 1 and fields[1]:
+                options["sigma"] = float(fields[1])
+            if len(fields) > 2:
+                options["discard_below"] = float(fields[2])
+            return cls(**options)
+        return colon_fields(text, 3, build, "RADIUS, RADIUS:SIGMA, RADIUS:SIGMA:DISCARD_BELOW")
+
+    def spelling(self) -> str:
+        """The spelling that :meth:`parse` reads back into the parameters it sets."""
+        spelling = f"{self.radius}:{self.sigma}"
+        return spelling if self.discard_below is None else f"{spelling}:{self.discard_below}"
 
     def __post_init__(self) -> None:
         if self.radius < 1:

@@ -16,7 +16,8 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import numpy as np
 import pycolmap
 
-from .image_set import CameraConfig, ImageSet, check_camera_params
+from .cameras import check_model_name, parse_params
+from .image_set import CameraConfig, ImageSet
 from .tracks import MergedMatches
 
 logger = logging.getLogger(__name__)
@@ -33,17 +34,10 @@ def camera_mode(camera: CameraConfig) -> pycolmap.CameraMode:
 def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
     """The pycolmap image reader options for ``camera``; a bad model or parameter list is a ValueError."""
     options = pycolmap.ImageReaderOptions()
-    try:
-        model_id = pycolmap.CameraModelId(camera.model)
-    except (ValueError, TypeError) as error:
-        raise ValueError(f"unknown camera model {camera.model!r} (e.g. SIMPLE_RADIAL, PINHOLE, OPENCV)") from error
+    check_model_name(camera.model, "--camera-model")
     options.camera_model = camera.model
     if camera.params:
-        try:
-            values = [float(v) for v in camera.params.split(",")]
-        except ValueError as error:
-            raise ValueError(f"camera parameters must be comma-separated numbers, got {camera.params!r}") from error
-        check_camera_params(pycolmap.Camera.create_from_model_id(0, model_id, 1.0, 1, 1), values, "--camera-params")
+        parse_params(camera.model, camera.params)
         options.camera_params = camera.params
     return options
 

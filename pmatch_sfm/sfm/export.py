@@ -23,6 +23,7 @@ import itertools
 import json
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -35,7 +36,8 @@ from tqdm import tqdm
 from ..errors import CommandFailure
 from ..images import load_image
 from ..matching.h5 import pair_key
-from ..model.pmatch import PMatch, load_model
+from ..model.pmatch import PMatch
+from ..model.spec import ModelSpec
 from ..storage import WRITE_MARGIN, check_output_avoids_inputs, check_output_folder, require_free_space
 from .image_set import file_digest, is_run_folder
 from .mapping import read_model
@@ -228,9 +230,26 @@ def export_mvs(model_dir: Path, image_root: Path, output: Path, dense: DenseMatc
     return summary
 
 
-def export_workspace(source: Path, output: Path, images: Path | None = None, *,
-                     pairs_per_image: int = PAIRS_PER_IMAGE, weights: str | None = None, device: str | None = None,
-                     official_settings: str | None = None) -> dict[str, object]:
+@dataclass(frozen=True)
+class ExportConfig:
+    """What :func:`export_workspace` exports besides the undistorted workspace.
+
+    Attributes:
+        pairs_per_image: dense partners per image, those that share the most points with it;
+            0: no dense correspondences (and no weights loaded).
+        model: the PMatch weights and device of the dense correspondences.
+    """
+
+    pairs_per_image: int = PAIRS_PER_IMAGE
+    model: ModelSpec = field(default_factory=ModelSpec)
+
+    def __post_init__(self) -> None:
+        if self.pairs_per_image < 0:
+            raise ValueError(f"pairs_per_image must be 0 (none) or more, got {self.pairs_per_image}")
+
+
+def export_workspace(source: Path, output: Path, images: Path | None = None,
+                     config: ExportConfig | None = None) -> dict[str, object]:
     """``pmatch-sfm export-mvs``: :func:`export_mvs` of a run folder or a COLMAP model, with PMatch.
 
     The source is checked before the output folder is created, and both before the weights load.
@@ -240,12 +259,7 @@ def export_workspace(source: Path, output: Path, images: Path | None = None, *,
             model folder (see :func:`model_and_images`).
         output: the workspace folder, created if needed.
         images: the model's image folder; ``None``: the run's, from its ``summary.json``.
-        pairs_per_image: dense partners per image; 0 or less: no dense correspondences (and
-            no weights loaded).
-        weights: PMatch weights, see :func:`pmatch_sfm.model.pmatch.load_model` (``None``: the
-            shipped default).
-        device: a torch device (``None``: CUDA where available, else the CPU).
-        official_settings: inference settings of an official checkpoint (``None``: its default).
+        config: the dense partners and the model (``None``: the defaults).
 
     Returns:
         The summary of :func:`export_mvs`; ``dense_pairs`` and ``dense_correspondences`` only
@@ -259,13 +273,14 @@ def export_workspace(source: Path, output: Path, images: Path | None = None, *,
             :data:`WORKSPACE_ENTRIES`).
         pmatch_sfm.errors.CommandFailure: model images changed since the run reconstructed them.
     """
+    config = ExportConfig() if config is None else config
     model_dir, image_root = model_and_images(source, images)
     check_output_avoids_inputs(output, WORKSPACE_ENTRIES, {"the model's image folder": image_root,
                                                            "the model folder": model_dir})
     check_model_images(read_model(model_dir), image_root, recorded_digests(source))
     check_output_folder(output)
-    dense = PMatchDense(load_model(weights, device, official_settings)) if pairs_per_image > 0 else None
-    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(pairs_per_image, 1))
+    dense = PMatchDense(config.model.load()) if config.pairs_per_image > 0 else None
+    return export_mvs(model_dir, image_root, output, dense, pairs_per_image=max(config.pairs_per_image, 1))
 
 
 def recorded_digests(source: Path) -> dict[str, str] | None:

@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import math
 import os
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
 import numpy as np
-import pycolmap
 from tqdm import tqdm
 
 from ..images import MAX_IMAGE_PIXELS, MIN_SIDE, ImageReadError, ImageTooLargeError, read_image_file
@@ -36,26 +33,6 @@ RUN_FOLDER_MARKER = "stages.json"
 def is_run_folder(path: Path) -> bool:
     """Whether ``path`` is a ``pmatch-sfm reconstruct`` run folder (it holds :data:`RUN_FOLDER_MARKER`)."""
     return (Path(path) / RUN_FOLDER_MARKER).is_file()
-
-
-def check_camera_params(camera: pycolmap.Camera, values: Sequence[float], where: str) -> None:
-    """Raise ``ValueError`` unless ``values`` are usable parameters of ``camera``'s model.
-
-    Args:
-        camera: a camera of the model (its own parameters are not looked at).
-        values: the parameters, in COLMAP's order for that model.
-        where: where they come from (an option, ``file:line``), for the message.
-
-    Raises:
-        ValueError: the wrong number of parameters, a parameter that is not finite, or a focal
-            length that is not positive.
-    """
-    if len(values) != len(camera.params):
-        raise ValueError(f"{where}: {camera.model.name} takes {len(camera.params)} parameters "
-                         f"({camera.params_info}), got {len(values)}")
-    if not all(math.isfinite(v) for v in values) or any(values[i] <= 0 for i in camera.focal_length_idxs()):
-        raise ValueError(f"{where}: camera parameters must be finite and focal lengths positive "
-                         f"({camera.params_info}), got {', '.join(f'{v:g}' for v in values)}")
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import copy
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
@@ -38,18 +38,16 @@ from tqdm import tqdm
 from ..colmap_files import check_model_files
 from ..configuration import check_positive
 from ..matching.dense import DenseMatchingConfig, PairMatcher, PMatchPairMatcher
-from ..metrics import camera_centre, rotation_angle_deg
-from ..model.pmatch import load_model
+from ..model.spec import ModelSpec
 from ..storage import check_output_avoids_inputs, check_output_file, check_output_folder
 from ..strict_json import write_json
-from .image_set import ImageSet, check_camera_params, discover_images
+from .cameras import check_camera_size, format_camera, read_intrinsics
+from .image_set import ImageSet, discover_images
 from .mapping import read_model
+from .poses import RECALL_THRESHOLDS, evaluate_poses, read_poses, write_poses
 from .retrieval import global_descriptors
 
 logger = logging.getLogger(__name__)
-
-RECALL_THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
-"""(metres, degrees) pairs of the localization recall, as in the Aachen / Cambridge benchmarks."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +69,8 @@ class LocalizeConfig:
             that hold an inlier, at least.
         max_reprojection_error: median reprojection error of the inliers (px), at most.
         covisibility_clustering: estimate one pose per group of co-visible retrieved images.
+        matching: how PMatch matches each query with its retrieved images.
+        model: the PMatch weights and device.
     """
 
     top_k: int = 10
@@ -81,6 +81,8 @@ class LocalizeConfig:
     min_coverage: float = 0.25
     max_reprojection_error: float = 4.0
     covisibility_clustering: bool = False
+    matching: DenseMatchingConfig = field(default_factory=DenseMatchingConfig)
+    model: ModelSpec = field(default_factory=ModelSpec)
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
@@ -100,7 +102,7 @@ class QueryResult:
     """What happened to one query (also its JSON log entry)."""
 
     name: str
-    camera: str = ""  # "MODEL WIDTH HEIGHT params..." (the intrinsics file format, without the name)
+    camera: pycolmap.Camera | None = None  # the log spells it "MODEL WIDTH HEIGHT params..."
     intrinsics: str = "given"  # one of INTRINSICS_SOURCES
     qvec: list[float] | None = None  # (w, x, y, z) of R
     tvec: list[float] | None = None
@@ -115,69 +117,6 @@ class QueryResult:
     reprojection_error: float | None = None
     inlier_points3D: list[int] = field(default_factory=list)
     inlier_points2D: list[list[float]] = field(default_factory=list)
-
-
-def read_intrinsics(path: Path) -> dict[str, pycolmap.Camera]:
-    """Query cameras from a file of ``name MODEL WIDTH HEIGHT params...`` lines (hloc's format).
-
-    Raises ``ValueError`` naming the line for an unknown model or a wrong number of parameters.
-    """
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"intrinsics file not found: {path}")
-    cameras = {}
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        fields = line.split()
-        if not fields or fields[0].startswith("#"):
-            continue
-        where = f"{path}:{number}"
-        if len(fields) < 5:
-            raise ValueError(f"{where}: expected 'name MODEL WIDTH HEIGHT params...', got {line!r}")
-        cameras[fields[0]] = parse_camera(fields[1:], where)
-    return cameras
-
-
-CAMERA_MODELS = tuple(name for name in pycolmap.CameraModelId.__members__ if name != "INVALID")
-"""COLMAP's camera model names."""
-
-
-def parse_camera(fields: Sequence[str], where: str = "camera") -> pycolmap.Camera:
-    """A camera from ``MODEL WIDTH HEIGHT params...`` fields (COLMAP's models and parameter order).
-
-    Args:
-        fields: e.g. ``["PINHOLE", "640", "480", "500", "500", "320", "240"]``.
-        where: where the fields come from, for the messages (an option or ``file:line``).
-
-    Returns:
-        The camera, with id 0.
-
-    Raises:
-        ValueError: naming ``where``: too few fields, an unknown model, a size that is not two
-            positive integers, a wrong number of parameters, a parameter that is not a finite
-            number, or a focal length that is not positive.
-    """
-    text = " ".join(fields)
-    if len(fields) < 3:
-        raise ValueError(f"{where}: expected 'MODEL WIDTH HEIGHT params...', got {text!r}")
-    model = fields[0]
-    if model not in CAMERA_MODELS:
-        raise ValueError(f"{where}: unknown camera model {model!r}; use one of COLMAP's: {', '.join(CAMERA_MODELS)}")
-    try:
-        width, height = int(fields[1]), int(fields[2])
-        values = np.array([float(p) for p in fields[3:]], np.float64)
-    except ValueError:
-        raise ValueError(f"{where}: expected 'MODEL WIDTH HEIGHT params...' with an integer size and numeric "
-                         f"parameters, got {text!r}") from None
-    if width < 1 or height < 1:
-        raise ValueError(f"{where}: the image size must be positive, got {width}x{height}")
-    camera = pycolmap.Camera.create_from_model_name(0, model, 1.0, width, height)
-    check_camera_params(camera, values, where)
-    camera.params = values
-    return camera
-
-
-def camera_fields(camera: pycolmap.Camera) -> str:
-    """``MODEL WIDTH HEIGHT params...`` of a camera (inverse of :func:`parse_camera`)."""
-    return " ".join([camera.model.name, str(camera.width), str(camera.height)] + [f"{p:.9g}" for p in camera.params])
 
 
 INTRINSICS_SOURCES = ("given", "exif", "estimated")
@@ -231,10 +170,7 @@ def check_query_cameras(queries: ImageSet, intrinsics: Mapping[str, pycolmap.Cam
     option = "--intrinsics" if intrinsics is not None else "--camera"
     for name in queries.names:
         camera, _ = query_camera(queries.root / name, name, intrinsics, shared)
-        height, width = queries.sizes[name]
-        if (camera.width, camera.height) != (width, height):
-            raise ValueError(f"{option}: the camera of query {name} is {camera.width}x{camera.height} but the "
-                             f"image is {width}x{height}; give the camera of the image at its stored size")
+        check_camera_size(camera, queries.sizes[name], option, f"query {name}")
 
 
 def triangulated_keypoints(model: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -415,7 +351,7 @@ def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retriev
     estimated camera.
     """
     start = time.perf_counter()
-    result = QueryResult(name=name, camera=camera_fields(camera), intrinsics=intrinsics, retrieved=list(retrieved))
+    result = QueryResult(name=name, camera=camera, intrinsics=intrinsics, retrieved=list(retrieved))
     matches = matcher([(str(query_path), str(database_paths[r])) for r in retrieved])
     per_image: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for db_name, pair in zip(retrieved, matches, strict=True):
@@ -455,7 +391,7 @@ def localize_query(query_path: Path, name: str, camera: pycolmap.Camera, retriev
                           else "pose estimation failed")
         return result
     estimate, camera, q, ids = best
-    result.camera = camera_fields(camera)
+    result.camera = camera
     pose, mask = estimate["cam_from_world"], np.asarray(estimate["inlier_mask"], bool)
     result.inliers = int(estimate["num_inliers"])
     result.inlier_ratio = round(result.inliers / len(ids), 4)
@@ -524,105 +460,10 @@ def localize(model_dir: Path, image_root: Path, queries: Sequence[Path], output:
             logger.warning("%s: not localized: %s", name, result.failure)
         results.append(result)
     write_poses(output, results)
-    log = [{k: v for k, v in asdict(r).items() if not k.startswith("inlier_points")} for r in results]
+    log = [{k: format_camera(v) if k == "camera" else v for k, v in vars(r).items()
+            if not k.startswith("inlier_points")} for r in results]
     write_json(output.with_suffix(".json"), log)
     return results
-
-
-def write_poses(path: Path, results: Sequence[QueryResult]) -> Path:
-    """The localized queries as ``name qw qx qy qz tx ty tz`` lines (failed queries are left out)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lines = [" ".join([r.name] + [f"{v:.9g}" for v in r.qvec + r.tvec]) for r in results if r.qvec is not None]
-    path.write_text("".join(line + "\n" for line in lines))
-    return path
-
-
-def read_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Name -> world-to-camera ``(R, t)`` of a poses file.
-
-    Args:
-        path: lines ``name qw qx qy qz tx ty tz``; a name may hold spaces (the last seven fields
-            are the pose).
-
-    Returns:
-        The poses by query name.
-
-    Raises:
-        FileNotFoundError: no such file.
-        ValueError: naming a line that is not a pose.
-    """
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"poses file not found: {path}")
-    poses = {}
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        fields = line.strip().rsplit(maxsplit=7)
-        if not fields or fields[0].startswith("#"):
-            continue
-        if len(fields) != 8:
-            raise ValueError(f"{path}:{number}: expected 'name qw qx qy qz tx ty tz'")
-        w, x, y, z, *t = (float(v) for v in fields[1:])
-        rotation = pycolmap.Rotation3d(np.array([x, y, z, w]) / np.linalg.norm([x, y, z, w])).matrix()
-        poses[fields[0]] = (rotation, np.array(t))
-    return poses
-
-
-Pose = tuple[np.ndarray, np.ndarray]
-
-
-def parse_recall_thresholds(text: str) -> list[tuple[float, float]]:
-    """Recall thresholds written as ``'metres,degrees metres,degrees ...'``.
-
-    Args:
-        text: the thresholds, e.g. ``"0.25,2 0.5,5 5,10"``.
-
-    Returns:
-        ``(metres, degrees)`` pairs, in order.
-
-    Raises:
-        ValueError: an item is not two comma-separated finite, non-negative numbers.
-    """
-    thresholds = []
-    for item in text.split():
-        try:
-            metres, degrees = (float(v) for v in item.split(","))
-            if not (0 <= metres < np.inf and 0 <= degrees < np.inf):  # also refuses NaN
-                raise ValueError
-        except ValueError:
-            raise ValueError(f"recall thresholds are 'metres,degrees' items of finite, non-negative numbers, "
-                             f"got {item!r}") from None
-        thresholds.append((metres, degrees))
-    if not thresholds:
-        raise ValueError("no recall thresholds given; write them as 'metres,degrees ...', e.g. '0.25,2 5,10'")
-    return thresholds
-
-
-def recall_thresholds_spelling(thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> str:
-    """The text :func:`parse_recall_thresholds` reads back as ``thresholds``."""
-    return " ".join(f"{metres:g},{degrees:g}" for metres, degrees in thresholds)
-
-
-def evaluate_poses(estimated: dict[str, Pose], truth: dict[str, Pose],
-                   thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict[str, float]:
-    """Recall (%) of queries within each (distance, degrees) threshold, and median errors.
-
-    Queries of ``truth`` without an estimate count as failures (infinite error).
-    """
-    if not truth:
-        raise ValueError("no ground-truth poses to evaluate against")
-    position, angle = [], []
-    for name, (r_true, t_true) in truth.items():
-        if name not in estimated:
-            position.append(np.inf)
-            angle.append(np.inf)
-            continue
-        r, t = estimated[name]
-        position.append(float(np.linalg.norm(camera_centre(r, t) - camera_centre(r_true, t_true))))
-        angle.append(rotation_angle_deg(r @ r_true.T))
-    position, angle = np.array(position), np.array(angle)
-    out = {f"recall@{d:g}m,{a:g}deg": float(100 * np.mean((position <= d) & (angle <= a))) for d, a in thresholds}
-    return out | {"median_position_error": float(np.median(position)),
-                  "median_rotation_error_deg": float(np.median(angle)),
-                  "queries": len(truth), "localized": int(np.isfinite(position).sum())}
 
 
 def register_queries(model_dir: Path, results: Sequence[QueryResult], output: Path) -> pycolmap.Reconstruction:
@@ -633,7 +474,7 @@ def register_queries(model_dir: Path, results: Sequence[QueryResult], output: Pa
     for result in results:
         if result.qvec is None:
             continue
-        camera = parse_camera(result.camera.split(), result.name)
+        camera = copy.copy(result.camera)
         camera.camera_id = next_camera
         model.add_camera_with_trivial_rig(camera)
         w, x, y, z = result.qvec
@@ -697,9 +538,9 @@ def descriptor_cache(output: Path) -> Path:
 
 
 def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output: Path,
-                     config: LocalizeConfig = LocalizeConfig(), matching: DenseMatchingConfig | None = None,
-                     *, weights: str | None = None, device: str | None = None, official_settings: str | None = None,
-                     intrinsics: Path | None = None, camera: str | None = None, register: Path | None = None,
+                     config: LocalizeConfig | None = None, *,
+                     intrinsics: Path | None = None, camera: pycolmap.Camera | None = None,
+                     register: Path | None = None,
                      ground_truth: Path | None = None,
                      thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS,
                      on_localized: Callable[[list[QueryResult]], None] | None = None) -> Localization:
@@ -720,16 +561,12 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
             relative to it.
         output: the poses file to write (its folder is created); the JSON log goes beside it
             with ``.json``.
-        config: retrieval, tying and acceptance settings.
-        matching: PMatch's matching settings, ``num_matches`` matches per pair (``None``: the
-            defaults of :class:`~pmatch_sfm.matching.dense.DenseMatchingConfig`).
-        weights: PMatch weights, see :func:`pmatch_sfm.model.pmatch.load_model` (``None``: the
-            shipped default).
-        device: a torch device (``None``: CUDA where available, else the CPU).
-        official_settings: inference settings of an official checkpoint (``None``: its default).
+        config: retrieval, matching, tying and acceptance settings, and the model (``None``: the
+            defaults).
         intrinsics: a file of ``name MODEL WIDTH HEIGHT params...`` query cameras (see
-            :func:`read_intrinsics`; ``None``: ``camera``, else EXIF).
-        camera: one camera for every query, ``"MODEL WIDTH HEIGHT params..."`` (``None``: EXIF).
+            :func:`~pmatch_sfm.sfm.cameras.read_intrinsics`; ``None``: ``camera``, else EXIF).
+        camera: one camera for every query (see :func:`~pmatch_sfm.sfm.cameras.parse_camera`;
+            ``None``: EXIF).
         register: a folder to write a copy of the model with the localized queries into (see
             :func:`register_queries`; ``None``: none).
         ground_truth: a poses file of the true query poses to evaluate against (``None``: none).
@@ -747,6 +584,7 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
         FileNotFoundError: the model, its images, the intrinsics or the ground truth are missing.
         DamagedModelError: a file of the model is truncated or damaged.
     """
+    config = LocalizeConfig() if config is None else config
     inputs = {"--model": model_dir, "--images": image_root, "--queries": query_root, "--intrinsics": intrinsics,
               "--ground-truth": ground_truth}
     check_output_avoids_inputs(Path(output).parent, localization_outputs(output), inputs, given=output)
@@ -759,18 +597,17 @@ def localize_queries(model_dir: Path, image_root: Path, query_root: Path, output
     if register:
         check_output_folder(register, "--register")
     cameras = read_intrinsics(intrinsics) if intrinsics else None
-    shared_camera = parse_camera(camera.split(), "--camera") if camera else None
-    check_query_cameras(queries, cameras, shared_camera)
+    check_query_cameras(queries, cameras, camera)
     truth = read_poses(ground_truth) if ground_truth else None
     check_model_files(model_dir)
-    model = load_model(weights, device, official_settings)
-    matcher = PMatchPairMatcher(model, Path("/"), matching or DenseMatchingConfig())
+    model = config.model.load()
+    matcher = PMatchPairMatcher(model, Path("/"), config.matching)
     cache = descriptor_cache(output)
 
     def descriptors(paths: Sequence[Path]) -> np.ndarray:
         return global_descriptors(model, Path("/"), [str(Path(p).resolve()) for p in paths], cache)
     results = localize(model_dir, image_root, [(query_root / n).resolve() for n in queries.names], output, matcher,
-                       descriptors, config, intrinsics=cameras, shared_camera=shared_camera,
+                       descriptors, config, intrinsics=cameras, shared_camera=camera,
                        query_root=query_root.resolve())
     if on_localized is not None:
         on_localized(results)

@@ -119,6 +119,21 @@ class MappingConfig:
         return tuple(name for name in INTRINSICS if name in self.refine_intrinsics)
 
 
+def parse_intrinsics_groups(text: str) -> tuple[str, ...]:
+    """The groups of :data:`INTRINSICS` in ``text``: comma-separated names (``focal,extra``), ``all`` or ``none``.
+
+    Raises:
+        ValueError: a name that is not a group.
+    """
+    if text in ("all", "none"):
+        return INTRINSICS if text == "all" else ()
+    groups = tuple(g.strip() for g in text.split(","))
+    if any(g not in INTRINSICS for g in groups):
+        raise ValueError(f"expected a comma-separated list of {', '.join(INTRINSICS)}, or 'all' or 'none', "
+                         f"got {text!r}")
+    return groups
+
+
 COLMAP_MAPPING = MappingConfig(budget=None, max_reprojection_error=4.0, final_adjustment=False)
 """COLMAP's incremental mapping as it is: every match, COLMAP's 4 px filter (the benchmarks' SIFT baseline)."""
 

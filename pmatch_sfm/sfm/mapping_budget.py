@@ -44,6 +44,18 @@ class MappingBudget:
     grid: int = 8
     per_pair: int | None = None
 
+    @classmethod
+    def parse(cls, text: str) -> MappingBudget:
+        """The budget of a spelling: the keypoints per image (e.g. ``500``)."""
+        try:
+            return cls(per_image=int(text))
+        except ValueError:
+            raise ValueError(f"expected a positive number of keypoints per image or 'off', got {text!r}") from None
+
+    def spelling(self) -> str:
+        """The spelling that :meth:`parse` reads back (the keypoints per image)."""
+        return str(self.per_image)
+
     def __post_init__(self) -> None:
         if self.per_image < 1:
             raise ValueError(f"per_image must be at least 1, got {self.per_image}")

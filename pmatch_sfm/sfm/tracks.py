@@ -24,12 +24,16 @@ Coordinates are pixels of the original images, COLMAP convention (top-left pixel
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
+import h5py
 import numpy as np
 
 from ..configuration import check_positive
+from ..matching.h5 import image_key, pair_key
 from ..matching.types import Pair, PairMatches
 from .keypoint_adjustment import AdjustmentConfig, WarpLinks, adjust_keypoints
 
@@ -238,3 +242,28 @@ def _adjusted(keypoints: dict[str, np.ndarray], bounds: dict[str, tuple[np.ndarr
         moved = adjusted[start[name]:start[name] + len(keypoints[name])]
         out[name] = np.clip(moved, *bounds[name]).astype(np.float32) if len(moved) else moved
     return out
+
+
+def write_tracks(path: Path, merged: MergedMatches) -> None:
+    """``tracks.h5``: groups ``keypoints/<name>`` ``(K, 2)`` and ``matches/<pair key>`` ``(M, 2)``."""
+    tmp = path.with_suffix(".tmp")
+    with h5py.File(tmp, "w") as f:
+        for name, points in merged.keypoints.items():
+            f.create_dataset(f"keypoints/{image_key(name)}", data=points)
+        for (a, b), matches in merged.matches.items():
+            dataset = f.create_dataset(f"matches/{pair_key(a, b)}", data=matches)
+            dataset.attrs.update({"name0": a, "name1": b})
+    os.replace(tmp, path)
+
+
+def read_tracks(path: Path, names: list[str]) -> MergedMatches:
+    """Inverse of :func:`write_tracks` for the images ``names``."""
+    keypoints, matches = {}, {}
+    with h5py.File(path, "r") as f:
+        for name in names:
+            key = f"keypoints/{image_key(name)}"
+            if key in f:
+                keypoints[name] = f[key][()]
+        for dataset in f["matches"].values() if "matches" in f else []:
+            matches[(dataset.attrs["name0"], dataset.attrs["name1"])] = dataset[()]
+    return MergedMatches(keypoints, {}, matches, {})

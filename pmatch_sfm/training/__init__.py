@@ -1,1 +1,4 @@
-"""Training PMatch inside the package: data engine, losses, finetuning (pMIM to follow)."""
+"""Training PMatch inside the package: dataset readers, losses, pMIM and finetuning.
+
+The synthetic training pairs come from :mod:`pmatch_sfm.synthetic`.
+"""

@@ -5,7 +5,8 @@ Runs through :func:`pmatch_sfm.training.loop.train`: resumable, logged, validate
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +20,11 @@ from ..images import rgb_to_tensor
 from ..model.checkpoint import read_checkpoint
 from ..model.modes import evaluation_mode
 from ..model.pmatch import SCALES, DenseDirection, PMatch
+from ..synthetic.homography_pairs import HomographyConfig, sample_pair
+from ..synthetic.photometric import PhotometricConfig, augment_pair
+from ..synthetic.planar_scenes import ScenePairConfig, sample_scene_pair
 from .datasets import open_dataset
 from .freezing import freeze_all_but, frozen_parts_to_eval
-from .homography_pairs import HomographyConfig, sample_pair
 from .loop import Schedule, train
 from .losses import (
     LossWeights,
@@ -32,9 +35,7 @@ from .losses import (
     refinement_masks,
     total_loss,
 )
-from .photometric import PhotometricConfig, augment_pair
 from .photos import load_photos, photo_files
-from .planar_scenes import ScenePairConfig, sample_scene_pair
 from .supervision import DenseTruth, coarse_match_targets, truths_from_sample, with_scales
 
 
@@ -49,6 +50,7 @@ class FinetuneConfig(Schedule):
         scenes: which scenes those pairs come from and how their cameras differ.
         real_data: optional real dataset, a spec of :func:`datasets.open_dataset`
             (e.g. ``colmap:sparse/0:images``), mixed in with share ``real_fraction``.
+        real_fraction: share of the real pairs among all pairs (with ``real_data``).
         refine_radius: DKM's rule: at scale s only pixels whose previous-scale error is below this
             (normalised units) are supervised by the refinement loss.
         trainable: submodules to train (:mod:`pmatch_sfm.training.freezing`), e.g.
@@ -294,6 +296,50 @@ class FinetuneTask:
         """Write ``best.pth`` with the loop's metadata and the photo names this run trained and validated on."""
         model.save_checkpoint(path, metadata={**metadata, "training_photos": self.photos["train"],
                                               "validation_photos": self.photos["val"]})
+
+
+def validate_weights(weights: Sequence[str], config: str | None = None, image_size: tuple[int, int] | None = None,
+                     device: str | None = None) -> Iterator[str]:
+    """Dense PCK and end-point error of each of ``weights`` on finetuning validation pairs, as JSON lines.
+
+    Every name and config is checked before the first validation.
+
+    Args:
+        weights: shipped weights names or checkpoint paths (a trainer's ``last.pth``: its trained weights).
+        config: a finetuning preset or JSON file whose validation pairs to use (``None``: the
+            config each checkpoint was trained with).
+        image_size: ``(H, W)`` to validate at instead of the config's.
+        device: a torch device (``None``: CUDA where available, else the CPU).
+
+    Yields:
+        One JSON object per weights: its name, the config, the image size and the metrics.
+
+    Raises:
+        ValueError: ``config`` is ``None`` and a checkpoint records no finetuning config.
+    """
+    from ..strict_json import json_text
+    from ..weights import resolve_weights
+    from .loop import load_stage_config
+
+    given = load_stage_config(FinetuneConfig, "finetune", config) if config else None
+    jobs = []
+    for name in weights:
+        path = resolve_weights(name)
+        stored = given or stored_finetune_config(path)
+        if stored is None:
+            raise ValueError(f"{name} records no finetuning config: pass --config (e.g. cpu-small)")
+        if image_size:
+            stored = replace(stored, homography=replace(stored.homography, image_size=tuple(image_size)))
+        jobs.append((name, path, stored))
+    target = resolve_device(device)
+    pairs: dict[FinetuneConfig, list] = {}
+    for name, path, job_config in jobs:
+        if job_config not in pairs:
+            pairs[job_config] = validation_pairs(job_config)
+        metrics = validate(load_matcher(path).to(target), pairs[job_config])
+        yield json_text({"weights": name, "config": config or "stored",
+                         "image_size": list(job_config.homography.image_size),
+                         **{k: round(v, 2) for k, v in metrics.items()}})
 
 
 def finetune(run_dir: Path, config: FinetuneConfig, init: Path | None = None,

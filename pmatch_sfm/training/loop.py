@@ -37,7 +37,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
-from ..configuration import from_dict, load_json_config, to_dict
+from ..configuration import from_dict, load_config_file, load_json_config, to_dict
 from ..model.checkpoint import read_checkpoint
 from ..storage import check_output_folder
 from ..strict_json import json_text
@@ -123,7 +123,7 @@ def load_stage_config(cls: type, stage: str, name_or_path: str | Path | None) ->
     """The config of a training stage from a shipped preset name or a JSON file.
 
     ``name_or_path`` ``None`` gives ``cls()``; a name like ``"cpu-small"`` reads
-    ``presets/{stage}-{name}.json``; anything else is read as a JSON file.
+    ``presets/{stage}-{name}.json``; anything else is read as a JSON or TOML (``.toml``) file.
     """
     if name_or_path is None:
         return cls()
@@ -133,7 +133,7 @@ def load_stage_config(cls: type, stage: str, name_or_path: str | Path | None) ->
     if not Path(name_or_path).is_file():
         names = sorted(p.stem.removeprefix(f"{stage}-") for p in PRESET_DIR.glob(f"{stage}-*.json"))
         raise FileNotFoundError(f"{name_or_path} is neither a {stage} preset ({names}) nor a config file")
-    return load_json_config(cls, name_or_path)
+    return load_config_file(cls, name_or_path)
 
 
 def learning_rate(step: int, schedule: Schedule) -> float:

@@ -26,11 +26,11 @@ from ..model.config import PMatchConfig, config_from_dict, config_to_dict, get_p
 from ..model.modes import evaluation_mode
 from ..model.pmatch import IMAGENET_MEAN, IMAGENET_STD, PMatch, attend_and_stack, normalize_image
 from ..model.refiner import ConvRefiner, DepthwiseBlock, PretextRefiner
+from ..synthetic.homography_pairs import HomographyConfig
+from ..synthetic.photometric import PhotometricConfig
+from ..synthetic.planar_scenes import ScenePairConfig
 from .finetune import SyntheticPairs, training_pairs
-from .homography_pairs import HomographyConfig
 from .loop import Schedule, train
-from .photometric import PhotometricConfig
-from .planar_scenes import ScenePairConfig
 
 PRETEXT_SCALES = (8, 4)
 

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
-
 import cv2
 import numpy as np
 import pytest
 import torch
 
-from pmatch_sfm.cli import parse_propagation, propagation_spelling
+from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from pmatch_sfm.matching.dense import DenseMatchingConfig
 from pmatch_sfm.matching.propagation import PropagationConfig, best_per_row, neighbour_offsets, propagate_matches
@@ -230,17 +228,18 @@ def test_invalid_settings_are_refused(options):
 
 
 def test_propagation_spelling_round_trips():
-    assert parse_propagation("off") is None
-    assert parse_propagation("4,8:0.1") == PropagationConfig(distances=(4.0, 8.0), margin=0.1)
-    assert parse_propagation("4:0.1:0.5") == PropagationConfig(distances=(4.0,), margin=0.1, min_correlation=0.5)
-    assert parse_propagation("4:0.1:0.5:all").finalists is None
-    assert parse_propagation("4:0.1:0.5:3").finalists == 3
+    assert parse_setting(PropagationConfig, "off") is None
+    assert parse_setting(PropagationConfig, "4,8:0.1") == PropagationConfig(distances=(4.0, 8.0), margin=0.1)
+    assert parse_setting(PropagationConfig, "4:0.1:0.5") == PropagationConfig(distances=(4.0,), margin=0.1,
+                                                                              min_correlation=0.5)
+    assert parse_setting(PropagationConfig, "4:0.1:0.5:all").finalists is None
+    assert parse_setting(PropagationConfig, "4:0.1:0.5:3").finalists == 3
     for config in (None, PropagationConfig(), PropagationConfig(distances=(2.5, 6.0), margin=0.2, min_correlation=0),
                    PropagationConfig(finalists=None)):
-        assert parse_propagation(propagation_spelling(config)) == config
+        assert parse_setting(PropagationConfig, setting_spelling(config)) == config
     for bad in ("", "4,x", "4:0.1:2", "4:0.1:0.5:0", "4:0.1:0.5:1:2", "4:0.1:0.5:x", "-4"):
-        with pytest.raises(argparse.ArgumentTypeError, match="DISTANCES"):
-            parse_propagation(bad)
+        with pytest.raises(ValueError, match="DISTANCES"):
+            parse_setting(PropagationConfig, bad)
 
 
 def test_matching_propagates_by_default_but_screening_does_not():

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import pytest
 import torch
 
-from pmatch_sfm.cli import parse_selection, selection_spelling
+from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.matching.screening import ScreeningConfig
 from pmatch_sfm.matching.selection import SelectionConfig, cell_ranks, select_matches
@@ -109,14 +107,14 @@ def test_invalid_settings_are_refused(options):
 
 
 def test_selection_spelling_round_trips():
-    assert parse_selection("off") is None
-    assert parse_selection("3") == SelectionConfig(oversample=3.0)
-    assert parse_selection("1.5:8") == SelectionConfig(oversample=1.5, bins=8)
+    assert parse_setting(SelectionConfig, "off") is None
+    assert parse_setting(SelectionConfig, "3") == SelectionConfig(oversample=3.0)
+    assert parse_setting(SelectionConfig, "1.5:8") == SelectionConfig(oversample=1.5, bins=8)
     for config in (None, SelectionConfig(), SelectionConfig(oversample=2.5, bins=24)):
-        assert parse_selection(selection_spelling(config)) == config
+        assert parse_setting(SelectionConfig, setting_spelling(config)) == config
     for bad in ("", "x", "0.5", "2:0", "2:8:1", "2:8.5"):
-        with pytest.raises(argparse.ArgumentTypeError, match="OVERSAMPLE"):
-            parse_selection(bad)
+        with pytest.raises(ValueError, match="OVERSAMPLE"):
+            parse_setting(SelectionConfig, bad)
 
 
 def test_matching_selects_by_default_but_screening_does_not():

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
-
 import cv2
 import numpy as np
 import pytest
 import torch
 
-from pmatch_sfm.cli import parse_subpixel, subpixel_spelling
+from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
 from pmatch_sfm.matching.subpixel import SubpixelConfig, intensity_and_gradients, local_affine, refine_matches
 from pmatch_sfm.model.result import MatchResult, SparseMatches
@@ -172,13 +170,13 @@ def test_no_matches_and_bad_inputs():
 
 
 def test_the_command_line_spelling_of_the_refinement():
-    assert parse_subpixel("off") is None
-    assert parse_subpixel("4") == SubpixelConfig(radius=4)
-    assert parse_subpixel("3:1.5") == SubpixelConfig(radius=3, sigma=1.5)
-    assert parse_subpixel("5:0.7:0.8") == SubpixelConfig(radius=5, sigma=0.7, discard_below=0.8)
-    assert parse_subpixel("5::0.8") == SubpixelConfig(radius=5, discard_below=0.8)
+    assert parse_setting(SubpixelConfig, "off") is None
+    assert parse_setting(SubpixelConfig, "4") == SubpixelConfig(radius=4)
+    assert parse_setting(SubpixelConfig, "3:1.5") == SubpixelConfig(radius=3, sigma=1.5)
+    assert parse_setting(SubpixelConfig, "5:0.7:0.8") == SubpixelConfig(radius=5, sigma=0.7, discard_below=0.8)
+    assert parse_setting(SubpixelConfig, "5::0.8") == SubpixelConfig(radius=5, discard_below=0.8)
     for config in (None, SubpixelConfig(), SubpixelConfig(radius=3, sigma=1.5, discard_below=0.8)):
-        assert parse_subpixel(subpixel_spelling(config)) == config
+        assert parse_setting(SubpixelConfig, setting_spelling(config)) == config
     for text in ("big", "0", "3:x", "5:0.7:2", "5:0.7:0.8:1"):
-        with pytest.raises(argparse.ArgumentTypeError, match="RADIUS"):
-            parse_subpixel(text)
+        with pytest.raises(ValueError, match="RADIUS"):
+            parse_setting(SubpixelConfig, text)

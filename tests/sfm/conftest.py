@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pmatch_sfm.matching.types import PairMatches
-from pmatch_sfm.rendering import View, sample_scene
-from pmatch_sfm.sfm.synthetic import oracle_matches, orbit_cameras, render_views, write_scene
+from pmatch_sfm.synthetic.colmap_scenes import oracle_matches, orbit_cameras, render_views, write_scene
+from pmatch_sfm.synthetic.rendering import View, sample_scene
 from tests.conftest import textured_image
 
 

@@ -11,8 +11,9 @@ import pytest
 
 from pmatch_sfm.cli import main
 from pmatch_sfm.matching import dense
-from pmatch_sfm.sfm import reconstruct as reconstruct_module
+from pmatch_sfm.model.spec import ModelSpec
 from pmatch_sfm.sfm.reconstruct import reconstruct
+from pmatch_sfm.sfm.reconstruct import stages as reconstruct_stages
 from tests.sfm.conftest import Oracle
 
 
@@ -20,7 +21,7 @@ from tests.sfm.conftest import Oracle
 def oracle_cli(scene_dir, monkeypatch):
     """``(image_dir, oracle)``: ``pmatch-sfm reconstruct`` matches with the scene's oracle instead of PMatch."""
     image_dir, _, oracle = scene_dir
-    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: oracle)
+    monkeypatch.setattr(reconstruct_stages, "LazyPMatch", lambda model, root, config: oracle)
     return image_dir, oracle
 
 
@@ -74,7 +75,7 @@ def test_a_full_disk_before_matching_is_one_line_and_the_rerun_resumes(oracle_cl
     line = one_line_error(capsys)
     assert "not enough free space" in line and "free some space, then rerun the same command" in line
     monkeypatch.undo()
-    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: oracle)
+    monkeypatch.setattr(reconstruct_stages, "LazyPMatch", lambda model, root, config: oracle)
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out")]) == 0
 
 
@@ -101,7 +102,7 @@ def test_a_full_disk_in_the_database_stage_is_one_line(oracle_cli, tmp_path, cap
 
     def full(*args, **kwargs):
         raise RuntimeError("SQLite error [database.cc:123]: database or disk is full")
-    monkeypatch.setattr(reconstruct_module, "import_image_set", full)
+    monkeypatch.setattr(reconstruct_stages, "import_image_set", full)
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out")]) == 1
     assert "disk is full" in one_line_error(capsys)
 
@@ -114,7 +115,7 @@ def test_ctrl_c_at_any_stage_says_how_to_resume(oracle_cli, tmp_path, capsys, mo
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
     if stage == "matching":
-        monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: interrupted)
+        monkeypatch.setattr(reconstruct_stages, "LazyPMatch", lambda model, root, config: interrupted)
     else:
         monkeypatch.setattr(pycolmap, "incremental_mapping", interrupted)
     assert main(["reconstruct", str(image_dir), "-o", str(tmp_path / "out")]) == 130
@@ -148,7 +149,7 @@ def test_export_names_the_missing_model_of_an_unfinished_run(scene_dir, tmp_path
 
     def stop(*args, **kwargs):
         raise KeyboardInterrupt
-    monkeypatch.setattr(reconstruct_module, "run_mapping", stop)
+    monkeypatch.setattr(reconstruct_stages, "run_mapping", stop)
     with pytest.raises(KeyboardInterrupt):
         reconstruct(image_dir, tmp_path / "run", matcher=oracle)
     assert main(["export-mvs", str(tmp_path / "run"), "-o", str(tmp_path / "mvs")]) == 2
@@ -160,7 +161,7 @@ def test_export_names_the_missing_model_of_an_unfinished_run(scene_dir, tmp_path
 def finished_run(tmp_path_factory, scene_views):
     """A reconstruct run folder of the rendered scene, and random PMatch weights."""
     from pmatch_sfm import PMatch
-    from pmatch_sfm.sfm.synthetic import write_scene
+    from pmatch_sfm.synthetic.colmap_scenes import write_scene
     root = tmp_path_factory.mktemp("finished")
     image_dir, _ = write_scene(scene_views, root / "scene")
     names = sorted(p.name for p in image_dir.iterdir())
@@ -185,7 +186,6 @@ def test_localize_takes_relative_paths_and_creates_its_output_folder(finished_ru
 
 @pytest.mark.parametrize("name", ["points3D.bin", "images.bin"])
 def test_localize_names_a_truncated_model_file_before_loading_weights(tmp_path, capsys, monkeypatch, name):
-    from pmatch_sfm.sfm import localize as localize_module
     from tests.conftest import textured_image, write_rig_model
 
     model = write_rig_model(tmp_path / "model")
@@ -195,7 +195,7 @@ def test_localize_names_a_truncated_model_file_before_loading_weights(tmp_path, 
         (tmp_path / folder).mkdir()
     cv2.imwrite(str(tmp_path / "queries" / "q.jpg"), textured_image(48, 64))
     loaded = []
-    monkeypatch.setattr(localize_module, "load_model", lambda *args: loaded.append(args))
+    monkeypatch.setattr(ModelSpec, "load", lambda spec: loaded.append(spec))
     code = main(["localize", "--model", str(model), "--images", str(tmp_path / "images"),
                  "--queries", str(tmp_path / "queries"), "-o", str(tmp_path / "out" / "poses.txt")])
     assert code == 1

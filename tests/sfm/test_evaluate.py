@@ -3,7 +3,7 @@ import numpy as np
 import pycolmap
 
 from pmatch_sfm.sfm.evaluate import pose_auc, pose_errors
-from pmatch_sfm.sfm.synthetic import ground_truth_model, orbit_cameras
+from pmatch_sfm.synthetic.colmap_scenes import ground_truth_model, orbit_cameras
 
 
 def test_pose_auc_of_perfect_failing_and_known_errors():

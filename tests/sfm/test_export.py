@@ -7,10 +7,11 @@ import pycolmap
 import pytest
 
 from pmatch_sfm.matching.h5 import pair_key
-from pmatch_sfm.rendering import correspondence
+from pmatch_sfm.model.spec import ModelSpec
 from pmatch_sfm.sfm import export as export_module
-from pmatch_sfm.sfm.export import best_pairs, export_mvs, export_workspace
-from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
+from pmatch_sfm.sfm.export import ExportConfig, best_pairs, export_mvs, export_workspace
+from pmatch_sfm.synthetic.colmap_scenes import model_with_points, write_scene
+from pmatch_sfm.synthetic.rendering import correspondence
 
 
 @pytest.fixture
@@ -107,13 +108,13 @@ def test_export_workspace_checks_the_source_first_and_loads_weights_only_for_den
                                                                                          monkeypatch):
     model_dir, image_dir, oracle_dense = model_setup
     loaded = []
-    monkeypatch.setattr(export_module, "load_model", lambda *args: loaded.append(args) or "model")
+    monkeypatch.setattr(ModelSpec, "load", lambda spec: loaded.append(spec) or "model")
     monkeypatch.setattr(export_module, "PMatchDense", lambda model: oracle_dense)
     with pytest.raises(FileNotFoundError, match="not a COLMAP model"):
         export_workspace(tmp_path / "scene", tmp_path / "never", image_dir)
     assert not (tmp_path / "never").exists() and loaded == []
-    summary = export_workspace(model_dir, tmp_path / "sparse_only", image_dir, pairs_per_image=0)
+    summary = export_workspace(model_dir, tmp_path / "sparse_only", image_dir, ExportConfig(pairs_per_image=0))
     assert loaded == [] and "dense_pairs" not in summary and summary["images"] == 4
-    summary = export_workspace(model_dir, tmp_path / "mvs", image_dir, pairs_per_image=1, weights="w")
-    assert loaded == [("w", None, None)] and summary["dense_pairs"] > 0
+    summary = export_workspace(model_dir, tmp_path / "mvs", image_dir, ExportConfig(1, ModelSpec(weights="w")))
+    assert loaded == [ModelSpec(weights="w")] and summary["dense_pairs"] > 0
     assert (tmp_path / "mvs" / "dense_correspondences.h5").is_file()

@@ -8,7 +8,7 @@ import pytest
 from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher
 from pmatch_sfm.sfm.database import camera_batches, import_image_set
 from pmatch_sfm.sfm.image_set import CameraConfig, discover_images
-from pmatch_sfm.sfm.synthetic import with_exif
+from pmatch_sfm.synthetic.colmap_scenes import with_exif
 from tests.conftest import textured_image
 from tests.crafted_images import claims_of_every_format, png_claiming
 
@@ -173,14 +173,14 @@ def test_run_folders_inside_the_image_folder_are_not_searched(tmp_path):
 
 def test_names_with_spaces_are_reconstructed(tmp_path, scene_views):
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
-    from pmatch_sfm.sfm.synthetic import write_scene
+    from pmatch_sfm.synthetic.colmap_scenes import write_scene
     from tests.sfm.conftest import Oracle
     image_dir, _ = write_scene(scene_views, tmp_path / "my scene")
     for path in image_dir.iterdir():
         path.rename(path.with_name(path.name.replace("_", " ")))
     names = sorted(p.name for p in image_dir.iterdir())
     summary = reconstruct(image_dir, tmp_path / "out", matcher=Oracle(dict(zip(names, scene_views, strict=True))))
-    assert summary["registered_images"] == 6 and summary["skipped_images"] == {}
+    assert summary.registered_images == 6 and summary.skipped_images == {}
     assert (tmp_path / "out" / "pairs.txt").read_text().splitlines()[0] == "view 00.jpg\tview 01.jpg"
     with pytest.raises(ValueError, match="cannot hold names with spaces"):  # COLMAP's own pairs files
         reconstruct(image_dir, tmp_path / "sift", ReconstructConfig(matcher="sift"))

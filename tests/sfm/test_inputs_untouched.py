@@ -8,7 +8,7 @@ import pytest
 
 from pmatch_sfm.cli import main
 from pmatch_sfm.errors import CommandFailure
-from pmatch_sfm.sfm import reconstruct as reconstruct_module
+from pmatch_sfm.sfm.reconstruct import stages as reconstruct_stages
 from pmatch_sfm.storage import LOCK_FILE, check_output_avoids_inputs, folder_lock
 from tests.sfm.test_cli_failures import one_line_error
 
@@ -33,7 +33,7 @@ def tree(root: Path) -> set[Path]:
 def project(scene_dir, tmp_path, monkeypatch):
     """``P/images`` (the scene), ``P/truth`` (its ground truth), and the oracle that the CLI matches with."""
     image_dir, truth, oracle = scene_dir
-    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: oracle)
+    monkeypatch.setattr(reconstruct_stages, "LazyPMatch", lambda model, root, config: oracle)
     shutil.copytree(image_dir, tmp_path / "P" / "images")
     shutil.copytree(truth, tmp_path / "P" / "truth")
     return tmp_path / "P", oracle

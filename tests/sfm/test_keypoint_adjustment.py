@@ -177,5 +177,5 @@ def test_reconstruction_stores_the_affine_maps_and_adjusting_lowers_the_reprojec
         np.testing.assert_array_equal(got.affine, want.affine)
     plain = reconstruct(image_dir, tmp_path / "out", ground_truth=truth, matcher=oracle,
                         config=dataclasses.replace(ReconstructConfig(), merge=MergeConfig(adjustment=None)))
-    assert adjusted["registered_images"] == plain["registered_images"] == 6
-    assert adjusted["mean_reprojection_error"] < 0.85 * plain["mean_reprojection_error"]
+    assert adjusted.registered_images == plain.registered_images == 6
+    assert adjusted.total.mean_reprojection_error < 0.85 * plain.total.mean_reprojection_error

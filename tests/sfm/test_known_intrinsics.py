@@ -5,9 +5,11 @@ import json
 import pycolmap
 import pytest
 
-from pmatch_sfm.cli import build_parser, intrinsics_line, main, parse_refine_intrinsics, reconstruct_config
+from pmatch_sfm.cli import build_parser, main
+from pmatch_sfm.cli.reconstruct import reconstruct_config
+from pmatch_sfm.cli.summaries import intrinsics_line
 from pmatch_sfm.sfm.image_set import CameraConfig
-from pmatch_sfm.sfm.mapping import INTRINSICS, MappingConfig
+from pmatch_sfm.sfm.mapping import INTRINSICS, MappingConfig, parse_intrinsics_groups
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig, reconstruct
 
 
@@ -34,11 +36,11 @@ def test_given_intrinsics_are_held_exactly_and_recorded(scene_dir, tmp_path, map
     params = true_pinhole(truth)
     config = ReconstructConfig(camera=known_camera(params), mapping=MappingConfig(mapper=mapper))
     summary = reconstruct(image_dir, tmp_path / "out", config, ground_truth=truth, matcher=oracle)
-    assert summary["registered_images"] == 6
+    assert summary.registered_images == 6
     assert all(p == params for p in model_params(tmp_path / "out"))
-    assert summary["intrinsics"] == {"given": True, "refined": [], "fixed": list(INTRINSICS)}
+    assert summary.intrinsics == {"given": True, "refined": [], "fixed": list(INTRINSICS)}
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["intrinsics"]["refined"] == []
-    assert summary["ground_truth"]["median_rotation_error_deg"] < 0.1
+    assert summary.ground_truth["median_rotation_error_deg"] < 0.1
 
 
 def test_refined_on_request_and_when_not_given(scene_dir, tmp_path):
@@ -48,9 +50,9 @@ def test_refined_on_request_and_when_not_given(scene_dir, tmp_path):
     summary = reconstruct(image_dir, tmp_path / "focal", asked, matcher=oracle)
     (fx, fy, cx, cy), = model_params(tmp_path / "focal")
     assert (fx, fy) != tuple(params[:2]) and (cx, cy) == tuple(params[2:])  # focal moved, centre fixed
-    assert summary["intrinsics"] == {"given": True, "refined": ["focal"], "fixed": ["principal-point", "extra"]}
+    assert summary.intrinsics == {"given": True, "refined": ["focal"], "fixed": ["principal-point", "extra"]}
     guessed = reconstruct(image_dir, tmp_path / "guessed", matcher=oracle)  # no intrinsics given: as COLMAP
-    assert guessed["intrinsics"] == {"given": False, "refined": ["focal", "extra"], "fixed": ["principal-point"]}
+    assert guessed.intrinsics == {"given": False, "refined": ["focal", "extra"], "fixed": ["principal-point"]}
 
 
 def test_sift_keeps_given_intrinsics_too(scene_dir, tmp_path):
@@ -58,7 +60,7 @@ def test_sift_keeps_given_intrinsics_too(scene_dir, tmp_path):
     params = true_pinhole(truth)
     config = ReconstructConfig(matcher="sift", camera=known_camera(params))
     summary = reconstruct(image_dir, tmp_path / "sift", config)
-    assert summary["registered_images"] >= 4
+    assert summary.registered_images >= 4
     assert all(p == params for p in model_params(tmp_path / "sift"))
 
 
@@ -67,7 +69,7 @@ def test_refine_intrinsics_option(capsys):
         return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
     assert parse().mapping.refine_intrinsics is None
     assert parse("--refine-intrinsics", "focal,extra").mapping.refine_intrinsics == ("focal", "extra")
-    assert parse_refine_intrinsics("all") == INTRINSICS and parse_refine_intrinsics("none") == ()
+    assert parse_intrinsics_groups("all") == INTRINSICS and parse_intrinsics_groups("none") == ()
     with pytest.raises(SystemExit):
         parse("--refine-intrinsics", "focus")
     assert "focal, principal-point, extra" in capsys.readouterr().err

@@ -7,18 +7,12 @@ import pycolmap
 import pytest
 
 from pmatch_sfm.matching.dense import DenseMatchingConfig
+from pmatch_sfm.model.spec import ModelSpec
 from pmatch_sfm.sfm import localize as localize_module
-from pmatch_sfm.sfm.localize import (
-    LocalizeConfig,
-    evaluate_poses,
-    localize,
-    localize_queries,
-    read_intrinsics,
-    read_poses,
-    register_queries,
-    write_poses,
-)
-from pmatch_sfm.sfm.synthetic import model_with_points, write_scene
+from pmatch_sfm.sfm.cameras import format_camera, read_intrinsics
+from pmatch_sfm.sfm.localize import LocalizeConfig, localize, localize_queries, register_queries
+from pmatch_sfm.sfm.poses import evaluate_poses, read_poses, write_poses
+from pmatch_sfm.synthetic.colmap_scenes import model_with_points, write_scene
 from tests.sfm.conftest import Oracle
 from tests.sfm.test_cli_failures import one_line_error
 from tests.sfm.test_inputs_untouched import checksums
@@ -153,7 +147,7 @@ def test_localize_queries_checks_first_then_retrieves_matches_registers_and_eval
                                                                                       monkeypatch):
     model_dir, image_dir, queries, oracle, _, truth = localization_setup
     loaded, matching, caches = [], [], []
-    monkeypatch.setattr(localize_module, "load_model", lambda *args: loaded.append(args) or "model")
+    monkeypatch.setattr(ModelSpec, "load", lambda spec: loaded.append(spec) or "model")
     monkeypatch.setattr(localize_module, "PMatchPairMatcher",
                         lambda model, root, config: matching.append(config) or oracle)
     monkeypatch.setattr(localize_module, "global_descriptors",
@@ -169,11 +163,11 @@ def test_localize_queries_checks_first_then_retrieves_matches_registers_and_eval
         localize_queries(model_dir, image_dir, queries[0].parent, output, register=tmp_path / "file", **options)
     assert loaded == []  # the arguments are checked before the weights load
     seen = []
-    run = localize_queries(model_dir, image_dir, queries[0].parent, output, LocalizeConfig(top_k=3),
-                           DenseMatchingConfig(num_matches=500), weights="w", register=registered,
+    config = LocalizeConfig(top_k=3, matching=DenseMatchingConfig(num_matches=500), model=ModelSpec(weights="w"))
+    run = localize_queries(model_dir, image_dir, queries[0].parent, output, config, register=registered,
                            on_localized=lambda results: seen.append((len(results), any(registered.iterdir()))),
                            **options)
-    assert loaded == [("w", None, None)] and matching[0].num_matches == 500
+    assert loaded == [ModelSpec(weights="w")] and matching[0].num_matches == 500
     assert caches == [tmp_path / "out" / "poses_descriptors.h5"] * 2  # model images, then queries
     assert seen == [(3, False)]  # reported before the registration
     assert run.localized == 3 and [r.name for r in run.results] == [q.name for q in queries]
@@ -215,11 +209,11 @@ def test_exif_focal_lengths_are_recognised_and_given_intrinsics_held_fixed(local
     results = localize(model_dir, image_dir, queries[:1], tmp_path / "poses.txt", oracle, constant_descriptors,
                        LocalizeConfig(top_k=3), intrinsics=intrinsics)
     assert results[0].intrinsics == "given" and results[0].qvec is not None
-    assert results[0].camera == localize_module.camera_fields(intrinsics[queries[0].name])
+    assert format_camera(results[0].camera) == format_camera(intrinsics[queries[0].name])
 
 
 def test_summary_line_says_how_many_queries_had_estimated_intrinsics(tmp_path):
-    from pmatch_sfm.cli import localization_line
+    from pmatch_sfm.cli.summaries import localization_line
     from pmatch_sfm.sfm.localize import QueryResult
     pose = {"qvec": [1.0, 0.0, 0.0, 0.0], "tvec": [0.0, 0.0, 0.0]}
     results = [QueryResult("a.jpg", intrinsics="estimated", **pose), QueryResult("b.jpg", intrinsics="exif", **pose),
@@ -232,9 +226,9 @@ def test_summary_line_says_how_many_queries_had_estimated_intrinsics(tmp_path):
 @pytest.fixture
 def no_weights(monkeypatch):
     """Fails a test that gets as far as loading the weights."""
-    def load_model(*args):
+    def load(spec):
         raise AssertionError("the weights were loaded before the arguments were checked")
-    monkeypatch.setattr(localize_module, "load_model", load_model)
+    monkeypatch.setattr(ModelSpec, "load", load)
 
 
 def localize_cli(model_dir, image_dir, query_dir, output, *options):
@@ -310,9 +304,9 @@ def test_intrinsics_of_another_size_or_missing_are_refused_before_the_weights_lo
     assert "no intrinsics for query query_01.jpg" in one_line_error(capsys)
 
 
-@pytest.mark.parametrize("options", [("--radius", "inf"), ("--radius", "nan"), ("--radius", "0"), ("--top-k", "0"),
-                                     ("--num-matches", "0"), ("--thresholds", "nan,2"), ("--thresholds", "0.25,-2"),
-                                     ("--thresholds", "")])
+@pytest.mark.parametrize("options", [("--match-radius", "inf"), ("--match-radius", "nan"), ("--match-radius", "0"),
+                                     ("--top-k", "0"), ("--num-matches", "0"), ("--thresholds", "nan,2"),
+                                     ("--thresholds", "0.25,-2"), ("--thresholds", "")])
 def test_numeric_options_out_of_range_are_refused_before_any_work(localization_setup, tmp_path, no_weights, capsys,
                                                                   options):
     model_dir, image_dir, queries, *_ = localization_setup

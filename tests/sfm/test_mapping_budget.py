@@ -79,7 +79,7 @@ def test_budgeted_mapping_sees_fewer_matches_and_returns_every_point(scene_dir, 
     budgeted = models[0]
     assert budgeted.num_reg_images() == 6
     # Every match is triangulated after mapping: about as many points as mapping everything.
-    assert budgeted.num_points3D() > 0.9 * summary["points"]
+    assert budgeted.num_points3D() > 0.9 * summary.total.points
     errors = pose_errors(budgeted, truth_model).summary()
     assert errors["median_rotation_error_deg"] < 0.1 and errors["auc@5"] > 90
 

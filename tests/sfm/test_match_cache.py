@@ -11,7 +11,7 @@ from pmatch_sfm.matching.h5 import pair_key, stored_pairs
 from pmatch_sfm.matching.types import MAX_AFFINE_CONDITION
 from pmatch_sfm.sfm.pairs import exhaustive_pairs, write_pairs
 from pmatch_sfm.sfm.reconstruct import PairingConfig, ReconstructConfig, reconstruct
-from pmatch_sfm.sfm.synthetic import write_scene
+from pmatch_sfm.synthetic.colmap_scenes import write_scene
 from tests.sfm.conftest import Oracle
 
 
@@ -53,7 +53,7 @@ def test_a_replaced_image_rematches_exactly_its_pairs(run_copy):
     summary = reconstruct(image_dir, out, matcher=recording)
     names = sorted(p.name for p in image_dir.iterdir())
     assert sorted(recording.pairs) == [p for p in exhaustive_pairs(names) if "view_00.jpg" in p]
-    assert summary["seconds"]["merging"] > 0 and summary["seconds"]["mapping"] > 0  # not "done earlier"
+    assert summary.seconds["merging"] > 0 and summary.seconds["mapping"] > 0  # not "done earlier"
 
 
 def _corrupt_data(path):
@@ -96,7 +96,7 @@ def test_a_damaged_match_file_is_noticed_on_rerun_and_only_the_lost_pairs_are_ma
     damaged = damage(out / "matches.h5")
     recording = Recording(oracle)
     summary = reconstruct(image_dir, out, matcher=recording)
-    assert summary["registered_images"] == 6
+    assert summary.registered_images == 6
     assert {pair_key(*p) for p in recording.pairs} == damaged  # what could still be read is kept
     valid, invalid = stored_pairs(out / "matches.h5")
     assert valid == {pair_key(*p) for p in pairs} and not invalid
@@ -115,7 +115,7 @@ def test_pairs_listed_the_other_way_round_reuse_the_stored_matches(run_copy, tmp
     recording = Recording(oracle)
     config = ReconstructConfig(pairing=PairingConfig(pairs_file=str(tmp_path / "flipped.txt")))
     summary = reconstruct(image_dir, out, config, matcher=recording)
-    assert recording.pairs == [] and summary["registered_images"] == 6
+    assert recording.pairs == [] and summary.registered_images == 6
     for got, want in zip(read_matches(out / "matches.h5", flipped), read_matches(out / "matches.h5", stored),
                          strict=True):
         assert (got.name0, got.name1) == (want.name1, want.name0)

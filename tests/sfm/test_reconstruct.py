@@ -35,14 +35,14 @@ def database_contents(path):
 def test_oracle_scene_registers_every_image_at_the_true_poses(scene_dir, tmp_path):
     image_dir, truth, oracle = scene_dir
     summary = reconstruct(image_dir, tmp_path / "out", ground_truth=truth, matcher=oracle)
-    assert summary["registered_images"] == 6 and summary["unregistered"] == []
-    assert summary["mean_track_length"] > 3.0
-    assert summary["mean_reprojection_error"] < 1.0
-    gt = summary["ground_truth"]
+    assert summary.registered_images == 6 and summary.unregistered == []
+    assert summary.total.mean_track_length > 3.0
+    assert summary.total.mean_reprojection_error < 1.0
+    gt = summary.ground_truth
     assert gt["median_rotation_error_deg"] < 0.1
     assert gt["auc@5"] > 90
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["points"] == summary["points"]
-    for picture in summary["pictures"]:
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["points"] == summary.total.points
+    for picture in summary.pictures:
         assert cv2.imread(picture) is not None
     # Database: keypoints in COLMAP pixels (inside the images up to noise), matches index them, real geometries.
     keypoints, pairs, configs = database_contents(tmp_path / "out" / "database.db")
@@ -90,7 +90,7 @@ def test_corrupt_match_file_is_set_aside_and_recomputed(scene_dir, tmp_path):
     out.mkdir()
     (out / "matches.h5").write_bytes(b"not hdf5 at all")
     summary = reconstruct(image_dir, out, matcher=oracle)
-    assert summary["registered_images"] == 6
+    assert summary.registered_images == 6
     assert (out / "matches.h5.corrupt").read_bytes() == b"not hdf5 at all"
 
 
@@ -118,8 +118,8 @@ def test_changed_merge_setting_reruns_only_what_depends_on_it(scene_dir, tmp_pat
     coarser = dataclasses.replace(ReconstructConfig(), merge=MergeConfig(cell_size=4, radius=4))
     second = reconstruct(image_dir, tmp_path / "out", coarser, matcher=oracle)
     assert oracle.calls == calls  # matches reused
-    assert second["seconds"]["merging"] > 0 and second["seconds"]["matching"] == 0
-    assert second["mean_track_length"] != first["mean_track_length"]
+    assert second.seconds["merging"] > 0 and second.seconds["matching"] == 0
+    assert second.total.mean_track_length != first.total.mean_track_length
 
 
 def test_fewer_than_two_images_is_a_clear_error(tmp_path, capsys):
@@ -156,9 +156,9 @@ def test_sift_baseline_runs_through_the_same_stages(scene_dir, tmp_path):
     image_dir, truth, _ = scene_dir
     shutil.copytree(image_dir, tmp_path / "images")
     summary = reconstruct(tmp_path / "images", tmp_path / "sift", ReconstructConfig(matcher="sift"), ground_truth=truth)
-    assert summary["matcher"] == "sift"
-    assert summary["registered_images"] >= 2
-    assert summary["seconds"]["database"] > 0
+    assert summary.matcher == "sift"
+    assert summary.registered_images >= 2
+    assert summary.seconds["database"] > 0
 
 
 @pytest.mark.parametrize("mapper", ["global", "hierarchical"])
@@ -166,8 +166,8 @@ def test_global_and_hierarchical_mappers_register_the_oracle_scene(scene_dir, tm
     image_dir, truth, oracle = scene_dir
     config = dataclasses.replace(ReconstructConfig(), mapping=MappingConfig(mapper=mapper))
     summary = reconstruct(image_dir, tmp_path / "out", config, ground_truth=truth, matcher=oracle)
-    assert summary["registered_images"] == 6
-    assert summary["ground_truth"]["median_rotation_error_deg"] < 0.2
+    assert summary.registered_images == 6
+    assert summary.ground_truth["median_rotation_error_deg"] < 0.2
 
 
 def test_retrieval_pairing_with_the_pmatch_encoder(scene_dir, tmp_path):
@@ -176,9 +176,9 @@ def test_retrieval_pairing_with_the_pmatch_encoder(scene_dir, tmp_path):
     config = dataclasses.replace(ReconstructConfig(), pairing=PairingConfig(method="retrieval", top_k=2))
     summary = reconstruct(image_dir, tmp_path / "out", config, matcher=oracle)
     pairs = (tmp_path / "out" / "pairs.txt").read_text().splitlines()
-    assert 6 <= len(pairs) <= 12 and summary["pairs"] == len(pairs)
+    assert 6 <= len(pairs) <= 12 and summary.pairs == len(pairs)
     assert (tmp_path / "out" / "global_descriptors.h5").is_file()
-    assert summary["registered_images"] >= 4
+    assert summary.registered_images >= 4
 
 
 def test_matches_of_earlier_settings_are_reused_when_the_settings_come_back(scene_dir, tmp_path):
@@ -205,7 +205,7 @@ def test_output_folder_inside_the_image_folder_is_not_read_as_images(scene_dir, 
     image_dir, _, oracle = scene_dir
     reconstruct(image_dir, image_dir / "run", matcher=oracle)  # writes pictures/*.jpg inside
     summary = reconstruct(image_dir, image_dir / "run", matcher=oracle)
-    assert summary["images"] == 6
+    assert summary.images == 6
 
 
 def test_screening_drops_a_pair_without_geometry_before_it_is_matched(scene_dir, tmp_path):
@@ -226,8 +226,8 @@ def test_screening_drops_a_pair_without_geometry_before_it_is_matched(scene_dir,
     config = dataclasses.replace(ReconstructConfig(), pairing=dataclasses.replace(
         ReconstructConfig().pairing, screening=ScreeningConfig()))
     summary = reconstruct(image_dir, tmp_path / "run", config, ground_truth=truth, matcher=matcher)
-    assert summary["screening"] == {"candidate_pairs": 15, "dropped": {"too few epipolar inliers": 1}}
-    assert summary["pairs"] == 14 and summary["registered_images"] == 6
+    assert summary.screening == {"candidate_pairs": 15, "dropped": {"too few epipolar inliers": 1}}
+    assert summary.pairs == 14 and summary.registered_images == 6
     assert matched.count(unrelated) == 1  # screened once, never matched in full
     verdicts = json.loads((tmp_path / "run" / "screening.json").read_text())["pairs"]
     assert [v[4] for v in verdicts].count(False) == 1
@@ -266,9 +266,9 @@ class TwoScenes:
 
 def test_two_scenes_in_one_folder_give_two_models_and_the_summary_counts_both(scene_views, tmp_path, capsys,
                                                                              monkeypatch):
-    from pmatch_sfm.rendering import sample_scene
-    from pmatch_sfm.sfm import reconstruct as reconstruct_module
-    from pmatch_sfm.sfm.synthetic import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.sfm.reconstruct import stages as reconstruct_stages
+    from pmatch_sfm.synthetic.colmap_scenes import orbit_cameras, render_views, write_scene
+    from pmatch_sfm.synthetic.rendering import sample_scene
 
     other = render_views(sample_scene([textured_image(256, 256, seed=s) for s in range(10, 14)],
                                       np.random.default_rng(8), "planes"),
@@ -280,7 +280,7 @@ def test_two_scenes_in_one_folder_give_two_models_and_the_summary_counts_both(sc
     names = sorted(p.name for p in images.iterdir())
     matcher = TwoScenes(Oracle(dict(zip(names[:3], scene_views[:3], strict=True))),
                         Oracle(dict(zip(names[3:], other, strict=True))))
-    monkeypatch.setattr(reconstruct_module, "_LazyPMatch", lambda model, root, config: matcher)
+    monkeypatch.setattr(reconstruct_stages, "LazyPMatch", lambda model, root, config: matcher)
     assert main(["reconstruct", str(images), "-o", str(tmp_path / "run"), "--mapping-budget", "off"]) == 0
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["verified_pairs"] == 6  # the 9 pairs across the scenes are not verified

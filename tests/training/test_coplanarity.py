@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pmatch_sfm.rendering import correspondence, render, sample_cameras, sample_scene
+from pmatch_sfm.synthetic.rendering import correspondence, render, sample_cameras, sample_scene
 from pmatch_sfm.training.coplanarity import coplanar_matrix, normals_from_points
 from tests.conftest import textured_image
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pmatch_sfm.rendering import correspondence, project, render, sample_cameras, sample_scene
-from pmatch_sfm.training.homography_pairs import HomographyConfig, sample_pair
+from pmatch_sfm.synthetic.homography_pairs import HomographyConfig, sample_pair
+from pmatch_sfm.synthetic.rendering import correspondence, project, render, sample_cameras, sample_scene
 from pmatch_sfm.training.supervision import DenseTruth, at_resolution, coarse_match_targets
 from tests.conftest import textured_image
 
@@ -113,7 +113,7 @@ def test_coarse_match_targets():
 
 
 def test_covisibility_rejects_occluded_pixels():
-    from pmatch_sfm.rendering import Camera, Rectangle, look_at
+    from pmatch_sfm.synthetic.rendering import Camera, Rectangle, look_at
 
     texture = textured_image(64, 64, seed=5)
     wall = Rectangle(np.array([0.0, 0, 10]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 20, 20, texture)
@@ -134,7 +134,7 @@ def test_covisibility_rejects_occluded_pixels():
 def test_returned_homography_maps_view0_pixels_onto_their_warp():
     from pmatch_sfm.coordinates import normalized_to_pixels
     from pmatch_sfm.metrics import apply_homography
-    from pmatch_sfm.training.homography_pairs import sample_pair_and_homography
+    from pmatch_sfm.synthetic.homography_pairs import sample_pair_and_homography
     photo = (np.random.default_rng(0).random((300, 400, 3)) * 255).astype(np.uint8)
     config = HomographyConfig(image_size=(48, 64))
     pair, homography = sample_pair_and_homography(photo, np.random.default_rng(1), config)

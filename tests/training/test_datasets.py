@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pmatch_sfm.coordinates import pixels_to_normalized
-from pmatch_sfm.rendering import Camera, correspondence, render, sample_cameras, sample_scene
+from pmatch_sfm.synthetic.rendering import Camera, correspondence, render, sample_cameras, sample_scene
 from pmatch_sfm.training.datasets import (
     ColmapPairs,
     MegaDepthPairs,
@@ -202,7 +202,7 @@ def test_colmap_reader_dense_and_sparse(rendered, tmp_path):
 def test_depth_pairs_carry_plane_segments_and_truth_at_every_stride(rendered):
     """Depth data: plane ids from the co-planarity rule follow the renderer's planes, and the truth
     at each stride (from depth at the cells' centres) is the renderer's at those centres."""
-    from pmatch_sfm.rendering import downscaled
+    from pmatch_sfm.synthetic.rendering import downscaled
     from pmatch_sfm.training.datasets import View, pair_sample
     from pmatch_sfm.training.supervision import truths_from_sample
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import torch
 import torch.multiprocessing as mp
 
+from pmatch_sfm.synthetic.homography_pairs import HomographyConfig
 from pmatch_sfm.training import finetune as ft
-from pmatch_sfm.training.homography_pairs import HomographyConfig
 from pmatch_sfm.training.loop import StepShards
 from tests.conftest import textured_image
 

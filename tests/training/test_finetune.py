@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from pmatch_sfm import PMatch
+from pmatch_sfm.synthetic.homography_pairs import HomographyConfig
 from pmatch_sfm.training import finetune as ft
-from pmatch_sfm.training.homography_pairs import HomographyConfig
 from pmatch_sfm.training.loop import Schedule, learning_rate
 from tests.conftest import textured_image
 

@@ -5,9 +5,9 @@ import torch
 
 from pmatch_sfm.model.config import get_preset
 from pmatch_sfm.model.refiner import ConvRefiner, PretextRefiner
+from pmatch_sfm.synthetic.homography_pairs import HomographyConfig
 from pmatch_sfm.training import finetune as ft
 from pmatch_sfm.training import pmim
-from pmatch_sfm.training.homography_pairs import HomographyConfig
 from tests.conftest import textured_image
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pmatch_sfm.training.homography_pairs import HomographyConfig, sample_pair
-from pmatch_sfm.training.photometric import PhotometricConfig, augment, augment_pair
+from pmatch_sfm.synthetic.homography_pairs import HomographyConfig, sample_pair
+from pmatch_sfm.synthetic.photometric import PhotometricConfig, augment, augment_pair
 
 from ..conftest import textured_image
 

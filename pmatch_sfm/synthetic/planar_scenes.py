@@ -1,4 +1,4 @@
-"""Training pairs drawn from the rendered 3-D scenes of :mod:`pmatch_sfm.rendering`."""
+"""Training pairs drawn from the rendered 3-D scenes of :mod:`pmatch_sfm.synthetic.rendering`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import torch
 
 from ..coordinates import pixels_to_normalized
 from ..images import rgb_to_tensor
-from ..rendering import SCENE_KINDS, Camera, View, correspondence, downscaled, render, sample_cameras, sample_scene
+from .rendering import SCENE_KINDS, Camera, View, correspondence, downscaled, render, sample_cameras, sample_scene
 
 
 @dataclass(frozen=True)
@@ -17,11 +17,11 @@ class ScenePairConfig:
     """Which rendered scenes training pairs come from, and how the two cameras differ.
 
     Attributes:
-        kinds: scene kinds drawn uniformly (:data:`pmatch_sfm.rendering.SCENE_KINDS`).
+        kinds: scene kinds drawn uniformly (:data:`pmatch_sfm.synthetic.rendering.SCENE_KINDS`).
         max_angle_deg: the cameras are up to this far apart as seen from the point they look at.
         max_zoom: one of the two cameras' focal length is multiplied by a log-uniform factor in
             ``[1, max_zoom]`` (1: no extra zoom beyond the distance and focal spread of
-            :func:`~pmatch_sfm.rendering.sample_cameras`).
+            :func:`~pmatch_sfm.synthetic.rendering.sample_cameras`).
     """
 
     kinds: tuple[str, ...] = ("room", "boxes", "planes")

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from pmatch_sfm.rendering import (
+from pmatch_sfm.synthetic.photometric import PhotometricConfig, augment, shadow
+from pmatch_sfm.synthetic.planar_scenes import ScenePairConfig, sample_scene_pair, zoomed
+from pmatch_sfm.synthetic.rendering import (
     Camera,
     Cylinder,
     Rectangle,
@@ -15,8 +17,6 @@ from pmatch_sfm.rendering import (
     sample_cameras,
     sample_scene,
 )
-from pmatch_sfm.training.photometric import PhotometricConfig, augment, shadow
-from pmatch_sfm.training.planar_scenes import ScenePairConfig, sample_scene_pair, zoomed
 from tests.conftest import textured_image
 
 K = np.array([[80.0, 0, 40], [0, 80.0, 30], [0, 0, 1]])

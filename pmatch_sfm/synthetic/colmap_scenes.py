@@ -1,6 +1,6 @@
-"""Synthetic SfM scenes with exact ground truth, rendered with the training data engine.
+"""Synthetic SfM scenes with exact ground truth, rendered like the training scenes.
 
-A scene is a set of textured surfaces (:mod:`pmatch_sfm.rendering`) seen by
+A scene is a set of textured surfaces (:mod:`pmatch_sfm.synthetic.rendering`) seen by
 cameras on an arc around it. Written to disk it is a folder of images plus the ground-truth
 cameras as a COLMAP model (``PINHOLE`` cameras, world-to-camera poses, no points), which is what
 :func:`pmatch_sfm.sfm.evaluate.pose_errors` compares a reconstruction with.
@@ -15,7 +15,7 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import numpy as np
 import pycolmap
 
-from ..rendering import Camera, Scene, View, correspondence, look_at, project, render
+from .rendering import Camera, Scene, View, correspondence, look_at, project, render
 
 
 def orbit_cameras(count: int, size: tuple[int, int], *, target: tuple[float, float, float] = (0.0, 0.0, 1.0),

@@ -6,8 +6,8 @@ pixel's ray onto every surface (for a plane this is exactly its homography) and 
 nearest hit (the depth test), so that the ground truth is exact: depth, surface id, warp to any
 other view and co-visibility (the other view sees the same surface at the same depth there).
 
-Training draws pairs from these scenes (:mod:`pmatch_sfm.training.planar_scenes`); the synthetic
-COLMAP scenes of :mod:`pmatch_sfm.sfm.synthetic` and the benchmarks render them too.
+Training draws pairs from these scenes (:mod:`pmatch_sfm.synthetic.planar_scenes`); the synthetic
+COLMAP scenes of :mod:`pmatch_sfm.synthetic.colmap_scenes` and the benchmarks render them too.
 
 Conventions: world-to-camera poses ``x_cam = R X + t`` (COLMAP), pinhole intrinsics ``K``,
 pixel coordinates with the top-left pixel centre at (0.5, 0.5).
