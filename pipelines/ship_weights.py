@@ -45,8 +45,10 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
          output: Path | None = None) -> Path:
     """Write the shipped weights ``name`` from ``run_dir/checkpoint``; returns their path.
 
-    ``working_size``: default long side of their matching resolution (default: the training one);
-    ``upsample_size``: default long side of the stride-1 refinement pass after it (default: none);
+    ``working_size``: default long side of their matching resolution (default: the entry's in
+    :data:`pmatch_sfm.weights.SHIPPED`, else the training one);
+    ``upsample_size``: default long side of the stride-1 refinement pass after it (default: the
+    entry's, else none);
     ``parents``: ``(run folder, step)`` of the checkpoints the run's lineage continues, oldest
     first (see :func:`pipelines.plot_training.read_lineage`);
     ``output``: write a candidate there (and its curves beside it) instead of into the package;
@@ -59,8 +61,10 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
         raise KeyError(f"{name!r} is not in pmatch_sfm.weights.SHIPPED {sorted(shipped.SHIPPED)}")
     model = PMatch.from_checkpoint(run_dir / checkpoint)
     trained_size = model.metadata["train_config"]["homography"]["image_size"]
-    model.config = dataclasses.replace(model.config, working_size=working_size or max(trained_size),
-                                       upsample_size=upsample_size)
+    entry = shipped.SHIPPED.get(name)
+    model.config = dataclasses.replace(
+        model.config, working_size=working_size or (entry.working_size if entry else max(trained_size)),
+        upsample_size=upsample_size or (entry.upsample_size if entry else None))
     segments = read_lineage(run_dir / "log.jsonl", parents)
     step = model.metadata.get("step")
     metadata = {
@@ -84,7 +88,7 @@ def ship(run_dir: Path, name: str, checkpoint: str = "best.pth", working_size: i
                                 **({"average": r["validation_average"]} if "validation_average" in r else {})}
                                for s in segments for r in s.validation],
     }
-    path = model.eval().save_checkpoint(output or shipped.WEIGHTS_DIR / shipped.SHIPPED[name], metadata=metadata)
+    path = model.eval().save_checkpoint(output or shipped.WEIGHTS_DIR / shipped.SHIPPED[name].file, metadata=metadata)
     plot(segments, path.with_name(path.stem + "_curves.png"),
          title=f"pmatch {name}: " + " -> ".join(s.run for s in segments))
     print(json_text({k: v for k, v in metadata.items() if k not in ("train_config", "training_photos")}, indent=2))

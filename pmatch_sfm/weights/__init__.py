@@ -6,10 +6,31 @@ be a path to a local checkpoint (ours, or an official release file the user down
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
-SHIPPED = {"small-v0.10": "pmatch_small_v0_10.pth"}
+
+
+@dataclass(frozen=True)
+class ShippedWeights:
+    """One set of shipped weights and the inference settings it was chosen with.
+
+    Attributes:
+        file: the checkpoint, in this folder.
+        working_size: long side (pixels) images are matched at by default.
+        upsample_size: long side of the stride-1 refinement pass after matching (``None``:
+            none); both are written into the checkpoint's config when it is shipped, and a test
+            checks that the file holds them.
+    """
+
+    file: str
+    working_size: int
+    upsample_size: int | None
+
+
+SHIPPED = {"small-v0.10": ShippedWeights("pmatch_small_v0_10.pth", working_size=512, upsample_size=768)}
+"""The shipped weights by versioned name."""
 DEFAULT = "small-v0.10"
 
 
@@ -23,7 +44,7 @@ def resolve_weights(name_or_path: str | Path | None = None) -> Path:
     if name_or_path is None:
         name_or_path = DEFAULT
     if str(name_or_path) in SHIPPED:
-        path = WEIGHTS_DIR / SHIPPED[str(name_or_path)]
+        path = WEIGHTS_DIR / SHIPPED[str(name_or_path)].file
         if not path.is_file():
             raise FileNotFoundError(
                 f"the shipped weights {name_or_path!r} are not in this installation ({path}); "

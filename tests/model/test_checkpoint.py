@@ -61,7 +61,7 @@ def test_from_pretrained_loads_official_files_and_resolves_names(tmp_path, monke
         PMatch.from_pretrained()
     with pytest.raises(FileNotFoundError, match="neither shipped weights"):
         PMatch.from_pretrained("no-such-weights")
-    PMatch.from_preset("small").save_checkpoint(tmp_path / shipped.SHIPPED[shipped.DEFAULT])
+    PMatch.from_preset("small").save_checkpoint(tmp_path / shipped.SHIPPED[shipped.DEFAULT].file)
     assert PMatch.from_pretrained().config == PMatch.from_preset("small").config
 
 

@@ -19,7 +19,7 @@ def _write_log(run_dir, train_steps, validation_steps, seconds):
 
 def test_shipped_metadata_of_a_branch_counts_its_parent(tmp_path, monkeypatch):
     monkeypatch.setattr(shipped, "WEIGHTS_DIR", tmp_path / "weights")
-    monkeypatch.setattr(shipped, "SHIPPED", {"test-v1": "test_v1.pth"})
+    monkeypatch.setattr(shipped, "SHIPPED", {"test-v1": shipped.ShippedWeights("test_v1.pth", 80, 160)})
     (tmp_path / "weights").mkdir()
     _write_log(tmp_path / "low", range(10, 101, 10), [50, 100], seconds=2.0)
     _write_log(tmp_path / "high", range(10, 41, 10), [20, 40], seconds=6.0)
