@@ -18,9 +18,8 @@ SCHEDULE_OPTIONS = (
 """The options of both stages' configs."""
 FINETUNE_OPTIONS = (*SCHEDULE_OPTIONS, ConfigOption("trainable", flag="train-only", parse=str, nargs="+",
                                                     metavar="MODULE"),
-                    ConfigOption("batchnorm_statistics", flag="keep-batchnorm-statistics", const=False,
-                                 help="keep the running statistics of every BatchNorm layer, trained ones too "
-                                 "(only weights learn)"))
+                    ConfigOption("batchnorm_statistics", flag="keep-batchnorm-statistics", const=False, help="keep the "
+                                 "running statistics of every BatchNorm layer, trained ones too (only weights learn)"))
 
 
 def add_parsers(stages: argparse._SubParsersAction) -> None:

@@ -80,3 +80,13 @@ def test_a_config_file_with_an_unknown_key_is_a_usage_error(tmp_path, capsys):
     path.write_text(json.dumps({"matching": {"num_matchez": 3}}))
     assert main(["reconstruct", "images", "-o", str(tmp_path / "out"), "--config", str(path)]) == 2
     assert "num_matchez" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_command_modules_stay_short():
+    from pathlib import Path
+
+    import pmatch_sfm.cli
+    folder = Path(pmatch_sfm.cli.__file__).parent
+    long = {p.name: n for p in folder.glob("*.py") if p.name != "options.py"
+            for n in [len(p.read_text().splitlines())] if n > 80}
+    assert not long, f"command modules over 80 lines (move logic into the library): {long}"
