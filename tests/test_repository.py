@@ -71,3 +71,13 @@ def test_tracked_text_does_not_refer_to_how_the_project_was_made():
     pattern = "|".join(["sess" + "ions? [0-9]", "iss" + "ue [0-9]", "closing" + " note", "shared" + "/docs"])
     result = subprocess.run(["git", "grep", "-niE", pattern], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 1, "tracked files refer to working notes:\n" + result.stdout[:2000]
+
+
+# The front pages stay short: details belong in docs/, history in CHANGELOG.md and docs/training-log.md.
+LINE_LIMITS = {"README.md": 210, "pmatch_sfm/weights/MODEL_CARD.md": 150}
+
+
+@pytest.mark.parametrize("document", sorted(LINE_LIMITS))
+def test_front_pages_stay_within_their_line_limits(document):
+    lines = len((ROOT / document).read_text(encoding="utf-8").splitlines())
+    assert lines <= LINE_LIMITS[document], f"{document} has {lines} lines, at most {LINE_LIMITS[document]}"
