@@ -2,7 +2,7 @@
 
 Two scenes with their true cameras: the bundled one (eight views of the project's renderer) and
 the SfM suite's pyrender courtyard (twelve views of another renderer,
-:data:`pipelines.benchmark.PYRENDER_SCENE`). In each, every third view from the second is a
+:data:`pmatch_sfm.benchmarks.data.PYRENDER_SCENE`). In each, every third view from the second is a
 query; the others are reconstructed with their true intrinsics held fixed, once with PMatch
 (``reconstruct``'s defaults) and once with COLMAP SIFT (COLMAP's own mapping). Each query is then
 localized with its true intrinsics:
@@ -36,6 +36,7 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import numpy as np
 import pycolmap
 
+from pmatch_sfm.benchmarks.data import EXAMPLE_SCENE, PYRENDER_SCENE, pyrender_ground_truth, repository_scene
 from pmatch_sfm.metrics import camera_centre, rotation_angle_deg
 from pmatch_sfm.sfm.cameras import format_camera
 from pmatch_sfm.sfm.evaluate import model_poses
@@ -48,9 +49,6 @@ from pmatch_sfm.strict_json import write_json
 from pmatch_sfm.synthetic.colmap_scenes import orbit_cameras, render_views, write_scene
 from pmatch_sfm.synthetic.rendering import sample_scene
 
-from .benchmark import PYRENDER_SCENE, pyrender_ground_truth
-
-SCENE = Path(__file__).resolve().parents[1] / "examples" / "scene"
 RECALL = ((0.01, 1.0), (0.05, 2.0), (0.10, 5.0))
 """(share of the scene's extent, degrees) thresholds of the recall."""
 SIFT_MIN_INLIERS, SIFT_MIN_INLIER_RATIO = 30, 0.25
@@ -193,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         work = Path(scratch)
         unrelated = sorted(unrelated_views(work / "unrelated", args.unrelated).iterdir()) if args.unrelated else []
         pyrender_truth, _ = pyrender_ground_truth(work / "pyrender_truth")
-        for index, (image_dir, truth_dir) in enumerate([(SCENE / "images", SCENE / "ground_truth"),
+        scene = repository_scene(EXAMPLE_SCENE)
+        for index, (image_dir, truth_dir) in enumerate([(scene / "images", scene / "ground_truth"),
                                                         (PYRENDER_SCENE / "images", pyrender_truth)]):
             rows += benchmark_scene(image_dir, truth_dir, unrelated, work / str(index))
     header = list(rows[0])

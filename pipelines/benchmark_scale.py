@@ -42,7 +42,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from pipelines.plot_training import offscreen_pyplot, save_figure
+from pipelines.figures import offscreen_pyplot, save_figure
 from pmatch_sfm.strict_json import json_text, write_json
 
 VIEWS = (8, 20, 40)

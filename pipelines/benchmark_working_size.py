@@ -35,15 +35,16 @@ from pathlib import Path
 
 import torch
 
+from pmatch_sfm.benchmarks.homography import suite_homography
+from pmatch_sfm.benchmarks.methods import PMatchMethod
+from pmatch_sfm.benchmarks.pose import pose_rows, rendered_pose_pairs
+from pmatch_sfm.benchmarks.real import suite_real
 from pmatch_sfm.configuration import OFF, parse_setting, setting_spelling
 from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.matching.selection import SelectionConfig
 from pmatch_sfm.matching.subpixel import SubpixelConfig
 from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
 from pmatch_sfm.strict_json import json_text, write_json
-
-from .benchmark import pose_rows, rendered_pose_pairs, suite_homography, suite_real
-from .methods import PMatchMethod
 
 
 def parse_max_cycle_error(text: str) -> float | None:
@@ -73,7 +74,7 @@ def sweep(weights: str | None, sizes: list[int], cycle_errors: list[float | None
         row = {"working_size": size, "upsample_size": upsample, "max_cycle_error": cycle,
                "propagation": setting_spelling(propagation), "subpixel": setting_spelling(subpixel),
                "selection": setting_spelling(selection), "seed": seed}
-        for real in suite_real({method.name: method}, quick=True):
+        for real in suite_real({method.name: method}):
             prefix = "moto" if real["pair"] == "motorcycle" else "graf"
             row |= {f"{prefix}_{k}": real.get(k) for k in ("matches", "seconds")}
             row |= {f"{prefix}_{k}": round(real[k], 2)

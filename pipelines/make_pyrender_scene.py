@@ -5,7 +5,7 @@ scene, so scenes from it flatter the matcher trained on them. This script render
 textured boxes and walls with pyrender instead: OpenGL rasterisation with mipmapped textures,
 directional and point lights and shading, none of which the project's renderer does. It writes
 ``images/*.jpg`` and ``cameras.json`` (per image: the 3x3 intrinsics ``K`` and the world-to-camera
-``R``, ``t`` in COLMAP's convention), from which :mod:`pipelines.benchmark` builds the
+``R``, ``t`` in COLMAP's convention), from which :mod:`pmatch_sfm.benchmarks.data` builds the
 ground-truth model. The output is committed (``pipelines/data/pyrender_courtyard``), so the
 benchmarks need neither pyrender nor OSMesa; to make it again:
 

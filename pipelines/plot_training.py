@@ -20,11 +20,8 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from types import ModuleType
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
+from pipelines.figures import offscreen_pyplot, save_figure
 
 
 def read_log(path: Path) -> tuple[list[dict], list[dict]]:
@@ -153,25 +150,6 @@ def plot(segments: list[Segment], output: Path, title: str | None = None) -> Pat
     right.grid(alpha=0.3)
     fig.suptitle(title or " -> ".join(segment.run for segment in segments))
     return save_figure(fig, output)
-
-
-def offscreen_pyplot() -> ModuleType:
-    """``matplotlib.pyplot`` on the non-interactive Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig: Figure, output: Path) -> Path:
-    """Lay out ``fig``, write it to ``output`` (PNG, folders made) and close it."""
-    fig.tight_layout()
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=110)
-    offscreen_pyplot().close(fig)
-    return output
 
 
 def main(argv: list[str] | None = None) -> None:

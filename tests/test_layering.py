@@ -1,4 +1,4 @@
-"""The package's layers import only downwards: base, synthetic < model < matching, training < sfm < cli.
+"""The package's layers import only downwards: base, synthetic < model < matching, training < sfm < benchmarks < cli.
 
 Every import of every module counts, those inside functions included, so a lazy import cannot
 hide a cycle of layers.
@@ -14,8 +14,10 @@ import pmatch_sfm
 PACKAGE = Path(pmatch_sfm.__file__).resolve().parent
 # Top-level module or subpackage -> layer; the rest (configuration, coordinates, images, devices,
 # storage, errors, strict_json, colmap_files, log, metrics, weights) is the base, layer 0. synthetic
-# (rendered scenes, homography pairs, COLMAP scenes) uses only the base, so it is layer 0 too.
-LAYERS = {"synthetic": 0, "model": 1, "matching": 2, "training": 2, "visualize": 2, "sfm": 3, "cli": 4}
+# (rendered scenes, homography pairs, COLMAP scenes) uses only the base, so it is layer 0 too. benchmarks runs
+# matchers (the sfm suite through the reconstruction) and only the cli runs it.
+LAYERS = {"synthetic": 0, "model": 1, "matching": 2, "training": 2, "visualize": 2, "sfm": 3, "benchmarks": 4,
+          "cli": 5}
 SIBLINGS = {"matching", "training"}  # same layer, independent of each other
 
 
@@ -71,5 +73,9 @@ def test_the_check_catches_upward_and_sideways_imports():
     assert violates("pmatch_sfm.synthetic.colmap_scenes", "pmatch_sfm.sfm.evaluate")
     assert violates("pmatch_sfm.sfm.reconstruct.run", "pmatch_sfm.cli.options")  # only the cli imports the cli
     assert not violates("pmatch_sfm.cli.reconstruct", "pmatch_sfm.sfm.reconstruct.config")
+    assert not violates("pmatch_sfm.benchmarks.sfm_suite", "pmatch_sfm.sfm.reconstruct")
+    assert not violates("pmatch_sfm.cli.benchmark", "pmatch_sfm.benchmarks.config")
+    assert violates("pmatch_sfm.sfm.reconstruct.run", "pmatch_sfm.benchmarks.methods")  # nothing below runs them
+    assert violates("pmatch_sfm.benchmarks.run", "pmatch_sfm.cli.options")
     assert "pmatch_sfm.model.spec" in imported_modules(PACKAGE / "sfm" / "reconstruct" / "config.py")
     assert "pmatch_sfm.matching.types" in imported_modules(PACKAGE / "sfm" / "tracks.py")

@@ -7,7 +7,7 @@ import sys
 
 from .. import __version__
 from ..log import configure_logging
-from . import export, localize, match, reconstruct, train, train_tools
+from . import benchmark, export, localize, match, reconstruct, train, train_tools
 from .errors import describe_error, termination_as_interrupt
 
 VERBOSE_HELP = "debug logging and COLMAP's own log lines (by default only its warnings show)"
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     stages = training.add_subparsers(dest="stage", required=True)
     train.add_parsers(stages)
     train_tools.add_parsers(stages)
+    benchmark.add_parser(subparsers)
     _add_verbose_everywhere(subparsers)
     return parser
 

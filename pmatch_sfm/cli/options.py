@@ -41,7 +41,7 @@ class ConfigOption:
         parse: text -> value; a ``ValueError`` is a usage error (default: from the field's type).
             A ``dict`` value sets those fields of the section at ``path``.
         help: the help text (default: the field's entry in its class docstring).
-        metavar: the value's name in the help.
+        metavar: the value's name in the help (one name per value for a fixed ``nargs``).
         switch: a ``--flag`` / ``--no-flag`` pair; for an optional section (``X | None``) on
             gives ``X()`` and off ``None``.
         aliases: further flags, without ``--``.
@@ -55,7 +55,7 @@ class ConfigOption:
     flag: str | None = None
     parse: Callable[[str], Any] | None = None
     help: str | None = None
-    metavar: str | None = None
+    metavar: str | tuple[str, ...] | None = None
     switch: bool = False
     aliases: tuple[str, ...] = ()
     choices: tuple[str, ...] | None = None
@@ -200,6 +200,8 @@ def _help_text(description: str, default: Any, option: ConfigOption) -> str:
     if default in (dataclasses.MISSING, None, "", ()) or (dataclasses.is_dataclass(default) and
                                                      not hasattr(default, "spelling")):
         return description  # what not giving it means, the description says
+    if option.nargs is not None and isinstance(default, tuple):  # as the values are given: one argument each
+        return f"{description} (default: {' '.join(map(value_spelling, default))})"
     return f"{description} (default: {value_spelling(default)})"
 
 
@@ -228,8 +230,8 @@ def add_config_options(parser: argparse.ArgumentParser, config_type: type, optio
             continue
         parse = option.parse or _parser_for(hint)
         parser.add_argument(*flags, dest=option.dest, type=argument_type(parse, flag), default=None,
-                            nargs=option.nargs, metavar=None if option.choices else metavar, choices=option.choices,
-                            help=text)
+                            nargs=option.nargs, metavar=option.metavar if option.choices else metavar,
+                            choices=option.choices, help=text)
 
 
 def _replace_at(config: Any, parts: list[str], value: Any) -> Any:

@@ -2,12 +2,12 @@
 
 Not in the paper. The certainty of the shipped weights hardly tells right from wrong among the
 matches the sampling keeps, while the normalised correlation of a match's two patches ranks them
-much better (``python -m pipelines.certainty_ranking``): near depth edges the wrong matches are
-background pixels that took the foreground's motion, and their patches disagree. Dropping matches
-below a fixed correlation (the sub-pixel step's ``discard_below``) also thins out whole regions,
-and on pairs whose views differ in illumination or viewpoint correct matches correlate less too,
-so a fixed threshold can drop them wholesale. Selection keeps the number and the spread of the
-matches instead:
+much better (``python -m scripts.experiments.certainty_ranking``): near depth edges the wrong
+matches are background pixels that took the foreground's motion, and their patches disagree.
+Dropping matches below a fixed correlation (the sub-pixel step's ``discard_below``) also thins out
+whole regions, and on pairs whose views differ in illumination or viewpoint correct matches
+correlate less too, so a fixed threshold can drop them wholesale. Selection keeps the number and
+the spread of the matches instead:
 
 * the sampling draws ``oversample`` times as many matches as asked for; propagation and
   sub-pixel refinement run on all of them;

@@ -14,7 +14,7 @@ around the match, in the pixels of the images themselves:
   correlates better than at the start, and above ``min_correlation``; otherwise (texture-less
   or occluded patches, depth edges) it keeps the network's position.
 
-Measured effect and the parameter sweep: ``python -m pipelines.benchmark_subpixel``.
+Measured effect and the parameter sweep: ``python -m pipelines.benchmark_working_size --subpixel ...``.
 """
 
 from __future__ import annotations

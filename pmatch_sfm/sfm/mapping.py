@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writes abort)
+import numpy as np
 import pycolmap
 from tqdm import tqdm
 
@@ -277,15 +278,58 @@ COMPLETION_REFINEMENTS = 1
 ``ba_global_max_refinements``, 5 by default; the poses are fixed, so more rounds only refine points)."""
 
 
+MIN_TRIANGULATED_SHARE = 0.25
+"""An image keeps its pose only if at least this fraction of the model's median share of
+triangulated keypoints is triangulated in it, once every match is (see :func:`drop_inconsistent_images`)."""
+
+
+def drop_inconsistent_images(model: pycolmap.Reconstruction,
+                             min_share: float = MIN_TRIANGULATED_SHARE) -> dict[str, tuple[float, float]]:
+    """Deregister the images whose pose their own matches do not support.
+
+    Once every match is triangulated with the poses fixed, the keypoints of a correctly posed
+    image are mostly triangulated (their matches meet in front of both cameras within the
+    reprojection threshold); an image registered from a few wrong matches (a repeated texture,
+    a symmetric view) has a pose the rest of its matches contradict, and few of its keypoints
+    triangulate. Its points would pull the final adjustment, so it is taken out of the model
+    (listed as unregistered) rather than kept with a wrong pose.
+
+    Args:
+        model: a model after the triangulation pass; changed in place.
+        min_share: an image is dropped when the share of its keypoints with a 3-D point is
+            below ``min_share`` times the median share over the model's images.
+
+    Returns:
+        The dropped images by name: ``(their share, the median share)``.
+    """
+    shares = {image_id: model.image(image_id).num_points3D / max(model.image(image_id).num_points2D(), 1)
+              for image_id in model.reg_image_ids()}
+    if len(shares) < 3:
+        return {}
+    median = float(np.median(list(shares.values())))
+    dropped = {}
+    for image_id, share in shares.items():
+        if share < min_share * median:
+            image = model.image(image_id)
+            dropped[image.name] = (share, median)
+            model.deregister_frame(image.frame_id)
+    for name, (share, median) in dropped.items():
+        logger.warning("%s: left out of the model: only %.1f%% of its keypoints triangulate with its pose, against "
+                       "a median of %.1f%% (its pose disagrees with most of its matches)", name, 100 * share,
+                       100 * median)
+    return dropped
+
+
 def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,
                    config: MappingConfig = MappingConfig()) -> pycolmap.Reconstruction:
     """Triangulate every match of ``database`` into ``model`` with its poses fixed.
 
     The model's points are kept and extended (tracks are continued and merged) and refined with
-    the poses fixed; with ``config.final_adjustment`` one global bundle adjustment with a robust
-    loss then refines poses, intrinsics and points. Observations whose reprojection error exceeds
-    ``config.max_reprojection_error`` are dropped, and so are points whose triangulation angle is
-    below the mapper's minimum.
+    the poses fixed; images whose matches contradict their pose are then left out
+    (:func:`drop_inconsistent_images`); with ``config.final_adjustment`` one global bundle
+    adjustment with a robust loss then refines poses, intrinsics and points. Observations whose
+    reprojection error exceeds ``config.max_reprojection_error`` are dropped, and so are points
+    whose triangulation angle is below the mapper's minimum.
 
     Args:
         model: a model mapped on a database with the same images and keypoints as ``database``.
@@ -301,6 +345,7 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     options.ba_global_max_refinements = COMPLETION_REFINEMENTS
     completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
                                             clear_points=False, options=options)
+    drop_inconsistent_images(completed)
     if config.final_adjustment:
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False

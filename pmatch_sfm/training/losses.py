@@ -204,10 +204,10 @@ class LossWeights:
     units) measures the refinement loss in pixels of the training image. Each refiner learns from
     its own scale's refinement and certainty terms only; in normalised units the certainty term's
     gradient outweighs the refinement term's at the fine strides (by an order of magnitude at
-    stride 1 for the shipped weights at 384x512; ``python -m pipelines.loss_gradients``), so their
-    displacement output hardly learns. In pixels the refinement term leads at every stride. It
-    also outweighs the global matching loss, so it is meant for finetuning the refiners alone
-    (``FinetuneConfig.trainable``).
+    stride 1 for the shipped weights at 384x512; ``python -m scripts.experiments.loss_gradients``),
+    so their displacement output hardly learns. In pixels the refinement term leads at every
+    stride. It also outweighs the global matching loss, so it is meant for finetuning the refiners
+    alone (``FinetuneConfig.trainable``).
     """
 
     certainty: float = 0.01

@@ -35,7 +35,8 @@ def test_no_option_has_a_default_of_its_own():
 def test_every_command_of_the_library_takes_a_config_file():
     for name, parser in _parsers(build_parser()):
         flags = {flag for action in parser._actions for flag in action.option_strings}
-        if name.split()[-1] in ("reconstruct", "localize", "export-mvs", "match", "finetune", "pretrain"):
+        if name.split()[-1] in ("reconstruct", "localize", "export-mvs", "match", "finetune", "pretrain",
+                                "benchmark"):
             assert {"--config", "--print-config"} <= flags, name
 
 

@@ -1,7 +1,7 @@
 """Regression guard on the shipped default weights: Middlebury motorcycle precision.
 
 The thresholds sit just under what the shipped checkpoint measures with the benchmark's protocol
-(``python -m pipelines.benchmark --suites real --methods pmatch``); a change in code or weights
+(``pmatch-sfm benchmark --suites real --methods pmatch``); a change in code or weights
 that loses accuracy fails here. Raise them whenever better weights are shipped.
 """
 

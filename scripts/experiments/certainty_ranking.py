@@ -1,6 +1,6 @@
 """Does certainty rank correct dense matches above wrong ones, near depth edges and away from them?
 
-    python -m pipelines.certainty_ranking -o benchmark_results/certainty_small-v0.10 \\
+    python -m scripts.experiments.certainty_ranking -o benchmark_results/certainty_small-v0.10 \\
         --weights small-v0.10 runs/occlusion/best.pth
 
 For every weights file, on the Middlebury motorcycle (disparity ground truth; occluded pixels
@@ -37,8 +37,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipelines.benchmark import DEPTH_EDGE_BAND_PX, _benchmark_photos
-from pipelines.plot_training import offscreen_pyplot, save_figure
+from pipelines.figures import offscreen_pyplot, save_figure
+from pmatch_sfm.benchmarks.data import benchmark_photos, motorcycle
+from pmatch_sfm.benchmarks.real import DEPTH_EDGE_BAND_PX
 from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
 from pmatch_sfm.matching.patches import match_correlation
 from pmatch_sfm.matching.subpixel import matches_affine
@@ -90,9 +91,7 @@ def ranking(correct: np.ndarray, certainty: np.ndarray) -> dict:
 
 def motorcycle_pixels(model: PMatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Correct, certainty and distance to depth edges ``(N,)`` of the motorcycle's dense warp."""
-    from skimage import data
-
-    left, right, disparity = data.stereo_motorcycle()
+    left, right, disparity = motorcycle()
     with torch.inference_mode():
         result = model.match(left, right)
     source, target = result.pixels("0to1")
@@ -118,7 +117,7 @@ def depth_edge_distance(depth: np.ndarray, surface: np.ndarray, jump: float = 0.
 def rendered_pairs(size: tuple[int, int] = (480, 640)) -> list[tuple]:
     """The rendered ``clutter`` pairs: image0, image1, view 0's warp to view 1 and co-visibility, its
     distance to depth edges and its pixels with a surface (``(H, W)`` maps, view 0's pixels)."""
-    photos, pairs = _benchmark_photos(), []
+    photos, pairs = benchmark_photos(), []
     for seed in RENDERED_SEEDS:
         rng = np.random.default_rng(seed)
         scene = sample_scene(photos, rng, "clutter")
@@ -166,9 +165,7 @@ def selection_candidates(model: PMatch, image0: np.ndarray, image1: np.ndarray) 
 def motorcycle_candidates(model: PMatch) -> tuple[np.ndarray, ...]:
     """Correct, certainty, correlation and distance to depth edges ``(N,)`` of the motorcycle's
     selection candidates."""
-    from skimage import data
-
-    left, right, disparity = data.stereo_motorcycle()
+    left, right, disparity = motorcycle()
     keypoints0, keypoints1, certainty, correlation = selection_candidates(model, left, right)
     errors, valid = disparity_errors(disparity, keypoints0, keypoints1)
     edges = values_at_pixels(distance_to_depth_edges(disparity), keypoints0)
@@ -275,7 +272,7 @@ def main() -> None:
     args.output.mkdir(parents=True, exist_ok=True)
     write_json(args.output / "results.json", {"machine": platform.machine(), "results": dense,
                                                "candidates": candidates}, indent=1)
-    command = "python -m pipelines.certainty_ranking " + " ".join(sys.argv[1:])
+    command = "python -m scripts.experiments.certainty_ranking " + " ".join(sys.argv[1:])
     (args.output / "README.md").write_text(markdown(dense, candidates, command))
     plot(dense, args.output / "ranking.png")
     plot(candidates, args.output / "candidates_ranking.png")

@@ -2,14 +2,14 @@
 
 Each ``--point STEP BENCHMARK_JSON METHOD LABEL`` is one set of weights: the lineage step it was
 trained to (the model card's validation tables give them), the ``benchmark.json`` that
-``python -m pipelines.benchmark`` wrote for it, and the method name it ran under there (``pmatch``
+``pmatch-sfm benchmark`` wrote for it, and the method name it ran under there (``pmatch``
 for the weights shipped at the time, ``pmatch:candidate.pth`` for a candidate). Drawn for the
 Middlebury motorcycle: the share of sampled matches within 1 and 3 px, the dense PCK@3 of the
 warp, and where the run recorded them, the 3 px share near and away from depth edges; dotted
 lines are the accuracy targets of the shipped weights (model card), and COLMAP SIFT's shares
 where a benchmark ran it too.
 
-    python -m pipelines.plot_benchmark_history -o stall.png \\
+    python -m scripts.experiments.plot_benchmark_history -o stall.png \\
         --point 12750 OLDER_RUN/benchmark.json pmatch small-v0.9 \\
         --point 13950 benchmark_results/v0.10_2026-12-15/benchmark.json pmatch small-v0.10
 
@@ -23,7 +23,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipelines.plot_training import offscreen_pyplot, save_figure
+from pipelines.figures import offscreen_pyplot, save_figure
 
 PAIR = "motorcycle"
 TARGETS = {"@3px": 90.0, "@1px": 60.0}  # the accuracy targets, % of the sampled matches

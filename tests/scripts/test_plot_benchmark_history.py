@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from pipelines.plot_benchmark_history import main, plot, read_point
+from scripts.experiments.plot_benchmark_history import main, plot, read_point
 
 
 def _benchmark(path, rows):

@@ -5,44 +5,72 @@ Every method has a ``name`` and ``match(image0, image1) -> (keypoints0, keypoint
 images with COLMAP's convention (top-left pixel centre at (0.5, 0.5)). Dense methods also have
 ``dense(image0, image1)`` returning a :class:`pmatch_sfm.model.result.MatchResult`.
 
-* ``pmatch`` / ``pmatch:<weights>``: this project, shipped weights by name or a checkpoint path;
-  suffixes ``-propagation:<spelling>``, ``-subpixel:<spelling>`` and ``-selection:<spelling>`` set
-  the propagation, the sub-pixel refinement and the selection as ``--propagation``,
-  ``--subpixel`` and ``--selection`` do (``pmatch-propagation:off``,
-  ``pmatch:<weights>-subpixel:5:0.7:0.8``, ``pmatch-propagation:off-subpixel:off-selection:off``);
-* ``sift``: COLMAP's SIFT extraction and matching through pycolmap, with COLMAP's defaults
-  (ratio 0.8, distance 0.7, cross-check), on the CPU;
-* the learned sparse peers of :mod:`pipelines.peers` (``aliked-lightglue``, ``disk-lightglue``,
-  ``xfeat-lighterglue``), when their weights are installed.
+:func:`build_methods` builds them by name (:mod:`.method_names`): PMatch
+(:class:`PMatchMethod`), COLMAP SIFT through pycolmap with COLMAP's defaults (ratio 0.8,
+distance 0.7, cross-check) on the CPU (:class:`SiftMethod`), and the learned sparse peers of
+:mod:`.peers` when their weights are installed.
 """
 
 from __future__ import annotations
 
-import functools
-import re
+import logging
+import time
+import traceback
 from collections.abc import Sequence
-from typing import Protocol
+from pathlib import Path
+from typing import NamedTuple, Protocol
 
 import cv2
 import numpy as np
 import pycolmap
 import torch
 
-from pmatch_sfm.configuration import parse_setting, setting_spelling
-from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
-from pmatch_sfm.matching.propagation import PropagationConfig
-from pmatch_sfm.matching.selection import SelectionConfig
-from pmatch_sfm.matching.subpixel import SubpixelConfig
-from pmatch_sfm.matching.types import PairMatches
-from pmatch_sfm.model.pmatch import PMatch
-from pmatch_sfm.model.result import MatchResult
-from pmatch_sfm.model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from ..configuration import setting_spelling
+from ..images import load_image
+from ..matching.dense import DenseMatchingConfig, sample_pair_matches
+from ..matching.propagation import PropagationConfig
+from ..matching.selection import SelectionConfig
+from ..matching.subpixel import SubpixelConfig
+from ..matching.types import PairMatches
+from ..model.pmatch import PMatch
+from ..model.result import MatchResult
+from ..model.sampling import DEFAULT_MAX_CYCLE_ERROR
+from .method_names import PEERS, SIFT, check_method_name, parse_pmatch_name
+
+logger = logging.getLogger(__name__)
 
 
 class Method(Protocol):
+    """A matcher the benchmarks compare (see the module docstring)."""
+
     name: str
 
-    def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Keypoints ``(N, 2)`` of ``image0`` and ``image1`` that match, and their scores ``(N,)``."""
+        ...
+
+
+class TimedMatches(NamedTuple):
+    """A method's matches of one pair and the seconds they took."""
+
+    keypoints0: np.ndarray
+    keypoints1: np.ndarray
+    scores: np.ndarray
+    seconds: float
+
+
+def timed_match(method: Method, image0: np.ndarray, image1: np.ndarray) -> TimedMatches | None:
+    """The method's matches of a pair, timed, or ``None`` with the error logged if the method fails.
+
+    A failing method is a result of the benchmark, not its end: the suites record it and go on.
+    """
+    start = time.perf_counter()
+    try:
+        keypoints0, keypoints1, scores = method.match(image0, image1)
+    except Exception:
+        logger.warning("%s failed:\n%s", method.name, traceback.format_exc())
+        return None
+    return TimedMatches(keypoints0, keypoints1, scores, time.perf_counter() - start)
 
 
 class PMatchMethod:
@@ -89,11 +117,13 @@ class PMatchMethod:
                                    propagation=self.propagation, subpixel=self.subpixel, selection=self.selection)
 
     def dense(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
+        """The symmetric dense match of a pair, at these settings' resolution."""
         with torch.inference_mode():
             return self.model.match(image0, image1, symmetric=True, working_size=self.working_size,
                                     upsample_size=self.upsample_size)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sparse matches ``pmatch-sfm reconstruct`` would keep of the pair, with their certainty."""
         sparse = sample_pair_matches(self.dense(image0, image1), image0, image1, self.matching_config(), self.seed)
         return (sparse.keypoints0.numpy().astype(np.float64), sparse.keypoints1.numpy().astype(np.float64),
                 sparse.scores.numpy().astype(np.float64))
@@ -102,7 +132,7 @@ class PMatchMethod:
 class SiftMethod:
     """COLMAP SIFT (pycolmap's extractor and matcher with COLMAP's default options), CPU."""
 
-    name = "sift"
+    name = SIFT
 
     def __init__(self, max_features: int = 8192):
         options = pycolmap.FeatureExtractionOptions()
@@ -111,6 +141,7 @@ class SiftMethod:
         self.matcher = pycolmap.FeatureMatcher.create(pycolmap.FeatureMatchingOptions(), device=pycolmap.Device.cpu)
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """SIFT keypoints of both images matched by COLMAP's matcher (scores all 1)."""
         features = [self.extractor.extract_from_uint8_array(np.ascontiguousarray(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY)))
                     for im in (image0, image1)]
         matches = self.matcher.match(features[0][0], features[0][1], features[1][0], features[1][1])
@@ -121,60 +152,37 @@ class SiftMethod:
         return points[0][matches[:, 0]], points[1][matches[:, 1]], np.ones(len(matches))
 
 
-_PMATCH_SUFFIXES = {name: functools.partial(parse_setting, cls) for name, cls in
-                    (("propagation", PropagationConfig), ("subpixel", SubpixelConfig), ("selection", SelectionConfig))}
-
-
-def _split_pmatch_name(name: str) -> tuple[str, dict[str, str]]:
-    """``pmatch[:<weights>]`` and the spelling of each ``-<step>:<spelling>`` suffix."""
-    base, *suffixes = re.split(f"-({'|'.join(_PMATCH_SUFFIXES)}):", name)
-    steps = suffixes[::2]
-    if len(set(steps)) < len(steps):
-        raise ValueError(f"method {name!r} sets a step twice")
-    return base, dict(zip(steps, suffixes[1::2], strict=True))
-
-
-def _is_pmatch(name: str) -> bool:
-    base, _ = _split_pmatch_name(name)
-    return base == "pmatch" or base.startswith("pmatch:")
-
-
-def _pmatch_method(name: str) -> PMatchMethod:
-    """``pmatch[:<weights>][-propagation:<spelling>][-subpixel:<spelling>][-selection:<spelling>]``
-    (see the module docstring)."""
-    base, spellings = _split_pmatch_name(name)
-    try:
-        steps = {step: _PMATCH_SUFFIXES[step](spelling) for step, spelling in spellings.items()}
-    except ValueError as error:
-        raise ValueError(f"method {name!r}: {error}") from None
-    return PMatchMethod(base.partition(":")[2] or None, **steps)
-
-
 def build_methods(names: Sequence[str]) -> dict[str, Method]:
-    """Methods by name (see the module docstring); unknown names are a ``ValueError``."""
+    """Methods by name (:mod:`.method_names`), in the order of ``names``.
+
+    Raises:
+        ValueError: a name that is not a method's, before anything is built.
+    """
+    for name in names:
+        check_method_name(name)
     methods: dict[str, Method] = {}
-    peers = [n for n in names if not (n == "sift" or _is_pmatch(n))]
+    peers = [name for name in names if name in PEERS]
     if peers:
         from .peers import peer_methods
         methods.update(peer_methods(peers))
     for name in names:
-        if name == "sift":
+        if name == SIFT:
             methods[name] = SiftMethod()
-        elif _is_pmatch(name):
-            methods[name] = _pmatch_method(name)
+        elif (pmatch := parse_pmatch_name(name)) is not None:
+            methods[name] = PMatchMethod(pmatch.weights, **pmatch.steps)
     return {name: methods[name] for name in names}
 
 
 class MethodPairMatcher:
-    """A method as a :data:`pmatch_sfm.matching.dense.PairMatcher` over images of a folder."""
+    """A method as a :data:`pmatch_sfm.matching.dense.PairMatcher` over the images of a folder."""
 
-    def __init__(self, method: Method, image_root):
-        from pmatch_sfm.images import load_image
-        self.method, self.image_root, self.load = method, image_root, load_image
+    def __init__(self, method: Method, image_root: Path):
+        self.method, self.image_root = method, image_root
 
-    def __call__(self, pairs):
+    def __call__(self, pairs: Sequence[tuple[str, str]]) -> list[PairMatches]:
+        """The method's matches of each ``(name0, name1)`` pair of images under the folder."""
         out = []
         for a, b in pairs:
-            k0, k1, s = self.method.match(self.load(self.image_root / a), self.load(self.image_root / b))
+            k0, k1, s = self.method.match(load_image(self.image_root / a), load_image(self.image_root / b))
             out.append(PairMatches(a, b, k0.astype(np.float32), k1.astype(np.float32), s.astype(np.float32)))
         return out

@@ -5,7 +5,7 @@ inputs, the weight checksums, and each stored stage at a resolution that still c
 map: full maps at strides 8 and 4, every 2nd pixel at stride 2, every 4th at stride 1, and a 4 x 6
 subset of the 16 x 21 probe positions (the per-channel sums cover every position).
 
-    python -m pipelines.trim_official_parity FIXTURE_DIR tests/data/official_parity
+    python -m scripts.release.trim_official_parity FIXTURE_DIR tests/data/official_parity
 """
 
 from __future__ import annotations

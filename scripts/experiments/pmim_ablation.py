@@ -11,7 +11,7 @@ Each arm reports the finetuning validation PCK@1/3/5 px over its run (the fixed 
 split) and the relative-pose AUC of its final model on rendered scenes (the benchmark's pose
 pairs). Every run resumes where it stopped; rerun the same command to continue.
 
-    python -m pipelines.pmim_ablation --out runs/table6 --pretrain-steps 1500 --finetune-steps 1000
+    python -m scripts.experiments.pmim_ablation --out runs/table6 --pretrain-steps 1500 --finetune-steps 1000
 
 writes ``table6.json``, ``table6.md`` and ``table6.png`` (validation curves) in ``--out``.
 """
@@ -25,16 +25,16 @@ from pathlib import Path
 
 import torch
 
+from pipelines.figures import offscreen_pyplot, save_figure
+from pipelines.plot_training import read_log
+from pmatch_sfm.benchmarks.methods import PMatchMethod
+from pmatch_sfm.benchmarks.pose import pose_rows, rendered_pose_pairs
 from pmatch_sfm.model.checkpoint import read_checkpoint
 from pmatch_sfm.model.pmatch import PMatch
 from pmatch_sfm.strict_json import json_text, write_json
 from pmatch_sfm.training.finetune import FinetuneConfig, finetune
 from pmatch_sfm.training.loop import load_stage_config
 from pmatch_sfm.training.pmim import PretrainConfig, load_pmim, pretrain, transfer_to_matcher
-
-from .benchmark import pose_rows, rendered_pose_pairs
-from .methods import PMatchMethod
-from .plot_training import offscreen_pyplot, read_log, save_figure
 
 ARMS = {"random": "random initialisation", "encoder": "pMIM encoder + T, L",
         "full": "pMIM encoder + T, L + refiners (paper)"}
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
         pose = pose_rows({arm: method}, pose_pairs)[0]
         rows.append({"arm": arm, **curves[arm][-1], **{k: pose[k] for k in ("auc@5", "auc@10", "auc@20")}})
         print(json_text(rows[-1]))
-    settings = {"command": "python -m pipelines.pmim_ablation " + " ".join(argv or sys.argv[1:]),
+    settings = {"command": "python -m scripts.experiments.pmim_ablation " + " ".join(argv or sys.argv[1:]),
                 "pretrain_steps": args.pretrain_steps, "finetune_steps": args.finetune_steps,
                 "batch_size": args.batch_size, "image_size": size, "pose_pairs": args.pose_pairs}
     write_json(args.out / "table6.json", {"settings": settings, "rows": rows, "curves": curves}, indent=1)

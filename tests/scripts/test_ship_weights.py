@@ -5,9 +5,9 @@ import json
 import pytest
 import torch
 
-from pipelines import ship_weights
 from pmatch_sfm import PMatch
 from pmatch_sfm import weights as shipped
+from scripts.release import ship_weights
 
 
 def _write_log(run_dir, train_steps, validation_steps, seconds):

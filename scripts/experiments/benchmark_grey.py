@@ -4,10 +4,10 @@ The shipped weights were trained on colour images; a user's photos may be grey (
 Every method matches each pair of the real suite (motorcycle, graf) and of the rendered pose
 suite twice: as it is, and with both images turned to grey (OpenCV's luminance, copied to three
 channels, which is what :func:`pmatch_sfm.images.load_image` makes of a grey file). The rows are
-those of :mod:`pipelines.benchmark`'s suites, with a ``-grey`` method for the grey copies.
+those of the suites of :mod:`pmatch_sfm.benchmarks`, with a ``-grey`` method for the grey copies.
 
-    python -m pipelines.benchmark_grey --output benchmark_results/grey_2026-12-21
-    python -m pipelines.benchmark_grey --methods pmatch sift --pose-pairs 20
+    python -m scripts.experiments.benchmark_grey --output benchmark_results/grey_2026-12-21
+    python -m scripts.experiments.benchmark_grey --methods pmatch sift --pose-pairs 20
 """
 
 from __future__ import annotations
@@ -18,11 +18,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pmatch_sfm.benchmarks.methods import Method, build_methods
+from pmatch_sfm.benchmarks.pose import suite_pose
+from pmatch_sfm.benchmarks.real import suite_real
+from pmatch_sfm.benchmarks.report import environment, markdown
 from pmatch_sfm.model.result import MatchResult
 from pmatch_sfm.strict_json import write_json
-
-from .benchmark import environment, markdown, suite_pose, suite_real
-from .methods import Method, build_methods
 
 
 def grey(image: np.ndarray) -> np.ndarray:
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     methods: dict[str, Method] = {}
     for name, method in build_methods(args.methods).items():
         methods |= {name: method, f"{name}-grey": Greyscale(method)}
-    results = {"real": suite_real(methods, quick=False), "pose": suite_pose(methods, False, args.pose_pairs)}
+    results = {"real": suite_real(methods), "pose": suite_pose(methods, False, args.pose_pairs)}
     text = markdown(results)
     print(text)
     if args.output:

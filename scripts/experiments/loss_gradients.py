@@ -1,6 +1,6 @@
 """Which loss term trains each refiner? Gradient norms of the refinement and certainty terms.
 
-    python -m pipelines.loss_gradients --weights small-v0.10 --config cpu-small-512 --batches 2
+    python -m scripts.experiments.loss_gradients --weights small-v0.10 --config cpu-small-512 --batches 2
 
 Each refiner's parameters receive gradients from its own scale's refinement and certainty terms
 only (the warp and certainty are detached between scales). For a few training batches of a

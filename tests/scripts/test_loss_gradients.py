@@ -4,12 +4,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from pipelines import loss_gradients
 from pmatch_sfm import PMatch
 from pmatch_sfm.model.pmatch import SCALES
 from pmatch_sfm.synthetic.homography_pairs import HomographyConfig
 from pmatch_sfm.training import finetune as ft
 from pmatch_sfm.training.losses import LossWeights
+from scripts.experiments import loss_gradients
 from tests.conftest import textured_image
 
 

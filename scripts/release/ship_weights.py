@@ -5,7 +5,7 @@ on the run (steps, wall time from the log, hardware, data sources, validation) a
 ``pmatch_sfm/weights/<stem>_curves.png`` (needs matplotlib). The model card is written by hand
 from these numbers. ``--output PATH`` writes a candidate elsewhere instead, with the same settings
 and metadata, to benchmark it before it replaces anything in the package
-(``python -m pipelines.benchmark --methods pmatch pmatch:PATH``).
+(``pmatch-sfm benchmark --methods pmatch pmatch:PATH``).
 
 The weights' default matching resolution (``working_size``, the long side) is the long side they
 were trained at unless ``--working-size`` says otherwise. Which is best changes as training goes
@@ -18,9 +18,10 @@ A run started with ``train finetune --init`` from another run's checkpoint conti
 training: ``--parent RUN STEP`` (repeatable, oldest first) counts the parent's steps, time and
 validation up to ``STEP`` in the metadata and draws them in the curves.
 
-    python -m pipelines.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
-    python -m pipelines.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 --upsample-size 768
-    python -m pipelines.ship_weights runs/small_photos --parent runs/small_v1 12250 --parent runs/small_hr 1700 \
+    python -m scripts.release.ship_weights runs/small_v1 --name small-v0.8 --working-size 384 --upsample-size 640
+    python -m scripts.release.ship_weights runs/small_hr --parent runs/small_v1 12250 --name small-v0.10 \
+        --upsample-size 768
+    python -m scripts.release.ship_weights runs/small_photos --parent runs/small_v1 12250 --parent runs/small_hr 1700 \
         --name photos-candidate --upsample-size 768 --output candidate.pth
 """
 

@@ -1,6 +1,6 @@
 """A picture sheet of training pairs: both views, co-visibility and plane ids, as a finetuning config draws them.
 
-    python -m pipelines.training_pairs_sheet --config cpu-small-occlusion -o docs/images/training_pairs.jpg
+    python -m scripts.experiments.training_pairs_sheet --config cpu-small-occlusion -o docs/images/training_pairs.jpg
 
 Each row is one pair drawn exactly as training draws it (same seeds, photometric changes on):
 view 0, view 1, view 0's co-visible pixels (dark: seen only by view 0) and its plane ids

@@ -2,12 +2,12 @@
 # Finetune PMatch on a CUDA machine with the `gpu` config (preset `small`, batch 16 at 384x512,
 # mixed precision), starting from the shipped weights, or resuming RUN_DIR if it holds a run.
 #
-#   bash pipelines/train_gpu.sh RUN_DIR [options of `pmatch-sfm train finetune`]
+#   bash scripts/release/train_gpu.sh RUN_DIR [options of `pmatch-sfm train finetune`]
 #
 # Examples:
-#   bash pipelines/train_gpu.sh runs/small_gpu                      # start (or resume) the run
-#   bash pipelines/train_gpu.sh runs/small_gpu --max-minutes 120    # stop after two hours, resumable
-#   INIT=runs/pmim_init.pth bash pipelines/train_gpu.sh runs/ft     # start from other weights
+#   bash scripts/release/train_gpu.sh runs/small_gpu                      # start (or resume) the run
+#   bash scripts/release/train_gpu.sh runs/small_gpu --max-minutes 120    # stop after two hours, resumable
+#   INIT=runs/pmim_init.pth bash scripts/release/train_gpu.sh runs/ft     # start from other weights
 #
 # This is for one GPU; for several, run the same trainer under torchrun:
 #   torchrun --nproc_per_node N -m pmatch_sfm.cli train finetune --config gpu --run-dir RUN_DIR ...
@@ -18,9 +18,9 @@
 # validation PCK) and log.jsonl; the console output is also written to RUN_DIR/train.log.
 # Rerunning the same command resumes exactly where the run stopped.
 set -euo pipefail
-RUN_DIR=${1:?usage: bash pipelines/train_gpu.sh RUN_DIR [train finetune options]}
+RUN_DIR=${1:?usage: bash scripts/release/train_gpu.sh RUN_DIR [train finetune options]}
 shift
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 INIT=${INIT:-pmatch_sfm/weights/pmatch_small_v0_10.pth}
 WORKERS=${WORKERS:-$(( $(nproc) > 12 ? 12 : $(nproc) ))}
 export PYTHONUNBUFFERED=1

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pipelines.benchmark import DEPTH_EDGE_BAND_PX
-from pipelines.certainty_ranking import auroc, by_region, ranking
+from pmatch_sfm.benchmarks.real import DEPTH_EDGE_BAND_PX
+from scripts.experiments.certainty_ranking import auroc, by_region, ranking
 
 
 def test_auroc_of_a_perfect_a_reversed_and_a_constant_score():

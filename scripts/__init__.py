@@ -1,0 +1,1 @@
+"""Scripts of the repository, run from its root: ``python -m scripts.<folder>.<name>`` (see each folder's README)."""

@@ -1,0 +1,1 @@
+"""One-off experiments behind measurements of the documents (README.md here)."""
