@@ -191,13 +191,13 @@ def test_official_settings_reach_the_loader_and_are_refused_for_our_weights(smal
 
 def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_given():
     from pmatch_sfm.cli import build_parser
-    from pmatch_sfm.cli.reconstruct import reconstruct_config
+    from pmatch_sfm.cli.options import command_config
     from pmatch_sfm.matching.propagation import PropagationConfig
     from pmatch_sfm.matching.selection import SelectionConfig
     from pmatch_sfm.sfm.reconstruct import ReconstructConfig
 
     def parse(*options):
-        return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+        return command_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
     assert parse() == ReconstructConfig()
     config = parse("--num-matches", "3000", "--subpixel", "off", "--max-cycle-error", "off", "--pairs", "my pairs.txt",
                    "--no-adjust-keypoints", "--camera-mode", "single", "--propagation", "off")
@@ -215,12 +215,12 @@ def test_reconstruct_options_default_to_the_config_and_replace_only_what_is_give
 
 def test_mapping_budget_and_screening_options():
     from pmatch_sfm.cli import build_parser
-    from pmatch_sfm.cli.reconstruct import reconstruct_config
+    from pmatch_sfm.cli.options import command_config
     from pmatch_sfm.matching.screening import ScreeningConfig
     from pmatch_sfm.sfm.mapping_budget import MappingBudget
 
     def parse(*options):
-        return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+        return command_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
     assert parse().mapping.budget == MappingBudget() and parse().pairing.screening is None
     assert parse("--mapping-budget", "off").mapping.budget is None
     assert parse("--mapping-budget", "500").mapping.budget == MappingBudget(per_image=500)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..sfm.export import ExportConfig
 from .common import model_options
-from .options import ConfigOption, add_config_file_options, add_config_options, command_config, print_config
+from .options import ConfigOption, add_command_config
 
 OPTIONS = (ConfigOption("pairs_per_image"), *model_options())
 """The config fields ``export-mvs`` takes as options."""
@@ -23,18 +23,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="a reconstruct run folder (its sparse/0 is used) or a COLMAP model folder")
     p.add_argument("-o", "--output", type=Path, required=True, help="workspace folder")
     p.add_argument("--images", type=Path, help="the model's images (default: the run's images from summary.json)")
-    add_config_file_options(p)
-    add_config_options(p, ExportConfig, OPTIONS)
+    add_command_config(p, ExportConfig, OPTIONS)
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, config: ExportConfig) -> int:
     """Run ``export-mvs`` and say what it wrote."""
     from ..sfm.export import export_workspace
 
-    config = command_config(ExportConfig, args, OPTIONS)
-    if args.print_config:
-        return print_config(config)
     summary = export_workspace(args.source, args.output, args.images, config)
     print(f"workspace for {summary['images']} images -> {args.output} (PLY: {summary['ply']})")
     if "dense_pairs" in summary:

@@ -9,14 +9,7 @@ from ..sfm.cameras import parse_camera
 from ..sfm.localize import LocalizeConfig, QueryResult
 from ..sfm.poses import parse_recall_thresholds, recall_thresholds_spelling
 from .common import matching_options, model_options
-from .options import (
-    ConfigOption,
-    add_config_file_options,
-    add_config_options,
-    argument_type,
-    command_config,
-    print_config,
-)
+from .options import ConfigOption, add_command_config, argument_type
 from .summaries import localization_line
 
 OPTIONS = (ConfigOption("top_k"), ConfigOption("match_radius", metavar="PX"),
@@ -46,18 +39,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--thresholds", type=argument_type(parse_recall_thresholds, "thresholds"),
                    metavar="'METRES,DEGREES ...'",
                    help=f"recall thresholds (default '{recall_thresholds_spelling()}')")
-    add_config_file_options(p)
-    add_config_options(p, LocalizeConfig, OPTIONS)
+    add_command_config(p, LocalizeConfig, OPTIONS)
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, config: LocalizeConfig) -> int:
     """Run ``localize``; exit code 1 when no query was localized."""
     from ..sfm.localize import localize_queries
 
-    config = command_config(LocalizeConfig, args, OPTIONS)
-    if args.print_config:
-        return print_config(config)
 
     def report(results: list[QueryResult]) -> None:
         print(localization_line(results, args.output))

@@ -9,6 +9,7 @@ from .. import __version__
 from ..log import configure_logging
 from . import benchmark, export, localize, match, reconstruct, train, train_tools
 from .errors import describe_error, termination_as_interrupt
+from .options import command_config, print_config
 
 VERBOSE_HELP = "debug logging and COLMAP's own log lines (by default only its warnings show)"
 
@@ -53,8 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging(bool(args.verbose))
     try:
+        config = command_config(args)  # every setting checked before any work
+        if getattr(args, "print_config", None):
+            print_config(config)
+            return 0
         with termination_as_interrupt():
-            return args.run(args)
+            return args.run(args) if config is None else args.run(args, config)
     except KeyboardInterrupt:
         print(f"pmatch-sfm {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..matching.dense import DenseMatchingConfig
 from ..model.spec import ModelSpec
 from .common import matching_options, model_options
-from .options import ConfigOption, add_config_file_options, add_config_options, command_config, print_config
+from .options import ConfigOption, add_command_config
 
 
 @dataclass(frozen=True)
@@ -41,19 +41,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     p.add_argument("--homography", type=Path,
                    help="ground-truth 3x3 homography (text) from IMAGE0 to IMAGE1 pixels, to report accuracy")
-    add_config_file_options(p)
-    add_config_options(p, PairMatchConfig, OPTIONS)
+    add_command_config(p, PairMatchConfig, OPTIONS)
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, config: PairMatchConfig) -> int:
     """Match the pair and print what was written."""
     from ..matching.pair import check_pair_output, match_pair
     from ..storage import check_output_folder
 
-    config = command_config(PairMatchConfig, args, OPTIONS)
-    if args.print_config:
-        return print_config(config)
     check_pair_output(args.output, args.image0, args.image1, args.homography)  # before the weights load
     check_output_folder(args.output)
     summary = match_pair(args.image0, args.image1, args.output, config.model.load(), config.matching,

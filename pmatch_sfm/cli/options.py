@@ -270,26 +270,48 @@ def apply_options(config: Config, args: argparse.Namespace, options: Sequence[Co
     return config
 
 
-def add_config_file_options(parser: argparse.ArgumentParser) -> None:
-    """``--config FILE`` and ``--print-config``."""
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="the command's whole config from a JSON or TOML (.toml) file, as --print-config "
-                        "writes it; options given as well override it")
+def read_config_file(config_type: type[Config], args: argparse.Namespace) -> Config:
+    """The config of ``--config FILE`` (JSON or TOML), or the defaults when no file is given."""
+    return load_config_file(config_type, args.config) if args.config else config_type()
+
+
+def add_command_config(parser: argparse.ArgumentParser, config_type: type, options: Sequence[ConfigOption],
+                       read_base: Callable[[type, argparse.Namespace], Any] = read_config_file,
+                       config_help: str = "the command's whole config from a JSON or TOML (.toml) file, as "
+                       "--print-config writes it; options given as well override it") -> None:
+    """``--config``, ``--print-config`` and ``options`` of a command whose whole config is a ``config_type``.
+
+    The parsed command line then carries what :func:`command_config` needs: the command's
+    ``run`` receives the config, and ``--print-config`` prints it instead (see
+    :func:`pmatch_sfm.cli.main.main`).
+
+    Args:
+        parser: the command's parser.
+        config_type: the config dataclass.
+        options: the fields it exposes.
+        read_base: ``(config_type, args)`` -> the config the options apply to (default: the
+            ``--config`` file, else the defaults).
+        config_help: the help of ``--config``.
+    """
+    parser.add_argument("--config", metavar="FILE", default=None, help=config_help)
     parser.add_argument("--print-config", action="store_true", default=None,
                         help="print the effective config as JSON and exit without running")
+    add_config_options(parser, config_type, options)
+    parser.set_defaults(config_spec=(config_type, tuple(options), read_base))
 
 
-def command_config(config_type: type[Config], args: argparse.Namespace, options: Sequence[ConfigOption],
-                   base: Config | None = None) -> Config:
-    """The config a command runs with: ``--config``'s file (else ``base``, else the defaults), then the options."""
-    if getattr(args, "config", None):
-        config = load_config_file(config_type, args.config)
-    else:
-        config = config_type() if base is None else base
-    return apply_options(config, args, options)
+def command_config(args: argparse.Namespace) -> Any | None:
+    """The config a command parsed by :func:`add_command_config` runs with: its base, then the options.
+
+    ``None`` for a command without a config.
+    """
+    spec = getattr(args, "config_spec", None)
+    if spec is None:
+        return None
+    config_type, options, read_base = spec
+    return apply_options(read_base(config_type, args), args, options)
 
 
-def print_config(config: Any) -> int:
-    """Print ``config`` as JSON (the ``--print-config`` output); returns the exit code 0."""
+def print_config(config: Any) -> None:
+    """Print ``config`` as JSON (the ``--print-config`` output)."""
     print(json_text(to_dict(config)))
-    return 0

@@ -10,7 +10,7 @@ from ..sfm.image_set import CAMERA_MODES
 from ..sfm.mapping import MAPPERS, parse_intrinsics_groups
 from ..sfm.reconstruct import MATCHERS, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .common import matching_options, model_options
-from .options import ConfigOption, add_config_file_options, add_config_options, command_config, print_config
+from .options import ConfigOption, add_command_config
 from .summaries import reconstruction_lines
 
 
@@ -48,25 +48,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               "-> mapping. Rerunning with the same output folder resumes.")
     p.add_argument("images", type=Path, help="folder of images (searched recursively)")
     p.add_argument("-o", "--output", type=Path, required=True, help="run folder")
-    add_config_file_options(p)
-    add_config_options(p, ReconstructConfig, OPTIONS)
+    add_command_config(p, ReconstructConfig, OPTIONS)
     p.add_argument("--ground-truth", type=Path, help="COLMAP model of the true cameras, to report pose errors")
     p.add_argument("--overwrite", action="store_true", default=None, help="recompute every stage, matches included")
     p.set_defaults(run=run)
 
 
-def reconstruct_config(args: argparse.Namespace) -> ReconstructConfig:
-    """The config of parsed ``reconstruct`` options: ``--config``'s (else the defaults), with what was given."""
-    return command_config(ReconstructConfig, args, OPTIONS)
-
-
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, config: ReconstructConfig) -> int:
     """Run ``reconstruct`` and print its summary lines."""
     from ..sfm.reconstruct import MatchedShard, ReconstructionError, reconstruct
 
-    config = reconstruct_config(args)
-    if args.print_config:
-        return print_config(config)
     try:
         result = reconstruct(args.images, args.output, config, ground_truth=args.ground_truth,
                              overwrite=bool(args.overwrite))

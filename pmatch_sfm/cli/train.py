@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from ..model.config import PRESETS
-from .options import ConfigOption, add_config_options, apply_options, print_config
+from .options import ConfigOption, add_command_config
 
 SCHEDULE_OPTIONS = (
     ConfigOption("preset", choices=tuple(PRESETS)), ConfigOption("steps"), ConfigOption("batch_size"),
@@ -40,28 +41,23 @@ def add_parsers(stages: argparse._SubParsersAction) -> None:
 
 def _add_run_arguments(p: argparse.ArgumentParser, stage: str, config_type: type,
                        options: tuple[ConfigOption, ...]) -> None:
-    p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
-    p.add_argument("--config", help=f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON "
-                   "file; the options below override it")
-    p.add_argument("--print-config", action="store_true", default=None,
-                   help="print the effective config as JSON and exit without training")
-    add_config_options(p, config_type, options)
-    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
-    p.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
-    p.set_defaults(run=run, stage_config=(stage, config_type, options))
-
-
-def run(args: argparse.Namespace) -> int:
-    """Train one stage into ``--run-dir`` (resuming it) and name its best checkpoint."""
-    from ..storage import check_output_folder
     from ..training.loop import load_stage_config
 
-    stage, config_type, options = args.stage_config
-    config = apply_options(load_stage_config(config_type, stage, args.config), args, options)
-    if args.print_config:
-        return print_config(config)
+    p.add_argument("--run-dir", type=Path, required=True, help="run folder (checkpoints and log.jsonl); resumed")
+    add_command_config(p, config_type, options, lambda cls, args: load_stage_config(cls, stage, args.config),
+                       f"shipped preset (cpu-small, gpu, paper: presets/{stage}-*.json) or a JSON or TOML file; "
+                       "the options below override it")
+    p.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--max-minutes", type=float, help="checkpoint and stop after this many minutes")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace, config: Any) -> int:
+    """Train one stage into ``--run-dir`` (resuming it) and name its best checkpoint."""
+    from ..storage import check_output_folder
+
     check_output_folder(args.run_dir, "--run-dir")  # before the training data is made
-    if stage == "finetune":
+    if args.stage == "finetune":
         from ..training.finetune import finetune
         best = finetune(args.run_dir, config, init=args.init, device=args.device, max_minutes=args.max_minutes)
     else:

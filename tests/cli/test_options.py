@@ -8,7 +8,7 @@ import json
 import pytest
 
 from pmatch_sfm.cli import build_parser, main
-from pmatch_sfm.cli.reconstruct import reconstruct_config
+from pmatch_sfm.cli.options import command_config
 from pmatch_sfm.matching.propagation import PropagationConfig
 from pmatch_sfm.model.spec import ModelSpec
 from pmatch_sfm.sfm.reconstruct import ReconstructConfig
@@ -50,7 +50,7 @@ def test_options_name_their_field_and_quote_the_configs_default(capsys):
 
 
 def _parse(*options):
-    return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+    return command_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
 
 
 def test_off_switches_an_optional_setting_off_and_not_giving_it_keeps_the_default():

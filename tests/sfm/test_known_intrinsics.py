@@ -6,7 +6,7 @@ import pycolmap
 import pytest
 
 from pmatch_sfm.cli import build_parser, main
-from pmatch_sfm.cli.reconstruct import reconstruct_config
+from pmatch_sfm.cli.options import command_config
 from pmatch_sfm.cli.summaries import intrinsics_line
 from pmatch_sfm.sfm.image_set import CameraConfig
 from pmatch_sfm.sfm.mapping import INTRINSICS, MappingConfig, parse_intrinsics_groups
@@ -66,7 +66,7 @@ def test_sift_keeps_given_intrinsics_too(scene_dir, tmp_path):
 
 def test_refine_intrinsics_option(capsys):
     def parse(*options):
-        return reconstruct_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
+        return command_config(build_parser().parse_args(["reconstruct", "images", "-o", "out", *options]))
     assert parse().mapping.refine_intrinsics is None
     assert parse("--refine-intrinsics", "focal,extra").mapping.refine_intrinsics == ("focal", "extra")
     assert parse_intrinsics_groups("all") == INTRINSICS and parse_intrinsics_groups("none") == ()
