@@ -11,8 +11,6 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-import tomllib
-
 T = TypeVar("T")
 
 OFF = "off"
@@ -68,6 +66,27 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
         if inner is not None:
             return tuple(_convert(inner, v, f"{where}[{i}]") for i, v in enumerate(value))
         return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    return _checked_scalar(hint, value, where)
+
+
+_SCALARS = {bool: "true or false", int: "a whole number", float: "a number", str: "a string"}
+
+
+def _checked_scalar(hint: Any, value: Any, where: str) -> Any:
+    """``value`` checked against a scalar field type ``hint``.
+
+    Whole numbers become floats where a float is asked for (so ``2`` and ``2.0`` are one setting);
+    a value of another type is a ``ValueError``.
+    """
+    if dataclasses.is_dataclass(hint):
+        raise ValueError(f"{where}: expected a table of settings, got {value!r}")
+    if hint not in _SCALARS:
+        return value
+    numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is float and numeric:
+        return float(value)
+    if not (isinstance(value, hint) and (hint is bool or not isinstance(value, bool))):
+        raise ValueError(f"{where}: expected {_SCALARS[hint]}, got {value!r}")
     return value
 
 
@@ -99,6 +118,11 @@ def load_config_file(cls: type[T], path: str | Path) -> T:
         return load_json_config(cls, path)
     if not path.is_file():
         raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        raise ValueError(f"{path}: TOML config files need Python 3.11 or later; write the config as JSON "
+                         "(--print-config writes one)") from None
     try:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:

@@ -47,7 +47,6 @@ def run(args: argparse.Namespace, config: LocalizeConfig) -> int:
     """Run ``localize``; exit code 1 when no query was localized."""
     from ..sfm.localize import localize_queries
 
-
     def report(results: list[QueryResult]) -> None:
         print(localization_line(results, args.output))
     thresholds = {} if args.thresholds is None else {"thresholds": args.thresholds}

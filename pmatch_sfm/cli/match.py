@@ -27,7 +27,7 @@ class PairMatchConfig:
     seed: int = 0
 
 
-OPTIONS = (*matching_options(), *model_options(), ConfigOption("seed"))
+OPTIONS = (*matching_options(pair_sets=False), *model_options(), ConfigOption("seed"))
 """The config fields ``match`` takes as options."""
 
 

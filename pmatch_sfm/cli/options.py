@@ -108,7 +108,13 @@ def _attribute_docs(cls: type) -> dict[str, str]:
     for base in reversed(cls.__mro__):
         entries.update(_own_attribute_docs(inspect.cleandoc(base.__doc__ or "")) if dataclasses.is_dataclass(base)
                        else {})
-    return {name: re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "") for name, text in entries.items()}
+    return {name: _plain(text) for name, text in entries.items()}
+
+
+def _plain(text: str) -> str:
+    """Docstring markup as help text: ``literal`` plain, a cross-reference by its last name."""
+    text = re.sub(r":\w+:`~?([^`]+)`", lambda m: m.group(1).rsplit(".", 1)[-1], text)
+    return text.replace("``", "")
 
 
 def _own_attribute_docs(doc: str) -> dict[str, str]:
@@ -118,14 +124,14 @@ def _own_attribute_docs(doc: str) -> dict[str, str]:
     entries: dict[str, str] = {}
     names: list[str] = []
     for line in doc.split("Attributes:", 1)[1].splitlines():
-        entry = re.match(r"^    (\w+(?:, \w+)*): (.*)$", line)
+        entry = re.match(r"^    (\w+(?:, \w+)*):(?: (.*))?$", line)
         if entry:
             names = entry.group(1).split(", ")
             for name in names:
-                entries[name] = entry.group(2).strip()
+                entries[name] = (entry.group(2) or "").strip()
         elif line.startswith("        ") and names:
             for name in names:
-                entries[name] += " " + line.strip()
+                entries[name] = f"{entries[name]} {line.strip()}".strip()
         elif line.strip():
             break
     return entries
@@ -158,12 +164,18 @@ def _scalar_parser(hint: Any) -> Callable[[str], Any]:
     raise TypeError(f"no command-line parser for {hint}: give the ConfigOption a parse")
 
 
-def _parser_for(hint: Any) -> Callable[[str], Any]:
-    """Text -> value of a field of type ``hint``; ``X | None`` reads ``off`` as ``None``."""
+def _parser_for(hint: Any, default: Any) -> Callable[[str], Any]:
+    """Text -> value of a field of type ``hint`` and default ``default``.
+
+    ``X | None`` whose default is a value reads ``off`` as ``None`` (switched off); where the
+    default is ``None`` itself, ``None`` means "not given" and ``off`` is no value of its own.
+    """
     inner = _optional_inner(hint)
     if inner is None:
         return _scalar_parser(hint)
     parse = _scalar_parser(inner)
+    if default is None:
+        return parse
     return lambda text: SWITCHED_OFF if text == OFF else parse(text)
 
 
@@ -189,10 +201,13 @@ def _default_of(field: dataclasses.Field) -> Any:
 def _help_text(description: str, default: Any, option: ConfigOption) -> str:
     """A field's description as option help: ``None`` in the command line's words, the default at the end.
 
-    ``None`` is "off" where the default is a value (the option then takes ``off``), else "not
-    given". A section's default is said only for a switch (on or off).
+    ``None`` is "off" where the default is a value or the option is a switch (the option then
+    takes ``off``), else "not given". A section's default is said only for a switch (on or off).
     """
-    description = description.rstrip(".").replace("None", OFF if default is not None else "not given")
+    switched = default is not None or option.switch
+    # "None: off" says what the metavar's "|off" does.
+    description = re.sub(r"\s*\(None: off\)|;\s*None: off(?=\))", "", description.rstrip("."))
+    description = re.sub(r"\bNone\b", OFF if switched else "not given", description)
     if option.switch:
         return f"{description} (default: {'on' if default else OFF})"
     if option.const is not NO_CONSTANT:
@@ -228,7 +243,7 @@ def add_config_options(parser: argparse.ArgumentParser, config_type: type, optio
             parser.add_argument(*flags, dest=option.dest, action=argparse.BooleanOptionalAction, default=None,
                                 help=text)
             continue
-        parse = option.parse or _parser_for(hint)
+        parse = option.parse or _parser_for(hint, _default_of(field))
         parser.add_argument(*flags, dest=option.dest, type=argument_type(parse, flag), default=None,
                             nargs=option.nargs, metavar=option.metavar if option.choices else metavar,
                             choices=option.choices, help=text)
@@ -246,8 +261,29 @@ def _replace_at(config: Any, parts: list[str], value: Any) -> Any:
     return dataclasses.replace(config, **{name: _replace_at(section, rest, value)})
 
 
+def _flag(option: ConfigOption) -> str:
+    return "--" + (option.flag or option.path.rsplit(".", 1)[-1].replace("_", "-"))
+
+
+def _check_no_contradiction(args: argparse.Namespace, options: Sequence[ConfigOption]) -> None:
+    """Refuse a switch turned off together with an option of the section it switches."""
+    given = [o for o in options if getattr(args, o.dest, None) is not None]
+    for switch in (o for o in given if o.switch and getattr(args, o.dest) is False):
+        inside = [o for o in given if o.path.startswith(switch.path + ".")]
+        if inside:
+            raise ValueError(f"--no-{_flag(switch)[2:]} switches off what {_flag(inside[0])} sets; give one of them")
+
+
 def apply_options(config: Config, args: argparse.Namespace, options: Sequence[ConfigOption]) -> Config:
-    """``config`` with the options that were given on the command line applied, in ``options`` order."""
+    """``config`` with the options that were given on the command line applied, in ``options`` order.
+
+    An option inside an optional section that is off switches the section on (with its
+    defaults); a switch turned on keeps a section the config already has.
+
+    Raises:
+        ValueError: a switch turned off with an option of its own section.
+    """
+    _check_no_contradiction(args, options)
     for option in options:
         value = getattr(args, option.dest, None)
         if value is None:
@@ -259,7 +295,8 @@ def apply_options(config: Config, args: argparse.Namespace, options: Sequence[Co
             _, _, hint = resolve_field(type(config), option.path)
             section = _optional_inner(hint)
             if section is not None:
-                value = section() if value else None
+                current = _value_at(config, parts)
+                value = (current if current is not None else section()) if value else None
         if isinstance(value, list):  # nargs
             value = tuple(value)
         elif isinstance(value, dict):  # several fields of the section at ``path`` (see ConfigOption.parse)
@@ -267,6 +304,15 @@ def apply_options(config: Config, args: argparse.Namespace, options: Sequence[Co
                 config = _replace_at(config, [*parts, name], field_value)
             continue
         config = _replace_at(config, parts, value)
+    return config
+
+
+def _value_at(config: Any, parts: list[str]) -> Any:
+    """The value at a field path, ``None`` where a section on the way is ``None``."""
+    for name in parts:
+        if config is None:
+            return None
+        config = getattr(config, name)
     return config
 
 

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..sfm.image_set import CAMERA_MODES
-from ..sfm.mapping import MAPPERS, parse_intrinsics_groups
+from ..sfm.mapping import MAPPERS, MappingConfig, parse_intrinsics_groups
 from ..sfm.reconstruct import MATCHERS, PAIRING_METHODS, PairingConfig, ReconstructConfig
 from .common import matching_options, model_options
 from .options import ConfigOption, add_command_config
@@ -19,6 +19,9 @@ def pairs_choice(text: str) -> dict[str, str | None]:
     return {"method": text, "pairs_file": None} if text in PAIRING_METHODS else {"pairs_file": text}
 
 
+BUDGET_HELP = ("keypoints per image, the strongest and well spread, whose matches the mapper registers the images "
+               "with; every other match is triangulated afterwards with the poses fixed; off: the mapper sees every "
+               f"match (default: {MappingConfig().budget.spelling()})")
 OPTIONS = (
     ConfigOption("matcher", choices=MATCHERS), *model_options(), ConfigOption("max_image_pixels", metavar="PIXELS|off"),
     ConfigOption("pairing", flag="pairs", parse=pairs_choice, metavar="METHOD|FILE",
@@ -35,9 +38,11 @@ OPTIONS = (
     ConfigOption("camera.mode", flag="camera-mode", choices=CAMERA_MODES),
     ConfigOption("camera.model", flag="camera-model"), ConfigOption("camera.params", flag="camera-params"),
     ConfigOption("ransac_max_error", metavar="PX"), ConfigOption("min_inliers"), ConfigOption("min_inlier_share"),
-    ConfigOption("mapping.mapper", choices=MAPPERS), ConfigOption("mapping.budget", flag="mapping-budget"),
+    ConfigOption("mapping.mapper", choices=MAPPERS),
+    ConfigOption("mapping.budget", flag="mapping-budget", metavar="PER_IMAGE|off", help=BUDGET_HELP),
     ConfigOption("mapping.max_reprojection_error", metavar="PX"), ConfigOption("mapping.final_adjustment"),
-    ConfigOption("mapping.refine_intrinsics", parse=parse_intrinsics_groups, metavar="GROUPS|all|none"))
+    ConfigOption("mapping.refine_intrinsics", parse=parse_intrinsics_groups, metavar="GROUPS|all|none"),
+    ConfigOption("mapping.min_triangulated_share", metavar="SHARE|off"))
 """The config fields ``reconstruct`` takes as options."""
 
 

@@ -9,16 +9,20 @@ from typing import Any
 from ..model.config import PRESETS
 from .options import ConfigOption, add_command_config
 
+TRAIN_ONLY_HELP = ("train only these submodules (e.g. refiners, refiners.2); the rest keeps its weights and BatchNorm "
+                   "statistics (default: the whole model)")
 SCHEDULE_OPTIONS = (
     ConfigOption("preset", choices=tuple(PRESETS)), ConfigOption("steps"), ConfigOption("batch_size"),
     ConfigOption("lr"), ConfigOption("homography.image_size", flag="image-size", parse=int, nargs=2,
                                      metavar=("H", "W"), help="training resolution (H W) of every pair"),
-    ConfigOption("scene_fraction"), ConfigOption("real_data"), ConfigOption("real_fraction"),
+    ConfigOption("scene_fraction"), ConfigOption("real_fraction"),
+    ConfigOption("real_data", help="real pairs to mix in: megadepth:ROOT:INFO[,INFO], scannet:ROOT:INDEX:INTRINSICS, "
+                 "colmap:MODEL:IMAGES[:DEPTHS] or (pretrain) pairs:PAIRS_TXT:IMAGES"),
     ConfigOption("validate_every"), ConfigOption("checkpoint_every"), ConfigOption("workers"),
     ConfigOption("weight_average_decay"))
 """The options of both stages' configs."""
 FINETUNE_OPTIONS = (*SCHEDULE_OPTIONS, ConfigOption("trainable", flag="train-only", parse=str, nargs="+",
-                                                    metavar="MODULE"),
+                                                    metavar="MODULE", help=TRAIN_ONLY_HELP),
                     ConfigOption("batchnorm_statistics", flag="keep-batchnorm-statistics", const=False, help="keep the "
                                  "running statistics of every BatchNorm layer, trained ones too (only weights learn)"))
 

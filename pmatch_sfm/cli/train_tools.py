@@ -31,7 +31,7 @@ def add_parsers(stages: argparse._SubParsersAction) -> None:
                           "(one JSON line per weights).")
     v.add_argument("weights", nargs="+",
                    help="shipped weights name or checkpoint (a trainer's last.pth: its trained weights)")
-    v.add_argument("--config", help="finetuning preset or JSON file whose validation pairs to use (default: "
+    v.add_argument("--config", help="finetuning preset, JSON or TOML file whose validation pairs to use (default: "
                                     "the config each checkpoint was trained with)")
     v.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help="validate at this size instead")
     v.add_argument("--device", help="torch device (default: cuda if available, else cpu)")

@@ -75,7 +75,7 @@ class DenseMatchingConfig:
             stays bounded for huge photos; keypoints are scaled back to the original pixels.
         batch_size: pairs per forward pass (consecutive pairs of equal image sizes are batched).
         feature_cache_mb: memory for the encoder's pyramids of recently matched images, which
-            the other pairs of these images reuse (:mod:`.feature_cache`; 0: none).
+            the other pairs of these images reuse, in MB (0: none).
         propagation: sampled matches take a neighbouring pixel's warp where its patch fits
             better, which mends depth edges (:mod:`pmatch_sfm.matching.propagation`; ``None``: off).
         subpixel: photometric refinement of the sampled matches in the loaded images, after the

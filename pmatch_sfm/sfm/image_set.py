@@ -21,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..images import MAX_IMAGE_PIXELS, MIN_SIDE, ImageReadError, ImageTooLargeError, read_image_file
+from .cameras import check_model_name, parse_params
 
 logger = logging.getLogger(__name__)
 
@@ -42,8 +43,7 @@ class CameraConfig:
     Attributes:
         mode: ``single`` (one camera for all), ``per-folder``, ``per-image`` (COLMAP's own
             default), or ``auto``: one camera per group of images that have the same size and
-            the same EXIF focal length (or none), see
-            :func:`pmatch_sfm.sfm.database.camera_batches`.
+            the same EXIF focal length (or none).
         model: a COLMAP camera model name (``SIMPLE_RADIAL``, ``PINHOLE``, ``OPENCV``, ...).
         params: known intrinsics in that model's parameter order, e.g. ``"fx,fy,cx,cy"`` for
             ``PINHOLE``; empty to initialise from EXIF or a default focal length.
@@ -56,6 +56,9 @@ class CameraConfig:
     def __post_init__(self) -> None:
         if self.mode not in CAMERA_MODES:
             raise ValueError(f"camera mode {self.mode!r} is not one of {', '.join(CAMERA_MODES)}")
+        check_model_name(self.model, "camera model")
+        if self.params:
+            parse_params(self.model, self.params, "camera params")
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,11 @@ COLMAP_REFINED_INTRINSICS = ("focal", "extra")
 """What COLMAP's mapper refines by default (its principal point stays where it was initialised)."""
 
 
+MIN_TRIANGULATED_SHARE = 0.25
+"""An image keeps its pose only if at least this fraction of the model's median share of
+triangulated keypoints is triangulated in it, once every match is (see :func:`drop_inconsistent_images`)."""
+
+
 @dataclass(frozen=True)
 class MappingConfig:
     """Mapping options.
@@ -73,11 +78,15 @@ class MappingConfig:
         final_adjustment_loss_scale: pixels; the Cauchy loss grows quadratically up to about
             this residual and logarithmically beyond, so that the poses follow the most precise
             observations (chosen by the mapping sweep in docs/benchmarks.md).
-        refine_intrinsics: the groups of :data:`INTRINSICS` that every adjustment (the mapper's,
-            the pose refinement at registration, the triangulation pass and the final one) may
-            change; the others stay exactly as the database has them. ``None``: none where the
-            intrinsics are known, else COLMAP's choice (:data:`COLMAP_REFINED_INTRINSICS`); see
-            :meth:`refined_intrinsics`.
+        refine_intrinsics: comma-separated groups of intrinsics (focal, principal-point, extra)
+            that every adjustment (the mapper's, the pose refinement at registration, the
+            triangulation pass and the final one) may change, or all or none; the others stay
+            exactly as the database has them. ``None``: none where the intrinsics are given,
+            else focal and extra, as COLMAP does (see :meth:`refined_intrinsics`).
+        min_triangulated_share: with a budget, after the triangulation pass, an image in whose
+            keypoints a smaller share than this times the model's median share is triangulated
+            is left out of the model: its own matches contradict its pose (see
+            :func:`drop_inconsistent_images`; ``None``: every image stays).
     """
 
     mapper: str = "incremental"
@@ -90,6 +99,7 @@ class MappingConfig:
     final_adjustment_iterations: int = 10
     final_adjustment_loss_scale: float = 0.25
     refine_intrinsics: tuple[str, ...] | None = None
+    min_triangulated_share: float | None = MIN_TRIANGULATED_SHARE
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.refine_intrinsics or () if name not in INTRINSICS]
@@ -102,6 +112,9 @@ class MappingConfig:
         if self.final_adjustment_iterations < 1:
             raise ValueError(f"final_adjustment_iterations must be at least 1, got {self.final_adjustment_iterations}")
         check_positive("final_adjustment_loss_scale", self.final_adjustment_loss_scale, "pixels")
+        if self.min_triangulated_share is not None and not 0 < self.min_triangulated_share < 1:
+            raise ValueError(f"min_triangulated_share must be in (0, 1) or None (keep every image), "
+                             f"got {self.min_triangulated_share}")
 
 
     def refined_intrinsics(self, known: bool = False) -> tuple[str, ...]:
@@ -278,11 +291,6 @@ COMPLETION_REFINEMENTS = 1
 ``ba_global_max_refinements``, 5 by default; the poses are fixed, so more rounds only refine points)."""
 
 
-MIN_TRIANGULATED_SHARE = 0.25
-"""An image keeps its pose only if at least this fraction of the model's median share of
-triangulated keypoints is triangulated in it, once every match is (see :func:`drop_inconsistent_images`)."""
-
-
 def drop_inconsistent_images(model: pycolmap.Reconstruction,
                              min_share: float = MIN_TRIANGULATED_SHARE) -> dict[str, tuple[float, float]]:
     """Deregister the images whose pose their own matches do not support.
@@ -326,7 +334,7 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
 
     The model's points are kept and extended (tracks are continued and merged) and refined with
     the poses fixed; images whose matches contradict their pose are then left out
-    (:func:`drop_inconsistent_images`); with ``config.final_adjustment`` one global bundle
+    (``config.min_triangulated_share``); with ``config.final_adjustment`` one global bundle
     adjustment with a robust loss then refines poses, intrinsics and points. Observations whose
     reprojection error exceeds ``config.max_reprojection_error`` are dropped, and so are points
     whose triangulation angle is below the mapper's minimum.
@@ -345,7 +353,8 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     options.ba_global_max_refinements = COMPLETION_REFINEMENTS
     completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
                                             clear_points=False, options=options)
-    drop_inconsistent_images(completed)
+    if config.min_triangulated_share is not None:
+        drop_inconsistent_images(completed, config.min_triangulated_share)
     if config.final_adjustment:
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False

@@ -48,7 +48,7 @@ class MergeConfig:
         radius: how far an observation may be from the keypoint it is re-assigned to.
         max_keypoints: cap on keypoints per image (those with the largest total score stay).
         min_score: observations of matches scored below this are ignored.
-        adjustment: how keypoints are moved to agree with the pairs' local warps (step 6);
+        adjustment: how keypoints are moved to agree with the pairs' local warps;
             ``None`` keeps the merged positions.
     """
 

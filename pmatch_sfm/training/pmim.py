@@ -173,9 +173,12 @@ class PretrainConfig(Schedule):
         support_ratio: initial r2, annealed linearly to 0 over ``anneal_fraction`` of the steps.
         loss_region: ``"masked"`` (SimMIM) or ``"all"`` pixels.
         homography: the pair generator (image size and views); its ground truth is unused.
-        scene_fraction, scenes: share and kinds of the rendered scene pairs, as in finetuning.
-        real_data, real_fraction: as in finetuning; any spec works, ``pairs:PAIRS_TXT:IMAGES``
-            (a user's own pair list) included, since pMIM needs no ground truth.
+        scene_fraction: share of the rendered 3-D scene pairs among the synthetic ones.
+        scenes: the kinds of rendered scenes and how their cameras differ, as in finetuning.
+        real_data: real pairs to mix in, as in finetuning; any spec works,
+            ``pairs:PAIRS_TXT:IMAGES`` (a user's own pair list) included, since pMIM needs no
+            ground truth.
+        real_fraction: share of the real pairs among all pairs (with ``real_data``).
     """
 
     preset: str = "small"

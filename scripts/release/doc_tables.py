@@ -67,6 +67,11 @@ class Table:
 # ----------------------------------------------------------------------------- formatting
 
 
+def run_setting(run: dict, name: str) -> object:
+    """A setting of a benchmark run: its ``config`` (typed) or, in runs made before it had one, its ``arguments``."""
+    return run["config"][name] if "config" in run else run["arguments"].get(name)
+
+
 def pct(value: float) -> str:
     """A percentage or an AUC with one decimal, as the tables show them."""
     return f"{value:.1f}"
@@ -165,7 +170,7 @@ def model_card_results(selection_run: dict, pose100: dict, sfm_run: dict, first_
     example = {"pmatch": sfm_from_summary(first_run), "sift": result(sfm_run, "sfm", scene="example", method="sift")}
     others = [s for s in sfm_scenes(sfm_run) if s != "example"]
     scenes = {m: [result(sfm_run, "sfm", scene=s, method=m) for s in others] for m in ("pmatch", "sift")}
-    quick = selection_run["arguments"].get("quick") == "True"
+    quick = run_setting(selection_run, "quick") in (True, "True")
 
     moto, graf = real["pmatch"]["motorcycle"], real["pmatch"]["graf1-graf3"]
     aucs = ("auc@5", "auc@10", "auc@20")
@@ -186,7 +191,7 @@ def model_card_results(selection_run: dict, pose100: dict, sfm_run: dict, first_
          f"AUC@3 >= SIFT's ({met(homography['pmatch']['auc@3'] >= homography['sift']['auc@3'])})"],
     ]
     for label, run, suite in (("40", selection_run, pose), ("100", pose100, pose_100)):
-        pairs = run["arguments"]["pose_pairs"]
+        pairs = str(run_setting(run, "pose_pairs"))
         if pairs != label:
             raise DocTableError(f"pose run has {pairs} pairs, the table expects {label}")
         rows.append([f"rendered pose, {pairs} pairs: AUC@5 / 10 / 20",

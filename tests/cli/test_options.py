@@ -91,3 +91,47 @@ def test_command_modules_stay_short():
     long = {p.name: n for p in folder.glob("*.py") if p.name != "options.py"
             for n in [len(p.read_text().splitlines())] if n > 80}
     assert not long, f"command modules over 80 lines (move logic into the library): {long}"
+
+
+def test_a_switch_keeps_the_section_a_config_file_set(tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"pairing": {"screening": {"min_inliers": 80}}}))
+    assert _parse("--config", str(path), "--screen-pairs").pairing.screening.min_inliers == 80
+    assert _parse("--config", str(path), "--no-screen-pairs").pairing.screening is None
+    assert _parse("--screen-min-inliers", "70").pairing.screening.min_inliers == 70  # implies the switch
+
+
+def test_a_switch_turned_off_with_an_option_of_its_section_is_a_usage_error(tmp_path, capsys):
+    assert main(["reconstruct", "images", "-o", str(tmp_path / "out"), "--no-screen-pairs",
+                 "--screen-working-size", "128"]) == 2
+    assert "--no-screen-pairs switches off what --screen-working-size sets" in capsys.readouterr().err
+
+
+def test_whole_numbers_in_a_file_are_the_same_setting_as_floats(tmp_path):
+    path = tmp_path / "config.toml"
+    path.write_text("[matching]\nmax_cycle_error = 2\n")
+    config = _parse("--config", str(path))
+    assert config == ReconstructConfig() and isinstance(config.matching.max_cycle_error, float)
+
+
+@pytest.mark.parametrize("text, said", [('[matching]\nnum_matches = "many"\n', "expected a whole number"),
+                                        ("matching = 3\n", "expected a table of settings"),
+                                        ("[merge]\ncell_size = true\n", "expected a number")])
+def test_a_value_of_the_wrong_type_in_a_file_is_a_usage_error(tmp_path, capsys, text, said):
+    path = tmp_path / "config.toml"
+    path.write_text(text)
+    assert main(["reconstruct", "images", "-o", str(tmp_path / "out"), "--config", str(path)]) == 2
+    assert said in capsys.readouterr().err
+
+
+def test_off_is_a_value_only_where_the_default_is_one(capsys):
+    with pytest.raises(SystemExit):
+        _parse("--official-settings", "off")
+    assert "invalid choice: 'off'" in capsys.readouterr().err
+    assert _parse("--weights", "off").model.weights == "off"  # a file may be called that
+    assert _parse("--propagation", "off").matching.propagation is None
+
+
+def test_print_config_checks_the_camera():
+    with pytest.raises(ValueError, match="unknown camera model 'FOO'"):
+        _parse("--camera-model", "FOO")

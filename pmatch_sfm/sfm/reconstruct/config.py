@@ -32,7 +32,9 @@ class PairingConfig:
         method: ``auto`` (exhaustive up to :data:`EXHAUSTIVE_LIMIT` images, else retrieval),
             ``exhaustive``, ``sequential`` (by name order) or ``retrieval``.
         pairs_file: a pairs file to use instead (``method`` is then ignored).
-        window, loop_closure: sequential pairing (see :func:`pairs.sequential_pairs`).
+        window: sequential pairing: each frame is paired with the frames up to this many apart.
+        loop_closure: sequential pairing: extra far pairs per frame, for loops (see
+            :func:`pairs.sequential_pairs`).
         top_k: retrieval pairing, neighbours per image.
         screening: a low-resolution first pass that drops pairs before full matching
             (:mod:`pmatch_sfm.matching.screening`; ``None``: every pair is matched).
@@ -77,7 +79,7 @@ class ReconstructConfig:
         min_inliers: verified inliers every pair needs.
         min_inlier_share: with PMatch, a pair also needs this share of ``num_matches`` as
             verified inliers, so that unrelated images, which get a few dozen chance inliers, are
-            not paired (0: only ``min_inliers``; see :meth:`verification_min_inliers`).
+            not paired (at most 1,000 inliers are asked; 0: only ``min_inliers``).
         mapping: the mapper and the adjustments after it.
     """
 

@@ -99,7 +99,7 @@ def reconstruct(image_root: Path, output: Path, config: ReconstructConfig | None
     """Run every stage; returns the result, also written as ``summary.json``.
 
     The stages (images, pairs, matching, merging, database, mapping, report) are the functions
-    above; each skips its work when ``stages.json`` records it as done with the same inputs and
+    of :mod:`.stages`; each skips its work when ``stages.json`` records it as done with the same inputs and
     settings (its fingerprint chains those of the stages before it).
 
     Args:
