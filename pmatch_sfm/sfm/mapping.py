@@ -85,8 +85,10 @@ class MappingConfig:
             else focal and extra, as COLMAP does (see :meth:`refined_intrinsics`).
         min_triangulated_share: with a budget, after the triangulation pass, an image in whose
             keypoints a smaller share than this times the model's median share is triangulated
-            is left out of the model: its own matches contradict its pose (see
-            :func:`drop_inconsistent_images`; ``None``: every image stays).
+            has a pose its own matches contradict: it is deregistered and registered again from
+            all its matches to the model's points, or else left out (see
+            :func:`drop_inconsistent_images`, :func:`reregister_image`; ``None``: every image
+            keeps its pose).
     """
 
     mapper: str = "incremental"
@@ -328,16 +330,75 @@ def drop_inconsistent_images(model: pycolmap.Reconstruction,
     return dropped
 
 
+MIN_REREGISTRATION_INLIERS = 100
+"""Inliers a dropped image's new pose needs, out of its matches to the model's points, to be registered again."""
+
+
+def reregister_image(model: pycolmap.Reconstruction, database: pycolmap.Database, name: str,
+                     max_error: float) -> bool:
+    """Register a deregistered image again from all its verified matches to the model's 3-D points.
+
+    Each keypoint of the image matched (verified) to a keypoint of a registered image that has a
+    3-D point gives a 2-D-3-D correspondence; LO-RANSAC with refinement (the camera's intrinsics
+    fixed) estimates the pose, and the inliers become observations of their points.
+
+    Args:
+        model: the model; the image is in it but not registered.
+        database: the database the model was triangulated from (same image ids and keypoints).
+        name: the image.
+        max_error: the RANSAC inlier threshold in pixels.
+
+    Returns:
+        Whether the image was registered again (at least :data:`MIN_REREGISTRATION_INLIERS`
+        inliers, a third of the correspondences).
+    """
+    image = next(model.image(i) for i in model.images if model.image(i).name == name)
+    registered = set(model.reg_image_ids())
+    correspondences: dict[int, int] = {}  # the image's keypoint -> a 3-D point (one each way)
+    used: set[int] = set()
+    for pair_id, geometry in zip(*database.read_two_view_geometries(), strict=True):
+        first, second = pycolmap.pair_id_to_image_pair(pair_id)
+        if image.image_id not in (first, second) or len(geometry.inlier_matches) == 0:
+            continue
+        other = second if first == image.image_id else first
+        if other not in registered:
+            continue
+        ours, theirs = (0, 1) if first == image.image_id else (1, 0)
+        points = model.image(other).points2D
+        for match in geometry.inlier_matches:
+            point, keypoint = points[int(match[theirs])], int(match[ours])
+            if point.has_point3D() and keypoint not in correspondences and point.point3D_id not in used:
+                correspondences[keypoint] = point.point3D_id
+                used.add(point.point3D_id)
+    if len(correspondences) < MIN_REREGISTRATION_INLIERS:
+        return False
+    keypoint_ids = np.fromiter(correspondences, np.int64)
+    point_ids = np.array([correspondences[k] for k in keypoint_ids], np.int64)
+    xy = np.array([image.points2D[k].xy for k in keypoint_ids], np.float64)
+    xyz = np.array([model.point3D(int(p)).xyz for p in point_ids], np.float64)
+    options = pycolmap.AbsolutePoseEstimationOptions()
+    options.ransac.max_error = max_error
+    estimate = pycolmap.estimate_and_refine_absolute_pose(xy, xyz, model.camera(image.camera_id), options)
+    if estimate is None or estimate["num_inliers"] < max(MIN_REREGISTRATION_INLIERS, len(point_ids) / 3):
+        return False
+    model.frame(image.frame_id).rig_from_world = estimate["cam_from_world"]
+    model.register_frame(image.frame_id)
+    for inlier in np.flatnonzero(np.asarray(estimate["inlier_mask"], bool)):
+        model.add_observation(int(point_ids[inlier]), pycolmap.TrackElement(image.image_id, int(keypoint_ids[inlier])))
+    return True
+
+
 def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: Path, scratch: Path,
                    config: MappingConfig = MappingConfig()) -> pycolmap.Reconstruction:
     """Triangulate every match of ``database`` into ``model`` with its poses fixed.
 
     The model's points are kept and extended (tracks are continued and merged) and refined with
-    the poses fixed; images whose matches contradict their pose are then left out
-    (``config.min_triangulated_share``); with ``config.final_adjustment`` one global bundle
-    adjustment with a robust loss then refines poses, intrinsics and points. Observations whose
-    reprojection error exceeds ``config.max_reprojection_error`` are dropped, and so are points
-    whose triangulation angle is below the mapper's minimum.
+    the poses fixed; images whose matches contradict their pose are then registered again from
+    all their matches, or left out (``config.min_triangulated_share``); with
+    ``config.final_adjustment`` one global bundle adjustment with a robust loss then refines
+    poses, intrinsics and points. Observations whose reprojection error exceeds
+    ``config.max_reprojection_error`` are dropped, and so are points whose triangulation angle
+    is below the mapper's minimum.
 
     Args:
         model: a model mapped on a database with the same images and keypoints as ``database``.
@@ -354,7 +415,12 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
                                             clear_points=False, options=options)
     if config.min_triangulated_share is not None:
-        drop_inconsistent_images(completed, config.min_triangulated_share)
+        dropped = drop_inconsistent_images(completed, config.min_triangulated_share)
+        if dropped:
+            with pycolmap.Database.open(str(database)) as db:
+                for name in dropped:
+                    if reregister_image(completed, db, name, config.max_reprojection_error):
+                        logger.warning("%s: registered again from all its matches to the model's points", name)
     if config.final_adjustment:
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False

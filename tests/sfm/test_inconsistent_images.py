@@ -33,3 +33,30 @@ def test_a_model_of_consistent_images_is_left_alone(scene_views):
     model = model_with_points(scene_views, names, 150, np.random.default_rng(0))
     _keep_share_of_observations(model, sorted(model.reg_image_ids())[2], 0.5)  # fewer, still well supported
     assert drop_inconsistent_images(model) == {} and model.num_reg_images() == len(names)
+
+
+def test_a_wrongly_posed_image_is_registered_again_from_its_matches(scene_dir, tmp_path):
+    import pycolmap
+
+    from pmatch_sfm.sfm.evaluate import pose_errors
+    from pmatch_sfm.sfm.mapping import MappingConfig, complete_model
+    from pmatch_sfm.sfm.mapping_budget import copy_verified_matches
+    from pmatch_sfm.sfm.reconstruct import reconstruct
+
+    image_dir, truth_dir, oracle = scene_dir
+    reconstruct(image_dir, tmp_path / "run", matcher=oracle)
+    model = pycolmap.Reconstruction(str(tmp_path / "run" / "sparse" / "0"))
+    target = sorted(model.reg_image_ids())[3]
+    for index, point in enumerate(model.image(target).points2D):  # as if mapped from a few wrong matches
+        if point.has_point3D():
+            model.delete_observation(target, index)
+    frame = model.frame(model.image(target).frame_id)
+    half = np.radians(60) / 2
+    turn = pycolmap.Rotation3d(np.array([0.0, np.sin(half), 0.0, np.cos(half)]))
+    frame.rig_from_world = pycolmap.Rigid3d(turn * frame.rig_from_world.rotation, frame.rig_from_world.translation)
+    copy_verified_matches(tmp_path / "run" / "database.db", tmp_path / "verified.db")
+    (tmp_path / "scratch").mkdir()
+    completed = complete_model(model, tmp_path / "verified.db", image_dir, tmp_path / "scratch", MappingConfig())
+    errors = pose_errors(completed, pycolmap.Reconstruction(str(truth_dir))).summary()
+    assert target in completed.reg_image_ids() and errors["registered"] == 6
+    assert errors["auc@5"] > 90  # every pair's relative pose right again, the turned image's too
