@@ -16,7 +16,6 @@ import cv2  # noqa: F401  (before pycolmap: the other order makes cv2's PNG writ
 import numpy as np
 import pycolmap
 
-from .cameras import check_model_name, parse_params
 from .image_set import CameraConfig, ImageSet
 from .tracks import MergedMatches
 
@@ -32,12 +31,10 @@ def camera_mode(camera: CameraConfig) -> pycolmap.CameraMode:
 
 
 def reader_options(camera: CameraConfig) -> pycolmap.ImageReaderOptions:
-    """The pycolmap image reader options for ``camera``; a bad model or parameter list is a ValueError."""
+    """The pycolmap image reader options for ``camera`` (whose model and parameters it checked when built)."""
     options = pycolmap.ImageReaderOptions()
-    check_model_name(camera.model, "--camera-model")
     options.camera_model = camera.model
     if camera.params:
-        parse_params(camera.model, camera.params)
         options.camera_params = camera.params
     return options
 

@@ -301,8 +301,8 @@ def drop_inconsistent_images(model: pycolmap.Reconstruction,
     image are mostly triangulated (their matches meet in front of both cameras within the
     reprojection threshold); an image registered from a few wrong matches (a repeated texture,
     a symmetric view) has a pose the rest of its matches contradict, and few of its keypoints
-    triangulate. Its points would pull the final adjustment, so it is taken out of the model
-    (listed as unregistered) rather than kept with a wrong pose.
+    triangulate. Its points would pull the final adjustment, so it is deregistered rather than
+    kept with a wrong pose (:func:`complete_model` then tries :func:`reregister_image`).
 
     Args:
         model: a model after the triangulation pass; changed in place.
@@ -324,8 +324,8 @@ def drop_inconsistent_images(model: pycolmap.Reconstruction,
             dropped[image.name] = (share, median)
             model.deregister_frame(image.frame_id)
     for name, (share, median) in dropped.items():
-        logger.warning("%s: left out of the model: only %.1f%% of its keypoints triangulate with its pose, against "
-                       "a median of %.1f%% (its pose disagrees with most of its matches)", name, 100 * share,
+        logger.warning("%s: deregistered: only %.1f%% of its keypoints triangulate with its pose, against a "
+                       "median of %.1f%% (its pose disagrees with most of its matches)", name, 100 * share,
                        100 * median)
     return dropped
 
@@ -334,8 +334,8 @@ MIN_REREGISTRATION_INLIERS = 100
 """Inliers a dropped image's new pose needs, out of its matches to the model's points, to be registered again."""
 
 
-def reregister_image(model: pycolmap.Reconstruction, database: pycolmap.Database, name: str,
-                     max_error: float) -> bool:
+def reregister_image(model: pycolmap.Reconstruction, geometries: list[tuple[int, pycolmap.TwoViewGeometry]],
+                     image_id: int, max_error: float) -> bool:
     """Register a deregistered image again from all its verified matches to the model's 3-D points.
 
     Each keypoint of the image matched (verified) to a keypoint of a registered image that has a
@@ -344,19 +344,20 @@ def reregister_image(model: pycolmap.Reconstruction, database: pycolmap.Database
 
     Args:
         model: the model; the image is in it but not registered.
-        database: the database the model was triangulated from (same image ids and keypoints).
-        name: the image.
+        geometries: ``(pair id, verified geometry)`` of every pair of the database the model was
+            triangulated from (same image ids and keypoints).
+        image_id: the image.
         max_error: the RANSAC inlier threshold in pixels.
 
     Returns:
         Whether the image was registered again (at least :data:`MIN_REREGISTRATION_INLIERS`
         inliers, a third of the correspondences).
     """
-    image = next(model.image(i) for i in model.images if model.image(i).name == name)
+    image = model.image(image_id)
     registered = set(model.reg_image_ids())
     correspondences: dict[int, int] = {}  # the image's keypoint -> a 3-D point (one each way)
     used: set[int] = set()
-    for pair_id, geometry in zip(*database.read_two_view_geometries(), strict=True):
+    for pair_id, geometry in geometries:
         first, second = pycolmap.pair_id_to_image_pair(pair_id)
         if image.image_id not in (first, second) or len(geometry.inlier_matches) == 0:
             continue
@@ -415,12 +416,15 @@ def complete_model(model: pycolmap.Reconstruction, database: Path, image_root: P
     completed = pycolmap.triangulate_points(model, str(database), str(image_root), str(scratch),
                                             clear_points=False, options=options)
     if config.min_triangulated_share is not None:
-        dropped = drop_inconsistent_images(completed, config.min_triangulated_share)
-        if dropped:
+        posed = set(completed.reg_image_ids())
+        if drop_inconsistent_images(completed, config.min_triangulated_share):
             with pycolmap.Database.open(str(database)) as db:
-                for name in dropped:
-                    if reregister_image(completed, db, name, config.max_reprojection_error):
-                        logger.warning("%s: registered again from all its matches to the model's points", name)
+                geometries = list(zip(*db.read_two_view_geometries(), strict=True))
+            for image_id in sorted(posed - set(completed.reg_image_ids())):
+                again = reregister_image(completed, geometries, image_id, config.max_reprojection_error)
+                logger.warning("%s: %s", completed.image(image_id).name,
+                               "registered again from all its matches to the model's points" if again
+                               else "left out of the model")
     if config.final_adjustment:
         adjustment = options.get_global_bundle_adjustment()
         adjustment.print_summary = False

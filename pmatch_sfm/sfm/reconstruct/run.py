@@ -10,7 +10,6 @@ from ...devices import resolve_device
 from ...matching.dense import PairMatcher
 from ...storage import LOCK_FILE, check_output_avoids_inputs, check_output_folder, folder_lock
 from ...weights import resolve_weights
-from ..database import reader_options
 from ..image_set import IMAGE_EXTENSIONS, is_run_folder
 from ..mapping import read_model
 from .cache import StageRecord
@@ -50,8 +49,8 @@ def check_inputs(config: ReconstructConfig, image_root: Path, output: Path, grou
         custom_matcher: the caller brings its own pair matcher (PMatch weights are not needed).
 
     Raises:
-        ValueError: a bad camera model or parameter list, an unknown or unavailable ``--device``,
-            or a run folder that would write into an input.
+        ValueError: an unknown or unavailable ``--device``, or a run folder that would write into
+            an input (the camera's model and parameters are checked by :class:`CameraConfig`).
         FileNotFoundError: a missing pairs file, ground-truth model or weights file.
     """
     weights = config.model.weights if config.model.weights and Path(config.model.weights).is_file() else None
@@ -59,7 +58,6 @@ def check_inputs(config: ReconstructConfig, image_root: Path, output: Path, grou
               "the pairs file": config.pairing.pairs_file, "the weights file": weights}
     check_output_avoids_inputs(output, RUN_ENTRIES, inputs, may_nest_in=("the image folder",))
     check_no_images_hidden(image_root, output)
-    reader_options(config.camera)
     if config.model.device is not None:
         resolve_device(config.model.device)
     if config.pairing.pairs_file and not Path(config.pairing.pairs_file).is_file():
