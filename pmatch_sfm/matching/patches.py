@@ -134,9 +134,22 @@ def patch_correlation(grey1: torch.Tensor, templates: torch.Tensor, centres: tor
     """
     out = templates.new_empty(len(centres))
     for chunk in row_chunks(len(centres)):
-        values, _ = standardize(sample_patches(grey1, centres[chunk], affine[chunk], offsets)[0])
-        out[chunk] = (values * templates[chunk if rows is None else rows[chunk]]).mean(dim=1)
+        chunk_templates = templates[chunk] if rows is None else templates.index_select(0, rows[chunk])
+        out[chunk] = template_products(sample_patches(grey1, centres[chunk], affine[chunk], offsets)[0],
+                                       chunk_templates)
     return out
+
+
+def template_products(values: torch.Tensor, templates: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` mean products of the standardised rows of ``(N, P)`` values with ``(N, P)`` templates.
+
+    The same as ``(standardize(values)[0] * templates).mean(dim=1)`` for templates standardised
+    by :func:`standardize` (their rows sum to zero), in fewer passes over the values.
+    """
+    centred = values - values.mean(dim=1, keepdim=True)
+    points = values.shape[1]
+    deviation = ((centred * centred).sum(dim=1) / (points - 1)).sqrt().clamp_min(1e-6)
+    return (centred * templates).sum(dim=1) / (points * deviation)
 
 
 def standardize(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -36,7 +36,7 @@ from .patches import (
     sample_normalized,
     smoothed_grey,
     square_offsets,
-    standardize,
+    template_products,
     templates_at,
 )
 
@@ -239,34 +239,68 @@ def align_patches(channels0: torch.Tensor, channels1: torch.Tensor, keypoints0: 
         any contrast.
     """
     offsets0 = square_offsets(config.radius)  # (P, 2)
-    # Image-1 points in grid_sample's normalised coordinates, the patch shape computed once.
+    # Image-1 points in grid_sample's normalised coordinates.
     scale = 2 / size_wh(tuple(channels1.shape[-2:]), keypoints1)
-    offsets1 = torch.einsum("nij,pj->npi", affine * scale[:, None], offsets0)
+    shapes = affine * scale[:, None]
+
+    def patch_grid(points: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+        """``(n, P, 2)`` normalised points of the image-1 patches at ``points``, shaped by ``shape``."""
+        return (points * scale - 1)[:, None] + torch.einsum("nij,pj->npi", shape, offsets0)
+
     template, template_deviation = templates_at(channels0, keypoints0, offsets0)
-
-    def correlation_and_step(points1: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Correlation and Gauss-Newton step of the matches ``rows``, their image-1 points at ``points1``."""
-        samples = sample_normalized(channels1, (points1 * scale - 1)[:, None] + offsets1[rows])  # (3, N, P)
-        patch, deviation = standardize(samples[0])
-        gradient = samples[1:].permute(1, 2, 0)  # (N, P, 2)
-        jacobian = (gradient - gradient.mean(dim=1, keepdim=True)) / deviation.clamp_min(1e-6)[..., None]
-        hessian = torch.einsum("npi,npj->nij", jacobian, jacobian)
-        damping = 1e-3 * hessian.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-6)
-        hessian = hessian + damping[:, None, None] * torch.eye(2)
-        rhs = torch.einsum("npi,np->ni", jacobian, patch - template[rows])
-        step = torch.nan_to_num(-torch.linalg.solve(hessian, rhs), nan=0.0, posinf=0.0, neginf=0.0)
-        step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
-        return (patch * template[rows]).mean(dim=1), step
-
-    every = torch.arange(len(keypoints0))
-    points1, active = keypoints1.clone(), every
+    # The matches still moving, their patch shapes and their templates with a row of ones.
+    points1, active, moving_shapes = keypoints1.clone(), torch.arange(len(keypoints0)), shapes
+    templates_and_ones = torch.stack([template, torch.ones_like(template)], dim=1)  # (n, 2, P)
     for iteration in range(config.iterations):
-        correlation, step = correlation_and_step(points1[active], active)
+        samples = sample_normalized(channels1, patch_grid(points1[active], moving_shapes))  # (3, n, P)
+        correlation, step = gauss_newton_step(samples, templates_and_ones)
         if iteration == 0:
             start = correlation
         points1[active] += step
-        active = active[step.norm(dim=1) > config.converged_step]
-        if len(active) == 0:
+        moving = torch.nonzero(step.norm(dim=1) > config.converged_step)[:, 0]
+        if len(moving) == 0:
             break
-    end, _ = correlation_and_step(points1, every)
+        if len(moving) < len(active):
+            active, moving_shapes = active[moving], moving_shapes.index_select(0, moving)
+            templates_and_ones = templates_and_ones.index_select(0, moving)
+    end = template_products(sample_normalized(channels1[:1], patch_grid(points1, shapes))[0], template)
     return points1, start, end, template_deviation[:, 0] > 1e-4
+
+
+def gauss_newton_step(samples: torch.Tensor, templates_and_ones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Correlation and Gauss-Newton step of image-1 patches against their image-0 templates.
+
+    The residual is the standardised image-1 patch minus the template; only the patch's
+    translation moves. The sums over the patch that the step needs are taken by two batched
+    matrix products.
+
+    Args:
+        samples: ``(3, n, P)`` the image-1 patches' intensities and their x and y gradients;
+            the intensities are centred in place.
+        templates_and_ones: ``(n, 2, P)`` the standardised image-0 templates, and ones.
+
+    Returns:
+        ``correlation`` ``(n,)``: ``(P - 1) / P`` times the zero-mean normalised correlation of
+        each patch with its template; ``step`` ``(n, 2)``: the damped Gauss-Newton step of the
+        image-1 point, in pixels, at most one long.
+    """
+    points = samples.shape[-1]
+    samples[0] -= samples[0].mean(dim=1, keepdim=True)
+    rows = samples.transpose(0, 1)  # (n, 3, P): centred intensity, x and y gradient
+    # own[:, i, j] and other[:, i, k]: sums over the patch of row i times row j of the patch's
+    # rows, and times the template (k = 0) or one (k = 1).
+    own = torch.bmm(rows, rows.transpose(1, 2))
+    other = torch.bmm(rows, templates_and_ones.transpose(1, 2))
+    deviation = (own[:, 0, 0] / (points - 1)).sqrt().clamp_min(1e-6)
+    gradient_sum = other[:, 1:, 1]
+    # J: the gradients minus their mean, over the deviation. H = J^T J and rhs = J^T (patch -
+    # template); the centred intensities and the templates sum to zero over the patch.
+    hessian = ((own[:, 1:, 1:] - gradient_sum[:, :, None] * gradient_sum[:, None, :] / points)
+               / deviation.square()[:, None, None])
+    rhs = (own[:, 1:, 0] / deviation[:, None] - other[:, 1:, 0]) / deviation[:, None]
+    xx, xy, yy = hessian[:, 0, 0], hessian[:, 0, 1], hessian[:, 1, 1]
+    damping = 1e-3 * (xx + yy).clamp_min(1e-6)
+    xx, yy = xx + damping, yy + damping
+    step = -torch.stack([yy * rhs[:, 0] - xy * rhs[:, 1], xx * rhs[:, 1] - xy * rhs[:, 0]], dim=1)
+    step = torch.nan_to_num(step / (xx * yy - xy * xy)[:, None], nan=0.0, posinf=0.0, neginf=0.0)
+    return other[:, 0, 0] / (points * deviation), step / step.norm(dim=1, keepdim=True).clamp_min(1)

@@ -13,6 +13,7 @@ from pmatch_sfm.matching.patches import (
     sample_at_pixels,
     square_offsets,
     standardize,
+    template_products,
 )
 
 from .test_subpixel import SIZE0, A, interior_points, smooth_texture, truth, warp_image
@@ -62,6 +63,16 @@ def test_standardized_rows_agree_with_torch_std():
     torch.testing.assert_close(deviation, values.std(dim=1, keepdim=True), rtol=1e-5, atol=1e-7)
     torch.testing.assert_close(rows, (values - values.mean(dim=1, keepdim=True)) / values.std(dim=1, keepdim=True),
                                rtol=1e-5, atol=1e-6)
+
+
+def test_template_products_are_the_mean_products_of_standardised_rows():
+    generator = torch.Generator().manual_seed(4)
+    values = 0.9 + 0.01 * torch.rand(300, 121, generator=generator)  # bright, low contrast
+    templates, _ = standardize(torch.randn(300, 121, generator=generator))
+    expected = (standardize(values)[0] * templates).mean(dim=1)
+    torch.testing.assert_close(template_products(values, templates), expected, rtol=1e-4, atol=1e-6)
+    flat = template_products(torch.full((2, 121), 0.5), templates[:2])
+    assert torch.equal(flat, torch.zeros(2))
 
 
 @pytest.mark.parametrize(("radius", "step", "side"), [(5, 1, 11), (5, 2, 6), (5, 3, 4), (4, 2, 5)])

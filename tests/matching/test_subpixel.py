@@ -9,7 +9,14 @@ import torch
 
 from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
-from pmatch_sfm.matching.subpixel import SubpixelConfig, intensity_and_gradients, local_affine, refine_matches
+from pmatch_sfm.matching.patches import standardize
+from pmatch_sfm.matching.subpixel import (
+    SubpixelConfig,
+    gauss_newton_step,
+    intensity_and_gradients,
+    local_affine,
+    refine_matches,
+)
 from pmatch_sfm.model.result import MatchResult, SparseMatches
 
 SIZE0, SIZE1 = (160, 200), (170, 210)  # (H, W)
@@ -88,6 +95,24 @@ def test_converged_matches_stop_iterating_where_the_others_would_end_too():
     stopping = refine_matches(image0, image1, matches, affine_result())
     apart = (every_step.keypoints1 - stopping.keypoints1).norm(dim=1)
     assert float(apart.median()) < 1e-3 and float(apart.max()) < 0.01
+
+
+def test_the_batched_step_is_the_damped_gauss_newton_step_of_the_standardised_residual():
+    generator = torch.Generator().manual_seed(3)
+    samples = torch.rand(3, 200, 121, generator=generator)
+    samples[1:] -= 0.3  # gradients with a mean that the step must take out
+    template, _ = standardize(torch.rand(200, 121, generator=generator))
+    patch, deviation = standardize(samples[0])
+    jacobian = ((samples[1:] - samples[1:].mean(dim=2, keepdim=True)) / deviation).permute(1, 2, 0)  # (n, P, 2)
+    hessian = jacobian.transpose(1, 2) @ jacobian
+    hessian += 1e-3 * hessian.diagonal(dim1=1, dim2=2).sum(-1)[:, None, None] * torch.eye(2)
+    step = -torch.linalg.solve(hessian, (jacobian.transpose(1, 2) @ (patch - template)[..., None])[..., 0])
+    step = step / step.norm(dim=1, keepdim=True).clamp_min(1)
+    ones = torch.ones_like(template)
+    correlation, batched = gauss_newton_step(samples.clone(), torch.stack([template, ones], dim=1))
+    torch.testing.assert_close(correlation, (patch * template).mean(dim=1), rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(batched, step, rtol=1e-3, atol=1e-5)
+    assert (batched.norm(dim=1) <= 1 + 1e-6).all() and (step.norm(dim=1) < 0.999).any()
 
 
 def test_a_match_s_own_affine_map_shapes_its_patch_and_stays_with_it():
