@@ -47,6 +47,10 @@ from .subpixel import affine_maps, warp_and_jacobian
 SAME_SURFACE_PX = 1.0
 """Candidates closer than this to the match they would replace are not scored."""
 
+CORRELATION_ROUNDING = 1e-4
+"""Float32 rounding allowed above the highest patch correlation, ``(P - 1) / P`` (identical patches
+exceed it by at most 5e-7)."""
+
 NEIGHBOURS_AT_ONCE = 2**20
 """Neighbour points whose warps are looked up in one call (40 rings of 10,000 matches: one call)."""
 
@@ -191,21 +195,26 @@ def propagate_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMat
         return values[:2].T, affine_maps(values[2:])
 
     own_affine = matches.affine.float() if matches.affine is not None else warp_at(keypoints0)[1]
-    rows, points, affine = neighbour_candidates(keypoints0, keypoints1, warp_at, result, config)
     patch = square_offsets(config.radius)
+    templates, _ = templates_at(grey0, keypoints0, patch)
+    # The score to beat: the match's own correlation plus the margin, and at least min_correlation.
+    to_beat = (patch_correlation(grey1, templates, keypoints1, own_affine, patch)
+               + config.margin).clamp_min(config.min_correlation)
+    # A mean product of standardised patches is at most (P - 1) / P: no candidate can beat a
+    # score above that (plus rounding), so those matches are not searched at all.
+    searched = torch.nonzero(to_beat < (len(patch) - 1) / len(patch) + CORRELATION_ROUNDING)[:, 0]
+    rows, points, affine = neighbour_candidates(keypoints0[searched], keypoints1[searched], warp_at, result, config)
+    rows = searched[rows]
     if config.finalists is not None:
         sparse = square_offsets(config.radius, config.screening_step)
-        templates, _ = templates_at(grey0, keypoints0, sparse)
-        first = patch_correlation(grey1, templates, points, affine, sparse, rows)
+        sparse_templates, _ = templates_at(grey0, keypoints0, sparse)
+        first = patch_correlation(grey1, sparse_templates, points, affine, sparse, rows)
         kept = best_per_row(rows, first, config.finalists)
         rows, points, affine = rows[kept], points[kept], affine[kept]
-    templates, _ = templates_at(grey0, keypoints0, patch)
     score = patch_correlation(grey1, templates, points, affine, patch, rows)
     winners = best_per_row(rows, score, 1)
     rows, points, affine, score = rows[winners], points[winners], affine[winners], score[winners]
-    # The score to beat: the match's own correlation plus the margin, and at least min_correlation.
-    own = patch_correlation(grey1, templates, keypoints1[rows], own_affine[rows], patch, rows)
-    better = score > (own + config.margin).clamp_min(config.min_correlation)
+    better = score > to_beat[rows]
     rows, points, affine = rows[better], points[better], affine[better]
     best_points, best_affine = keypoints1.clone(), own_affine.clone()
     best_points[rows], best_affine[rows] = points, affine

@@ -201,6 +201,25 @@ def test_neighbours_looked_up_in_groups_give_the_same_matches(monkeypatch):
     torch.testing.assert_close(grouped.affine, at_once.affine, rtol=0, atol=1e-4)
 
 
+def test_matches_no_candidate_can_beat_are_not_searched_and_the_result_is_the_same(monkeypatch):
+    from pmatch_sfm.matching import propagation
+    image0, image1 = depth_edge_pair(SHEARED)
+    result = bleeding_result(SHEARED)
+    matches = edge_band_matches(result)
+    searched, candidates = [], propagation.neighbour_candidates
+
+    def recorded(keypoints0, *args):
+        searched.append(len(keypoints0))
+        return candidates(keypoints0, *args)
+
+    monkeypatch.setattr(propagation, "neighbour_candidates", recorded)
+    pruned = propagate_matches(image0, image1, matches, result)
+    monkeypatch.setattr(propagation, "CORRELATION_ROUNDING", float("inf"))  # search every match
+    everything = propagate_matches(image0, image1, matches, result)
+    assert searched[1] == len(matches) and 0 < searched[0] < len(matches)
+    assert torch.equal(pruned.keypoints1, everything.keypoints1) and torch.equal(pruned.affine, everything.affine)
+
+
 def test_best_per_row_keeps_the_highest_scores_of_each_row_and_the_first_of_ties():
     rows = torch.tensor([2, 0, 2, 2, 0, 5, 2])
     scores = torch.tensor([0.1, 0.3, 0.9, 0.5, 0.7, -1.0, 0.9])
