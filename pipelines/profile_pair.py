@@ -47,7 +47,7 @@ NETWORK_STAGES = {*NETWORK_MODULES, "similarity and embeddings", "decoder D", "r
                   "network and upsample pass"}
 """The stages that :meth:`PMatch.match` runs (the FLOPs are counted over them)."""
 SAMPLING_STEPS = {"sample_matches": "sampling", "propagate_matches": "propagation",
-                  "refine_matches": "sub-pixel refinement", "select_matches": "selection"}
+                  "refine_and_correlate": "sub-pixel refinement", "select_matches": "selection"}
 """The steps of :func:`pmatch_sfm.matching.dense.sample_pair_matches` -> their table rows."""
 
 

@@ -48,7 +48,7 @@ from .h5 import (
 )
 from .propagation import PropagationConfig, propagate_matches
 from .selection import SelectionConfig, select_matches
-from .subpixel import SubpixelConfig, matches_affine, refine_matches
+from .subpixel import SubpixelConfig, matches_affine, refine_and_correlate
 from .types import Pair, PairMatches
 
 logger = logging.getLogger(__name__)
@@ -140,10 +140,14 @@ def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndar
                              seed=seed)
     if config.propagation is not None:
         matches = propagate_matches(image0, image1, matches, result, config.propagation)
+    correlation = None
     if config.subpixel is not None:
-        matches = refine_matches(image0, image1, matches, result, config.subpixel)
+        matches, correlation = refine_and_correlate(image0, image1, matches, result, config.subpixel)
     if config.selection is not None:
-        matches = select_matches(image0, image1, matches, result, num, config.selection)
+        same_patches = config.subpixel is not None and (config.subpixel.radius, config.subpixel.sigma) == (
+            config.selection.radius, config.selection.sigma)
+        matches = select_matches(image0, image1, matches, result, num, config.selection,
+                                 correlation if same_patches else None)
     return matches
 
 

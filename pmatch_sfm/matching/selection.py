@@ -109,7 +109,8 @@ def cell_ranks(keypoints0: torch.Tensor, scores: torch.Tensor, size_hw: tuple[in
 
 
 def select_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult, num: int,
-                   config: SelectionConfig = SelectionConfig()) -> SparseMatches:
+                   config: SelectionConfig = SelectionConfig(),
+                   correlation: torch.Tensor | None = None) -> SparseMatches:
     """The ``num`` matches whose patches correlate best within their cells of image 0.
 
     Args:
@@ -121,6 +122,9 @@ def select_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         result: the single-pair dense result, for the affine maps of matches that carry none.
         num: matches to keep; all of them when there are not more.
         config: see :class:`SelectionConfig`.
+        correlation: ``(N,)`` the correlation of each match's patches of ``config.radius`` and
+            ``config.sigma``, where a step already measured it
+            (:func:`.subpixel.refine_and_correlate`); computed here when ``None``.
 
     Returns:
         ``matches`` itself when there are not more than ``num``; otherwise the kept
@@ -130,10 +134,14 @@ def select_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
     if num < 1:
         raise ValueError(f"num must be at least 1, got {num}")
     check_matched_images(image0, image1, result)
+    if correlation is not None and correlation.shape != (len(matches),):
+        raise ValueError(f"correlation must have one value per match, shape ({len(matches)},), "
+                         f"got {tuple(correlation.shape)}")
     if len(matches) <= num:
         return matches
-    correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
-                                    matches_affine(result, matches), config.radius, config.sigma)
+    if correlation is None:
+        correlation = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
+                                        matches_affine(result, matches), config.radius, config.sigma)
     ranks = cell_ranks(matches.keypoints0.float(), correlation, result.size0, config.bins)
     by_correlation = torch.argsort(correlation, descending=True, stable=True)
     keep = by_correlation[torch.argsort(ranks[by_correlation], stable=True)][:num]

@@ -198,9 +198,22 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
         >>> len(refined) == len(matches) and median_error(refined) < median_error(matches)
         True
     """
+    return refine_and_correlate(image0, image1, matches, result, config)[0]
+
+
+def refine_and_correlate(image0: np.ndarray, image1: np.ndarray, matches: SparseMatches, result: MatchResult,
+                         config: SubpixelConfig = SubpixelConfig()) -> tuple[SparseMatches, torch.Tensor]:
+    """:func:`refine_matches`, and the correlation the refinement measured at each returned match.
+
+    Returns:
+        The refined matches, and ``(N,)`` the zero-mean normalised correlation in ``[-1, 1]`` of
+        each one's patches at its final image-1 point (patches of ``config.radius`` and
+        ``config.sigma``, shaped by the match's affine map): what
+        :func:`.patches.match_correlation` gives for them, up to float rounding.
+    """
     check_matched_images(image0, image1, result)
     if len(matches) == 0:
-        return matches
+        return matches, matches.scores.new_empty(0)
     keypoints0, keypoints1 = matches.keypoints0.float(), matches.keypoints1.float()
     channels0 = torch.from_numpy(smoothed_grey(image0, config.sigma))[None]  # no gradients needed
     channels1 = intensity_and_gradients(image1, config.sigma)
@@ -214,9 +227,12 @@ def refine_matches(image0: np.ndarray, image1: np.ndarray, matches: SparseMatche
               & ((points1 - keypoints1).norm(dim=1) <= config.max_shift))
     refined = SparseMatches(matches.keypoints0, torch.where(accept[:, None], points1, keypoints1), matches.scores,
                             matches.affine)
+    mean_products, patch_points = torch.where(accept, end, start), (2 * config.radius + 1) ** 2
+    correlation = mean_products * patch_points / (patch_points - 1)
     if config.discard_below is None:
-        return refined
-    return refined.select(torch.where(accept, end, start) >= config.discard_below)
+        return refined, correlation
+    kept = mean_products >= config.discard_below
+    return refined.select(kept), correlation[kept]
 
 
 def align_patches(channels0: torch.Tensor, channels1: torch.Tensor, keypoints0: torch.Tensor, keypoints1: torch.Tensor,

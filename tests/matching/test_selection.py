@@ -8,8 +8,10 @@ import torch
 
 from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
+from pmatch_sfm.matching.patches import match_correlation
 from pmatch_sfm.matching.screening import ScreeningConfig
 from pmatch_sfm.matching.selection import SelectionConfig, cell_ranks, select_matches
+from pmatch_sfm.matching.subpixel import matches_affine
 from pmatch_sfm.model.result import SparseMatches
 from pmatch_sfm.sfm.reconstruct import screening_matching
 
@@ -100,6 +102,26 @@ def test_fewer_matches_than_asked_for_are_all_kept_and_bad_inputs_refused():
         select_matches(image0, warp_image(image0)[:-1], matches, affine_result(), 5)
 
 
+def test_a_correlation_measured_before_is_the_one_that_ranks():
+    image0 = smooth_texture(SIZE0, seed=9)
+    image1 = warp_image(image0)
+    points0 = interior_points(200)
+    error = np.zeros((len(points0), 2))
+    error[1::2] = 7.0
+    matches = SparseMatches(torch.from_numpy(points0).float(), torch.from_numpy(truth(points0) + error).float(),
+                            torch.ones(len(points0)))
+    flipped = torch.from_numpy(np.where(error[:, 0] > 0, 0.9, 0.1)).float()  # the wrong ones rank first
+
+    def wrong_share(kept: SparseMatches) -> float:
+        errors = np.linalg.norm(kept.keypoints1.numpy() - truth(kept.keypoints0.numpy().astype(np.float64)), axis=1)
+        return float(np.mean(errors > 1))
+    assert wrong_share(select_matches(image0, image1, matches, affine_result(), 100, SelectionConfig(bins=4))) <= 0.1
+    given = select_matches(image0, image1, matches, affine_result(), 100, SelectionConfig(bins=4), flipped)
+    assert wrong_share(given) > 0.9
+    with pytest.raises(ValueError, match="one value per match"):
+        select_matches(image0, image1, matches, affine_result(), 100, correlation=flipped[:-1])
+
+
 @pytest.mark.parametrize("options", [{"oversample": 0.5}, {"bins": 0}, {"radius": 0}, {"sigma": -1.0}])
 def test_invalid_settings_are_refused(options):
     with pytest.raises(ValueError):
@@ -115,6 +137,30 @@ def test_selection_spelling_round_trips():
     for bad in ("", "x", "0.5", "2:0", "2:8:1", "2:8.5"):
         with pytest.raises(ValueError, match="OVERSAMPLE"):
             parse_setting(SelectionConfig, bad)
+
+
+@pytest.mark.parametrize("selection", [SelectionConfig(), SelectionConfig(radius=4)])
+def test_pair_matching_hands_the_selection_the_refinement_s_correlation_of_the_same_patches(monkeypatch, selection):
+    from pmatch_sfm.matching import dense
+    image0, image1 = depth_edge_pair()
+    result = bleeding_result()
+    config = DenseMatchingConfig(num_matches=800, selection=selection)
+    given = []
+    select = dense.select_matches
+
+    def recorded(image0, image1, matches, result, num, config, correlation):
+        given.append((matches, correlation))
+        return select(image0, image1, matches, result, num, config, correlation)
+
+    monkeypatch.setattr(dense, "select_matches", recorded)
+    sample_pair_matches(result, image0, image1, config, 0)
+    (matches, correlation), = given
+    if selection.radius != config.subpixel.radius:
+        assert correlation is None  # other patches: the selection measures its own
+        return
+    expected = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
+                                 matches_affine(result, matches), selection.radius, selection.sigma)
+    torch.testing.assert_close(correlation, expected, rtol=0, atol=1e-4)
 
 
 def test_matching_selects_by_default_but_screening_does_not():

@@ -9,12 +9,13 @@ import torch
 
 from pmatch_sfm.configuration import parse_setting, setting_spelling
 from pmatch_sfm.coordinates import normalized_grid, normalized_to_pixels, pixels_to_normalized
-from pmatch_sfm.matching.patches import standardize
+from pmatch_sfm.matching.patches import match_correlation, standardize
 from pmatch_sfm.matching.subpixel import (
     SubpixelConfig,
     gauss_newton_step,
     intensity_and_gradients,
     local_affine,
+    refine_and_correlate,
     refine_matches,
 )
 from pmatch_sfm.model.result import MatchResult, SparseMatches
@@ -159,6 +160,24 @@ def test_flat_patches_keep_their_position_and_wrong_matches_move_at_most_max_shi
     config = SubpixelConfig()
     moved = (refine_matches(image0, image1, wrong, affine_result(), config).keypoints1 - wrong.keypoints1).norm(dim=1)
     assert len(textured) == 20 and moved.max() <= config.max_shift + 1e-4
+
+
+@pytest.mark.parametrize("discard_below", [None, 0.9])
+def test_the_correlation_measured_by_the_refinement_is_that_of_the_returned_matches(discard_below):
+    image0 = smooth_texture(SIZE0, seed=6)
+    image1 = warp_image(image0)
+    points0 = interior_points(90)
+    error = np.full((len(points0), 2), 0.6)
+    error[::3] = 15.0  # every third is wrong: it keeps its position, and with a threshold it goes
+    config = SubpixelConfig(discard_below=discard_below)
+    refined, correlation = refine_and_correlate(image0, image1, matches_with_error(points0, error), affine_result(),
+                                                config)
+    affine = torch.from_numpy(A).float().expand(len(refined), 2, 2)
+    expected = match_correlation(image0, image1, refined.keypoints0, refined.keypoints1, affine, config.radius,
+                                 config.sigma)
+    assert len(refined) == (60 if discard_below else 90)
+    torch.testing.assert_close(correlation, expected, rtol=0, atol=1e-4)
+    assert correlation.min() < 0.5 if discard_below is None else correlation.min() >= 0.9
 
 
 def test_photometric_verification_drops_the_matches_that_do_not_correlate():
