@@ -144,11 +144,24 @@ def sample_pair_matches(result: MatchResult, image0: np.ndarray, image1: np.ndar
     if config.subpixel is not None:
         matches, correlation = refine_and_correlate(image0, image1, matches, result, config.subpixel)
     if config.selection is not None:
-        same_patches = config.subpixel is not None and (config.subpixel.radius, config.subpixel.sigma) == (
-            config.selection.radius, config.selection.sigma)
         matches = select_matches(image0, image1, matches, result, num, config.selection,
-                                 correlation if same_patches else None)
+                                 correlation if refinement_correlates_as_selection(config) else None)
     return matches
+
+
+def refinement_correlates_as_selection(config: DenseMatchingConfig) -> bool:
+    """Whether the sub-pixel refinement's correlations are those the selection would compute.
+
+    They are when both compare the same patches (radius and smoothing) shaped by the same affine
+    maps: the propagation's, which it gives every match, or else the dense warp's Jacobian over
+    the selection's span (:func:`.subpixel.matches_affine`'s default).
+    """
+    subpixel, selection = config.subpixel, config.selection
+    if subpixel is None or selection is None:
+        return False
+    if (subpixel.radius, subpixel.sigma) != (selection.radius, selection.sigma):
+        return False
+    return config.propagation is not None or subpixel.jacobian_span == SubpixelConfig.jacobian_span
 
 
 def grid_points(result: MatchResult) -> int:

@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from pmatch_sfm.configuration import parse_setting, setting_spelling
-from pmatch_sfm.matching.dense import DenseMatchingConfig, sample_pair_matches
+from pmatch_sfm.matching.dense import DenseMatchingConfig, refinement_correlates_as_selection, sample_pair_matches
 from pmatch_sfm.matching.patches import match_correlation
 from pmatch_sfm.matching.screening import ScreeningConfig
 from pmatch_sfm.matching.selection import SelectionConfig, cell_ranks, select_matches
-from pmatch_sfm.matching.subpixel import matches_affine
+from pmatch_sfm.matching.subpixel import SubpixelConfig, matches_affine
 from pmatch_sfm.model.result import SparseMatches
 from pmatch_sfm.sfm.reconstruct import screening_matching
 
@@ -161,6 +161,19 @@ def test_pair_matching_hands_the_selection_the_refinement_s_correlation_of_the_s
     expected = match_correlation(image0, image1, matches.keypoints0, matches.keypoints1,
                                  matches_affine(result, matches), selection.radius, selection.sigma)
     torch.testing.assert_close(correlation, expected, rtol=0, atol=1e-4)
+
+
+@pytest.mark.parametrize(("options", "reused"), [
+    ({}, True),
+    ({"selection": SelectionConfig(sigma=1.0)}, False),
+    ({"subpixel": None}, False),
+    ({"selection": None}, False),
+    ({"propagation": None}, True),
+    ({"propagation": None, "subpixel": SubpixelConfig(jacobian_span=3)}, False),
+    ({"subpixel": SubpixelConfig(jacobian_span=3)}, True),  # the propagation's maps, whatever the span
+])
+def test_the_refinement_s_correlation_is_reused_only_where_the_selection_would_compute_it(options, reused):
+    assert refinement_correlates_as_selection(DenseMatchingConfig(**options)) is reused
 
 
 def test_matching_selects_by_default_but_screening_does_not():
