@@ -33,8 +33,7 @@ def similarity_logits(tokens0: torch.Tensor, tokens1: torch.Tensor, temperature:
     # float32 even under autocast: with gamma = 0.1 the logits reach tens, where bfloat16's 8-bit
     # mantissa would perturb the softmax weights by up to ~20%.
     with torch.autocast(tokens0.device.type, enabled=False):
-        # Scaling the query tokens spares a pass over the (N0, N1) volume.
-        logits = torch.einsum("bnd,bmd->bnm", tokens0.float() * scale, tokens1.float())
+        logits = torch.einsum("bnd,bmd->bnm", tokens0.float(), tokens1.float()) * scale
     return flush_tiny_gradients(logits)
 
 
