@@ -205,11 +205,18 @@ def refine_and_correlate(image0: np.ndarray, image1: np.ndarray, matches: Sparse
                          config: SubpixelConfig = SubpixelConfig()) -> tuple[SparseMatches, torch.Tensor]:
     """:func:`refine_matches`, and the correlation the refinement measured at each returned match.
 
+    Args:
+        image0: as for :func:`refine_matches`.
+        image1: as for :func:`refine_matches`.
+        matches: as for :func:`refine_matches`.
+        result: as for :func:`refine_matches`.
+        config: as for :func:`refine_matches`.
+
     Returns:
-        The refined matches, and ``(N,)`` the zero-mean normalised correlation in ``[-1, 1]`` of
-        each one's patches at its final image-1 point (patches of ``config.radius`` and
-        ``config.sigma``, shaped by the match's affine map): what
-        :func:`.patches.match_correlation` gives for them, up to float rounding.
+        The refined matches (those :func:`refine_matches` returns), and ``(N,)`` the zero-mean
+        normalised correlation in ``[-1, 1]`` of each one's patches at its final image-1 point
+        (patches of ``config.radius`` and ``config.sigma``, shaped by the match's affine map):
+        what :func:`.patches.match_correlation` gives for them, up to float rounding.
     """
     check_matched_images(image0, image1, result)
     if len(matches) == 0:
