@@ -18,8 +18,9 @@ asks for it, so every pair is matched once, in the first run that needs it, and 
 other view counts and pairings start from a copy of that match file (the cache reuses a pair
 whose images have the same content). Each pair records the seconds it took when it was matched;
 the reported ``matching`` time of every run is the sum of those seconds over the pairs the run
-used, the other stages are timed in the run itself. Peak memory is the run's process peak
-(``os.wait4``): runs that found every pair in the cache did not run the network.
+used, the other stages are timed in the run itself. Peak memory is the run's process peak (its
+own high-water mark, :data:`PEAK_WRAPPER`): runs that found every pair in the cache did not run
+the network.
 
     python -m pipelines.benchmark_scale -o benchmark_results/scale_2026-12-17
     python -m pipelines.benchmark_scale -o OUT --views 8 20 --runs sift-exhaustive pmatch-exhaustive
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -83,31 +83,51 @@ def intrinsics(truth: Path) -> str:
     return ",".join(f"{v:.6g}" for v in camera.params)
 
 
-def run_command(command: list[str], log: Path, timeout: float | None) -> tuple[int | None, float, float]:
-    """Run ``command`` with its output in ``log``.
+PEAK_WRAPPER = """
+import runpy, sys
+report, module = sys.argv[1], sys.argv[2]
+sys.argv = [module, *sys.argv[3:]]
+try:
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
+finally:
+    with open("/proc/self/status") as status:
+        peak = next(line.split()[1] for line in status if line.startswith("VmHWM:"))
+    with open(report, "w") as out:
+        out.write(peak)
+"""
+"""Runs ``python -m MODULE ARGS`` and writes the process's peak resident memory (KiB) to a file when
+it ends: the kernel's high-water mark of the process's own memory since it started (``VmHWM``).
+``os.wait4``'s ``ru_maxrss`` cannot serve: Linux counts a parent's resident memory into every child
+it starts, so any run started by a large harness reads at least the harness's size."""
+
+
+def run_command(command: list[str], log: Path, timeout: float | None) -> tuple[int | None, float, float | None]:
+    """Run ``command`` (``python -m MODULE ARGS``) with its output in ``log``.
 
     Returns:
         The exit status (``None`` if it was stopped at ``timeout`` seconds), the wall seconds and
-        the process's peak resident memory in MiB.
+        the process's peak resident memory in MiB (:data:`PEAK_WRAPPER`; ``None`` for a run
+        stopped at the timeout).
     """
+    if command[1:2] != ["-m"]:
+        raise ValueError(f"expected a python -m MODULE command line, got {command[:3]}")
     start = time.perf_counter()
     log.parent.mkdir(parents=True, exist_ok=True)
+    report = log.with_suffix(".peak_kib")
+    report.unlink(missing_ok=True)
     with open(log, "w") as output:
-        process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
-        status = None
-        while True:
-            pid, wait_status, usage = os.wait4(process.pid, os.WNOHANG)
-            if pid:
-                status = os.waitstatus_to_exitcode(wait_status)
-                break
-            if timeout is not None and time.perf_counter() - start > timeout:
-                process.kill()
-                _, _, usage = os.wait4(process.pid, 0)
-                break
-            time.sleep(0.5)
+        process = subprocess.Popen([command[0], "-c", PEAK_WRAPPER, str(report), *command[2:]],
+                                   stdout=output, stderr=subprocess.STDOUT)
+        try:
+            status = process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+            status = None
     if status not in (0, None):
         sys.stderr.write(log.read_text()[-3000:])
-    return status, time.perf_counter() - start, usage.ru_maxrss / 1024
+    peak = int(report.read_text()) / 1024 if report.exists() else None
+    return status, time.perf_counter() - start, peak
 
 
 def pair_seconds(matches: Path, pairs: list[tuple[str, str]]) -> float:
@@ -138,9 +158,10 @@ def seed_matches(run: Path, sources: list[Path]) -> None:
         shutil.copyfile(max(files, key=lambda p: p.stat().st_size), run / "matches.h5")
 
 
-def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float) -> dict:
+def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float | None) -> dict:
     """One result row from a run folder's ``summary.json``."""
-    row = {"run": name, "views": views, "wall_seconds": round(wall, 1), "peak_memory_mib": round(peak)}
+    row = {"run": name, "views": views, "wall_seconds": round(wall, 1),
+           "peak_memory_mib": None if peak is None else round(peak)}
     if status is None:
         return row | {"error": f"stopped at the timeout after {wall:.0f} s"}
     summary_path = run / "summary.json"
