@@ -154,7 +154,8 @@ def refinement_correlates_as_selection(config: DenseMatchingConfig) -> bool:
 
     They are when both compare the same patches (radius and smoothing) shaped by the same affine
     maps: the propagation's, which it gives every match, or else the dense warp's Jacobian over
-    the selection's span (:func:`.subpixel.matches_affine`'s default).
+    the span the selection uses (:func:`.subpixel.matches_affine`'s default,
+    ``SubpixelConfig.jacobian_span``).
     """
     subpixel, selection = config.subpixel, config.selection
     if subpixel is None or selection is None:

@@ -155,7 +155,8 @@ def local_affine(result: MatchResult, keypoints0: torch.Tensor, span: int = 2) -
     return affine_maps(sample_at_pixels(field, keypoints0.float()[:, None], result.size0)[:, :, 0])
 
 
-def matches_affine(result: MatchResult, matches: SparseMatches, span: int = 2) -> torch.Tensor:
+def matches_affine(result: MatchResult, matches: SparseMatches,
+                   span: int = SubpixelConfig.jacobian_span) -> torch.Tensor:
     """``(N, 2, 2)`` local affine maps of ``matches``.
 
     Their own (``matches.affine``) where a step set them, else the dense warp's Jacobian at their
