@@ -7,6 +7,8 @@ input) is a sub-graph of R, which makes the paper's weight transfer possible.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -34,14 +36,53 @@ class DepthwiseBlock(nn.Sequential):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, C_in, H, W)`` -> ``(B, C_out, H, W)``."""
-        conv, norm, _, pointwise = self
+        return self[3](self.spatial(x))
+
+    def spatial(self, x: torch.Tensor) -> torch.Tensor:
+        """The block before its 1x1 conv (depth-wise conv, BN, ReLU): ``(B, C_in, H, W)`` -> ``(B, C_out, H, W)``."""
+        conv, norm, relu, _ = self
         if self.training or not isinstance(norm, nn.BatchNorm2d):  # pMIM swaps in per-view norms
-            return super().forward(x)
+            return relu(norm(conv(x)))
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         weight = conv.weight * scale.view(-1, 1, 1, 1)
         bias = (conv.bias - norm.running_mean) * scale + norm.bias
         x = F.conv2d(x, weight, bias, padding=conv.padding, groups=conv.groups)
-        return pointwise(F.relu(x, inplace=True))
+        return F.relu(x, inplace=True)
+
+
+def run_blocks(blocks: Sequence[DepthwiseBlock], head: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """``head(blocks(x))`` for a 1x1-conv ``head``: ``(B, C_in, H, W)`` -> ``(B, head.out_channels, H, W)``.
+
+    In eval mode the last block's 1x1 conv and the head, two linear maps in a row, are applied
+    as their product: the same function, without the widest map of the stack's end (a
+    ``C x C`` product per pixel, then ``3 x C``, become one ``3 x C``).
+    """
+    *first, last = blocks
+    for block in first:
+        x = block(x)
+    if last.training:
+        return head(last(x))
+    pointwise = last[3]
+    head_weight = head.weight.flatten(1)
+    weight = (head_weight @ pointwise.weight.flatten(1))[:, :, None, None]
+    return F.conv2d(last.spatial(x), weight, head_weight @ pointwise.bias + head.bias)
+
+
+def concatenate_channels_last(parts: Sequence[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat(parts, dim=1)`` laid out channels-last, written once.
+
+    The convolutions that read it run channels-last; concatenating maps of mixed layouts gives a
+    channels-first tensor, which the first convolution would then copy whole.
+    """
+    first = parts[0]
+    channels = sum(part.shape[1] for part in parts)
+    out = torch.empty((first.shape[0], channels, *first.shape[2:]), dtype=first.dtype, device=first.device,
+                      memory_format=torch.channels_last)
+    start = 0
+    for part in parts:
+        out[:, start:start + part.shape[1]] = part
+        start += part.shape[1]
+    return out
 
 
 def local_correlation(source: torch.Tensor, support: torch.Tensor, warp: torch.Tensor,
@@ -146,7 +187,7 @@ class ConvRefiner(nn.Module):
         parts = [source, warped, self.disp_emb(warp - grid)]
         if self.corr_radius:
             parts.append(local_correlation(source, support, warp, self.corr_radius))
-        out = self.out_conv(self.hidden_blocks(self.block1(torch.cat(parts, dim=1))))
+        out = run_blocks([self.block1, *self.hidden_blocks], self.out_conv, concatenate_channels_last(parts))
         return out[:, :1], out[:, 1:]
 
 
@@ -169,4 +210,4 @@ class PretextRefiner(nn.Module):
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         """``(B, C, H, W)`` -> ``(B, 3, H, W)``."""
-        return self.out_conv(self.hidden_blocks(self.block1(feature)))
+        return run_blocks([self.block1, *self.hidden_blocks], self.out_conv, feature)

@@ -180,6 +180,21 @@ def test_sampling_drops_matches_that_the_other_direction_contradicts():
         cycle_errors(MatchResult(identity, ones, None, None, (h, w), (h, w)))
 
 
+def test_a_point_crossing_the_threshold_changes_no_other_sampled_match():
+    generator = torch.Generator().manual_seed(0)
+    h, w = 40, 60
+    warp = normalized_grid(h, w)[None]
+    certainty = torch.rand(1, h, w, generator=generator)
+    result = MatchResult(warp, certainty, None, None, (h, w), (h, w))
+    before = sample_matches(result, 500, threshold=0.05, balanced=False, seed=3)
+    crossing = certainty.clone()
+    crossing[0, 2, 3] = 0.0 if certainty[0, 2, 3] >= 0.05 else 0.5  # the first rows: most draws come after it
+    after = sample_matches(dataclasses.replace(result, certainty0to1=crossing), 500, threshold=0.05,
+                           balanced=False, seed=3)
+    kept = {tuple(p) for p in before.keypoints0.tolist()} & {tuple(p) for p in after.keypoints0.tolist()}
+    assert len(kept) >= 499
+
+
 def test_balanced_sampling_spreads_over_the_image(oracle_model):
     """Certainty is uniform, so balanced sampling must cover the image about evenly."""
     result = oracle_model.match(np.zeros((*SIZE0, 3), np.uint8), np.zeros((*SIZE1, 3), np.uint8),

@@ -1,7 +1,9 @@
+import pytest
 import torch
 import torch.nn.functional as F
 
 from pmatch_sfm import PMatch
+from pmatch_sfm.model import refiner
 from pmatch_sfm.model.refiner import local_correlation
 
 
@@ -57,16 +59,51 @@ def test_local_correlation_equals_sampling_every_offset():
                                torch.stack(expected, 1), atol=1e-4, rtol=1e-4)
 
 
-def test_eval_mode_batchnorm_folding_matches_the_plain_blocks():
+def _plain_blocks(blocks, head, x):
+    """What :func:`run_blocks` computes, block by block with nothing folded."""
+    for block in blocks:
+        x = torch.nn.Sequential.forward(block, x)
+    return head(x)
+
+
+def test_eval_mode_folding_matches_the_plain_blocks(monkeypatch):
     torch.manual_seed(0)
     model = PMatch.from_preset("small").train()
     image0, image1 = torch.rand(2, 3, 32, 48), torch.rand(2, 3, 32, 48)
     model(image0, image1)  # populate running statistics
     model.eval()
     with torch.no_grad():
-        folded = model(image0, image1).forward.warps[1]
-        for block in model.modules():
-            if type(block).__name__ == "DepthwiseBlock":
-                block.forward = torch.nn.Sequential.forward.__get__(block)
-        plain = model(image0, image1).forward.warps[1]
-    torch.testing.assert_close(folded, plain, atol=1e-5, rtol=1e-4)
+        folded = model(image0, image1).forward
+        monkeypatch.setattr(refiner, "run_blocks", _plain_blocks)
+        plain = model(image0, image1).forward
+    for scale in (8, 4, 2, 1):
+        torch.testing.assert_close(folded.warps[scale], plain.warps[scale], atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(folded.certainty_logits[scale], plain.certainty_logits[scale],
+                                   atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("hidden_blocks", [0, 2])
+def test_run_blocks_folds_the_last_pointwise_conv_into_the_head_in_eval_mode(hidden_blocks):
+    torch.manual_seed(0)
+    blocks = [refiner.DepthwiseBlock(6, 12, 5), *(refiner.DepthwiseBlock(12, 12, 5) for _ in range(hidden_blocks))]
+    head = torch.nn.Conv2d(12, 3, 1)
+    for block in blocks:  # statistics far from the identity, so a wrong fold shows
+        block[1].running_mean.uniform_(-1, 1)
+        block[1].running_var.uniform_(0.5, 2)
+        block.eval()
+    x = torch.randn(2, 6, 20, 24)
+    with torch.no_grad():
+        torch.testing.assert_close(refiner.run_blocks(blocks, head, x), _plain_blocks(blocks, head, x),
+                                   atol=1e-5, rtol=1e-4)
+        for block in blocks:
+            block.train()
+        trained = refiner.run_blocks(blocks, head, x)  # batch statistics: differs from eval
+    assert not torch.allclose(trained, _plain_blocks([b.eval() for b in blocks], head, x), atol=1e-3)
+
+
+def test_concatenating_channels_last_equals_cat():
+    parts = [torch.randn(2, 3, 5, 7), torch.randn(2, 4, 5, 7).to(memory_format=torch.channels_last),
+             torch.randn(2, 1, 5, 7)]
+    joined = refiner.concatenate_channels_last(parts)
+    assert joined.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(joined, torch.cat(parts, 1), atol=0, rtol=0)
