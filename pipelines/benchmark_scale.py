@@ -20,7 +20,9 @@ whose images have the same content). Each pair records the seconds it took when 
 the reported ``matching`` time of every run is the sum of those seconds over the pairs the run
 used, the other stages are timed in the run itself. Peak memory is the run's process peak (its
 own high-water mark, :data:`PEAK_WRAPPER`): runs that found every pair in the cache did not run
-the network.
+the network. The host's speed can change during a benchmark (a shared CPU), so each row also
+records the rate of a large matrix product just before its run (``host_gflops``): rows whose rates
+differ much do not compare in seconds.
 
     python -m pipelines.benchmark_scale -o benchmark_results/scale_2026-12-17
     python -m pipelines.benchmark_scale -o OUT --views 8 20 --runs sift-exhaustive pmatch-exhaustive
@@ -43,6 +45,7 @@ import h5py
 import numpy as np
 
 from pipelines.figures import offscreen_pyplot, save_figure
+from pipelines.profile_pair import matmul_gflops
 from pmatch_sfm.strict_json import json_text, write_json
 
 VIEWS = (8, 20, 40)
@@ -158,10 +161,12 @@ def seed_matches(run: Path, sources: list[Path]) -> None:
         shutil.copyfile(max(files, key=lambda p: p.stat().st_size), run / "matches.h5")
 
 
-def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float | None) -> dict:
-    """One result row from a run folder's ``summary.json``."""
+def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float | None,
+           host_gflops: float | None = None) -> dict:
+    """One result row from a run folder's ``summary.json`` (``host_gflops``: the host's matrix-product rate)."""
     row = {"run": name, "views": views, "wall_seconds": round(wall, 1),
-           "peak_memory_mib": None if peak is None else round(peak)}
+           "peak_memory_mib": None if peak is None else round(peak),
+           "host_gflops": None if host_gflops is None else round(host_gflops)}
     if status is None:
         return row | {"error": f"stopped at the timeout after {wall:.0f} s"}
     summary_path = run / "summary.json"
@@ -242,8 +247,8 @@ def markdown(rows: list[dict], command: str) -> str:
     """The results as tables."""
     lines = ["# Cost against scene size: PMatch and COLMAP SIFT", "", f"Command: `{command}`", "",
              "| run | views | registered | pairs (candidates) | median rot. err (deg) | AUC@5/10/20 | points | "
-             + " | ".join(STAGES[2:]) + " | end to end (s) | peak MiB |",
-             "|---|---|---|---|---|---|---|" + "---|" * len(STAGES[2:]) + "---|---|"]
+             + " | ".join(STAGES[2:]) + " | end to end (s) | peak MiB | host GFLOP/s |",
+             "|---|---|---|---|---|---|---|" + "---|" * len(STAGES[2:]) + "---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["views"], RUNS.index(r["run"]))):
         if "error" in r:
             lines.append(f"| {r['run']} | {r['views']} | {r['error']} |")
@@ -253,7 +258,7 @@ def markdown(rows: list[dict], command: str) -> str:
                      f"({r['candidate_pairs']}) | {rot} | {r.get('auc@5', '-')}/{r.get('auc@10', '-')}/"
                      f"{r.get('auc@20', '-')} | {r['points']} | "
                      + " | ".join(f"{r['seconds'].get(s, 0):.1f}" for s in STAGES[2:])
-                     + f" | {r['end_to_end_seconds']:.1f} | {r['peak_memory_mib']} |")
+                     + f" | {r['end_to_end_seconds']:.1f} | {r['peak_memory_mib']} | {r.get('host_gflops', '-')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -283,10 +288,11 @@ def main() -> None:
         prepare(name, views, runs_dir)
         run = runs_dir / f"{name}-{views}"
         timeout = args.full_mapping_timeout if name.endswith("no-budget") else None
-        print(f"{name}, {views} views ...", flush=True)
+        host = matmul_gflops(2)
+        print(f"{name}, {views} views (host: {host:.0f} GFLOP/s) ...", flush=True)
         status, wall, peak = run_command(command_for(name, images, truth, run, args.top_k),
                                          args.output / "logs" / f"{name}-{views}.log", timeout)
-        rows.append(row_of(run, name, views, status, wall, peak))
+        rows.append(row_of(run, name, views, status, wall, peak, host))
         print(json_text(rows[-1]), flush=True)
         write_json(results_path, rows)
         (args.output / "README.md").write_text(markdown(rows, " ".join(["python -m pipelines.benchmark_scale"]
