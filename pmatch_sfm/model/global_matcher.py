@@ -132,8 +132,8 @@ class CoarseDecoder(nn.Module):
 
 SOFTMAX_SLICE_ELEMENTS = 2**19
 """Logits per slice of :func:`_softmax_weighted_sum` without autograd (2 MB of float32): each
-slice's exponentials are still in the CPU's cache when the matrix product reads them, which
-took the two softmaxes of 3072 x 3072 logits from 192 to 154 ms on a 2-core CPU (same result)."""
+slice's exponentials are still in the CPU's cache when the matrix product reads them (the same
+result; ``scripts/experiments/network_fast_paths.py`` times it with the refiners' fast paths)."""
 
 
 def _softmax_weighted_sum(logits: torch.Tensor, values: torch.Tensor, dim: int) -> torch.Tensor:

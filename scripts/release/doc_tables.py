@@ -34,9 +34,9 @@ README = "README.md"
 MODEL_CARD = "pmatch_sfm/weights/MODEL_CARD.md"
 DOCUMENTS = (README, MODEL_CARD)
 
-SFM_RUN = "benchmark_results/sfm_pyrender_2026-12-21/benchmark.json"
-FIRST_RUN = "benchmark_results/first_run_2026-12-21/summary.json"
-FIRST_RUN_OUTPUT = "benchmark_results/first_run_2026-12-21/output.txt"
+SFM_RUN = "benchmark_results/sfm_2026-12-22/benchmark.json"
+FIRST_RUN = "benchmark_results/first_run_2026-12-22/summary.json"
+FIRST_RUN_OUTPUT = "benchmark_results/first_run_2026-12-22/output.txt"
 SELECTION_RUN = "benchmark_results/selection_2026-12-20/benchmark.json"
 SELECTION_POSE100 = "benchmark_results/selection_2026-12-20/pose100/benchmark.json"
 

@@ -1,0 +1,91 @@
+"""Whether matching two pairs at once, one CPU thread each, beats one pair at a time on every thread.
+
+The first ``--pairs`` pairs of the bundled scene are matched by
+:class:`pmatch_sfm.matching.dense.PMatchPairMatcher` at its default settings (feature cache off, so
+every pair costs the same) in two ways, alternately ``--rounds`` times:
+
+* ``sequential``: one pair after the other, torch's intra-op threads set to ``--threads``;
+* ``concurrent``: ``--threads`` Python threads each match every ``--threads``-th pair, with one
+  intra-op thread (torch releases the interpreter lock inside its operations, so the network of one
+  pair and the photometric steps of another can overlap).
+
+Prints one JSON line per round and way (seconds per pair), then the medians.
+
+    python -m scripts.experiments.pair_threads --pairs 16 --rounds 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher
+from pmatch_sfm.matching.types import Pair
+from pmatch_sfm.model.pmatch import load_model
+from pmatch_sfm.strict_json import json_text
+
+SCENE = Path(__file__).resolve().parents[2] / "examples" / "scene" / "images"
+
+
+def scene_pairs(count: int) -> list[Pair]:
+    """The first ``count`` exhaustive pairs of the bundled scene's images."""
+    names = sorted(p.name for p in SCENE.glob("*.jpg"))
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    return pairs[:count]
+
+
+def match_all(matcher: PMatchPairMatcher, pairs: Sequence[Pair]) -> None:
+    """Match ``pairs`` one at a time (results dropped)."""
+    for pair in pairs:
+        matcher([pair])
+
+
+def sequential_seconds(matchers: Sequence[PMatchPairMatcher], pairs: Sequence[Pair], threads: int) -> float:
+    """Seconds per pair, one pair at a time on ``threads`` intra-op threads."""
+    torch.set_num_threads(threads)
+    start = time.perf_counter()
+    match_all(matchers[0], pairs)
+    return (time.perf_counter() - start) / len(pairs)
+
+
+def concurrent_seconds(matchers: Sequence[PMatchPairMatcher], pairs: Sequence[Pair]) -> float:
+    """Seconds per pair, one Python thread per matcher, each on one intra-op thread."""
+    torch.set_num_threads(1)
+    workers = [threading.Thread(target=match_all, args=(matcher, pairs[k::len(matchers)]))
+               for k, matcher in enumerate(matchers)]
+    start = time.perf_counter()
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    return (time.perf_counter() - start) / len(pairs)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--pairs", type=int, default=16, help="pairs of the bundled scene per round")
+    parser.add_argument("--rounds", type=int, default=4, help="alternations of the two ways")
+    parser.add_argument("--threads", type=int, default=2, help="CPU threads (and concurrent pairs)")
+    args = parser.parse_args(argv)
+    pairs = scene_pairs(args.pairs)
+    model = load_model(None, "cpu")
+    config = DenseMatchingConfig(feature_cache_mb=0)
+    matchers = [PMatchPairMatcher(model, SCENE, config) for _ in range(args.threads)]
+    match_all(matchers[0], pairs[:1])  # warm-up
+    seconds: dict[str, list[float]] = {"sequential": [], "concurrent": []}
+    for round_ in range(args.rounds):
+        seconds["sequential"].append(sequential_seconds(matchers, pairs, args.threads))
+        seconds["concurrent"].append(concurrent_seconds(matchers, pairs))
+        print(json_text({"round": round_, **{way: round(values[-1], 3) for way, values in seconds.items()}}))
+    print(json_text({"median_seconds_per_pair": {way: round(statistics.median(v), 3) for way, v in seconds.items()},
+                     "pairs": len(pairs), "threads": args.threads}))
+
+
+if __name__ == "__main__":
+    main()
