@@ -131,9 +131,10 @@ class CoarseDecoder(nn.Module):
 
 
 SOFTMAX_SLICE_ELEMENTS = 2**19
-"""Logits per slice of :func:`_softmax_weighted_sum` without autograd (2 MB of float32): each
-slice's exponentials are still in the CPU's cache when the matrix product reads them (the same
-result; ``scripts/experiments/network_fast_paths.py`` times it with the refiners' fast paths)."""
+"""Logits per slice of :func:`_softmax_weighted_sum` on a CPU without autograd (2 MB of float32,
+over the whole batch): each slice's exponentials are still in the cache when the matrix product
+reads them (the same result up to float rounding; ``scripts/experiments/network_fast_paths.py``
+times it with the refiners' fast paths). A GPU takes the logits whole."""
 
 
 def _softmax_weighted_sum(logits: torch.Tensor, values: torch.Tensor, dim: int) -> torch.Tensor:
@@ -143,16 +144,17 @@ def _softmax_weighted_sum(logits: torch.Tensor, values: torch.Tensor, dim: int) 
     ``(B, E, N1)``. The normaliser rides along as an extra row of ones, so the big matrix is
     exponentiated once and never divided. Exponents are floored at -60: with gamma = 0.1 most
     terms of a plain softmax underflow into denormal floats, which make the matrix product 100x
-    slower on CPUs; the floor changes each weight by less than 1e-26. Without autograd the
-    logits are taken in slices along the other axis (:data:`SOFTMAX_SLICE_ELEMENTS`), each
+    slower on CPUs; the floor changes each weight by less than 1e-26. On a CPU without autograd
+    the logits are taken in slices along the other axis (:data:`SOFTMAX_SLICE_ELEMENTS`), each
     softmaxed and summed on its own.
     """
     values = torch.cat([values, values.new_ones(values.shape[0], 1, values.shape[2])], dim=1)
     kept = 3 - dim  # the axis whose entries get one softmax each
     length = logits.shape[kept]
-    step = length if logits.requires_grad else max(1, SOFTMAX_SLICE_ELEMENTS // logits.shape[dim])
+    sliced = logits.device.type == "cpu" and not logits.requires_grad
+    step = max(1, SOFTMAX_SLICE_ELEMENTS // max(1, logits.shape[0] * logits.shape[dim])) if sliced else length
     sums = []
-    for start in range(0, length, step):
+    for start in range(0, max(length, 1), max(step, 1)):
         piece = logits.narrow(kept, start, min(step, length - start))
         weights = piece.sub(piece.amax(dim=dim, keepdim=True).detach()).clamp_(min=-60.0).exp_()
         sums.append(torch.bmm(weights, values.transpose(1, 2)).transpose(1, 2) if dim == 2

@@ -7,6 +7,7 @@ input) is a sub-graph of R, which makes the paper's weight transfer possible.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
@@ -69,14 +70,22 @@ def run_blocks(blocks: Sequence[DepthwiseBlock], head: nn.Conv2d, x: torch.Tenso
 
 
 def concatenate_channels_last(parts: Sequence[torch.Tensor]) -> torch.Tensor:
-    """``torch.cat(parts, dim=1)`` laid out channels-last, written once.
+    """``torch.cat(parts, dim=1)`` of ``(B, C_i, H, W)`` maps, laid out channels-last, written once.
 
     The convolutions that read it run channels-last; concatenating maps of mixed layouts gives a
-    channels-first tensor, which the first convolution would then copy whole.
+    channels-first tensor, which the first convolution would then copy whole. The dtype is the
+    parts' promoted one, as for ``torch.cat``.
+
+    Raises:
+        ValueError: the parts differ in batch or spatial size.
     """
     first = parts[0]
+    if any(part.shape[:1] + part.shape[2:] != first.shape[:1] + first.shape[2:] for part in parts):
+        shapes = [tuple(part.shape) for part in parts]
+        raise ValueError(f"maps to concatenate must share batch and spatial sizes, got {shapes}")
     channels = sum(part.shape[1] for part in parts)
-    out = torch.empty((first.shape[0], channels, *first.shape[2:]), dtype=first.dtype, device=first.device,
+    dtype = functools.reduce(torch.promote_types, (part.dtype for part in parts))
+    out = torch.empty((first.shape[0], channels, *first.shape[2:]), dtype=dtype, device=first.device,
                       memory_format=torch.channels_last)
     start = 0
     for part in parts:

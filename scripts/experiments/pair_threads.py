@@ -9,7 +9,8 @@ every pair costs the same) in two ways, alternately ``--rounds`` times:
   intra-op thread (torch releases the interpreter lock inside its operations, so the network of one
   pair and the photometric steps of another can overlap).
 
-Prints one JSON line per round and way (seconds per pair), then the medians.
+The two ways take turns going first. Prints one JSON line per round (seconds per pair of each
+way), then the medians.
 
     python -m scripts.experiments.pair_threads --pairs 16 --rounds 4
 """
@@ -18,9 +19,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
@@ -55,15 +56,14 @@ def sequential_seconds(matchers: Sequence[PMatchPairMatcher], pairs: Sequence[Pa
 
 
 def concurrent_seconds(matchers: Sequence[PMatchPairMatcher], pairs: Sequence[Pair]) -> float:
-    """Seconds per pair, one Python thread per matcher, each on one intra-op thread."""
+    """Seconds per pair, one Python thread per matcher, each on one intra-op thread (a failure in
+    a thread is raised here)."""
     torch.set_num_threads(1)
-    workers = [threading.Thread(target=match_all, args=(matcher, pairs[k::len(matchers)]))
-               for k, matcher in enumerate(matchers)]
     start = time.perf_counter()
-    for worker in workers:
-        worker.start()
-    for worker in workers:
-        worker.join()
+    with ThreadPoolExecutor(max_workers=len(matchers)) as pool:
+        futures = [pool.submit(match_all, matcher, pairs[k::len(matchers)]) for k, matcher in enumerate(matchers)]
+        for future in futures:
+            future.result()
     return (time.perf_counter() - start) / len(pairs)
 
 
@@ -79,9 +79,11 @@ def main(argv: list[str] | None = None) -> None:
     matchers = [PMatchPairMatcher(model, SCENE, config) for _ in range(args.threads)]
     match_all(matchers[0], pairs[:1])  # warm-up
     seconds: dict[str, list[float]] = {"sequential": [], "concurrent": []}
+    ways = {"sequential": lambda: sequential_seconds(matchers, pairs, args.threads),
+            "concurrent": lambda: concurrent_seconds(matchers, pairs)}
     for round_ in range(args.rounds):
-        seconds["sequential"].append(sequential_seconds(matchers, pairs, args.threads))
-        seconds["concurrent"].append(concurrent_seconds(matchers, pairs))
+        for way in (("sequential", "concurrent") if round_ % 2 == 0 else ("concurrent", "sequential")):
+            seconds[way].append(ways[way]())
         print(json_text({"round": round_, **{way: round(values[-1], 3) for way, values in seconds.items()}}))
     print(json_text({"median_seconds_per_pair": {way: round(statistics.median(v), 3) for way, v in seconds.items()},
                      "pairs": len(pairs), "threads": args.threads}))

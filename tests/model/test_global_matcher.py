@@ -17,3 +17,15 @@ def test_softmax_weighted_sum_in_slices_equals_the_plain_softmax(monkeypatch, di
     whole = global_matcher._softmax_weighted_sum(logits.clone().requires_grad_(), values, dim)
     torch.testing.assert_close(sliced, expected, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(sliced, whole.detach(), atol=1e-6, rtol=1e-6)
+
+
+def test_softmax_weighted_sum_of_a_batch_in_slices_and_of_an_empty_axis(monkeypatch):
+    torch.manual_seed(0)
+    logits, values = torch.randn(3, 20, 30) * 20, torch.randn(3, 4, 30)
+    expected = torch.einsum("bnm,bem->ben", logits.softmax(2), values)
+    monkeypatch.setattr(global_matcher, "SOFTMAX_SLICE_ELEMENTS", 3 * 30 * 7)  # 7 rows of every item per slice
+    with torch.no_grad():
+        torch.testing.assert_close(global_matcher._softmax_weighted_sum(logits, values, 2), expected,
+                                   atol=1e-5, rtol=1e-5)
+        empty = global_matcher._softmax_weighted_sum(torch.randn(1, 0, 30), torch.randn(1, 4, 30), 2)
+    assert empty.shape == (1, 4, 0)

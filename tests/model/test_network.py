@@ -1,3 +1,5 @@
+import copy
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -95,10 +97,12 @@ def test_run_blocks_folds_the_last_pointwise_conv_into_the_head_in_eval_mode(hid
     with torch.no_grad():
         torch.testing.assert_close(refiner.run_blocks(blocks, head, x), _plain_blocks(blocks, head, x),
                                    atol=1e-5, rtol=1e-4)
-        for block in blocks:
-            block.train()
-        trained = refiner.run_blocks(blocks, head, x)  # batch statistics: differs from eval
-    assert not torch.allclose(trained, _plain_blocks([b.eval() for b in blocks], head, x), atol=1e-3)
+        evaluated = refiner.run_blocks(blocks, head, x)
+        training = [copy.deepcopy(block).train() for block in blocks]
+        reference = [copy.deepcopy(block).train() for block in blocks]
+        trained = refiner.run_blocks(training, head, x)  # batch statistics, nothing folded
+        torch.testing.assert_close(trained, _plain_blocks(reference, head, x), atol=0, rtol=0)
+    assert not torch.allclose(trained, evaluated, atol=1e-3)
 
 
 def test_concatenating_channels_last_equals_cat():
@@ -107,3 +111,7 @@ def test_concatenating_channels_last_equals_cat():
     joined = refiner.concatenate_channels_last(parts)
     assert joined.is_contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(joined, torch.cat(parts, 1), atol=0, rtol=0)
+    mixed = [parts[0].to(torch.float64), parts[1]]
+    assert refiner.concatenate_channels_last(mixed).dtype == torch.cat(mixed, 1).dtype == torch.float64
+    with pytest.raises(ValueError, match="share batch and spatial sizes"):
+        refiner.concatenate_channels_last([parts[0], torch.randn(1, 4, 5, 7)])
