@@ -2,7 +2,9 @@
 
 Each block is a ``k x k`` grouped conv (groups = input channels), BatchNorm, ReLU and a 1x1
 conv. Because the spatial kernels act per channel, the pMIM pretext refiner R' (single-view
-input) is a sub-graph of R, which makes the paper's weight transfer possible.
+input) is a sub-graph of R, which makes the paper's weight transfer possible. In eval mode each
+BatchNorm is folded into its grouped conv, and the last block's 1x1 conv into the refiner's 1x1
+output conv (:func:`run_blocks`): the same function with fewer passes over the feature maps.
 """
 
 from __future__ import annotations
