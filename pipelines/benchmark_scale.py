@@ -162,11 +162,10 @@ def seed_matches(run: Path, sources: list[Path]) -> None:
 
 
 def row_of(run: Path, name: str, views: int, status: int | None, wall: float, peak: float | None,
-           host_gflops: float | None = None) -> dict:
+           host_gflops: float) -> dict:
     """One result row from a run folder's ``summary.json`` (``host_gflops``: the host's matrix-product rate)."""
     row = {"run": name, "views": views, "wall_seconds": round(wall, 1),
-           "peak_memory_mib": None if peak is None else round(peak),
-           "host_gflops": None if host_gflops is None else round(host_gflops)}
+           "peak_memory_mib": None if peak is None else round(peak), "host_gflops": round(host_gflops)}
     if status is None:
         return row | {"error": f"stopped at the timeout after {wall:.0f} s"}
     summary_path = run / "summary.json"

@@ -129,12 +129,13 @@ def sample_matches(result: MatchResult, num: int, *, threshold: float = DEFAULT_
         raise ValueError(f"num must be positive, got {num}")
     check_max_cycle_error(max_cycle_error)
     kpts0, kpts1, scores = (t.float().cpu() for t in _candidates(result, max_cycle_error))
-    # One random number per grid point, drawn before the threshold: a point that crosses it (by a
-    # float rounding of the network) changes no other point's draw.
-    uniform = torch.rand(scores.shape, generator=torch.Generator().manual_seed(seed)).clamp_(min=1e-12)
     keep = (scores >= threshold) & (scores > 0)  # certainty 0: the warp leaves the other image
-    kpts0, kpts1, scores, uniform = kpts0[keep], kpts1[keep], scores[keep], uniform[keep]
+    kpts0, kpts1, scores = kpts0[keep], kpts1[keep], scores[keep]
     if scores.numel() > num:
+        # One random number per grid point, drawn before the threshold: a point that crosses it (by
+        # a float rounding of the network) changes no other point's draw.
+        generator = torch.Generator().manual_seed(seed)
+        uniform = torch.rand(keep.shape, generator=generator).clamp_(min=1e-12)[keep]
         weights = torch.ones_like(scores)
         if balanced:
             weights = weights / _cell_density(kpts0, kpts1, result.size0, result.size1, bins)

@@ -29,13 +29,12 @@ from pathlib import Path
 
 import torch
 
+from pipelines.profile_pair import EXAMPLE_PAIR as SCENE
 from pmatch_sfm.images import load_image
 from pmatch_sfm.model import global_matcher, refiner
 from pmatch_sfm.model.pmatch import PMatch, load_model
 from pmatch_sfm.model.result import MatchResult
 from pmatch_sfm.strict_json import json_text
-
-SCENE = Path(__file__).resolve().parents[2] / "examples" / "scene" / "images"
 
 
 def plain_blocks(blocks: list[refiner.DepthwiseBlock], head: torch.nn.Conv2d, x: torch.Tensor) -> torch.Tensor:

@@ -22,23 +22,20 @@ import statistics
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import torch
 
+from pipelines.profile_pair import EXAMPLE_PAIR as SCENE
 from pmatch_sfm.matching.dense import DenseMatchingConfig, PMatchPairMatcher
 from pmatch_sfm.matching.types import Pair
 from pmatch_sfm.model.pmatch import load_model
+from pmatch_sfm.sfm.pairs import exhaustive_pairs
 from pmatch_sfm.strict_json import json_text
-
-SCENE = Path(__file__).resolve().parents[2] / "examples" / "scene" / "images"
 
 
 def scene_pairs(count: int) -> list[Pair]:
     """The first ``count`` exhaustive pairs of the bundled scene's images."""
-    names = sorted(p.name for p in SCENE.glob("*.jpg"))
-    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
-    return pairs[:count]
+    return exhaustive_pairs(sorted(p.name for p in SCENE.glob("*.jpg")))[:count]
 
 
 def match_all(matcher: PMatchPairMatcher, pairs: Sequence[Pair]) -> None:
